@@ -1,0 +1,32 @@
+# Two commands do all the set-up on a fresh machine: `make test` and `make demo`.
+PYTHON ?= python3
+VENV   ?= .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.deps-installed
+
+.PHONY: test demo install bench clean
+
+$(PY):
+	$(PYTHON) -m venv $(VENV)
+
+# Pinned dependencies, installed once (again when the pins change).
+$(STAMP): requirements.txt | $(PY)
+	$(PY) -m pip install -q --disable-pip-version-check -r requirements.txt
+	touch $@
+
+# The package itself is reinstalled every time, so the tests run against what
+# is installed, never against the source tree.
+install: $(STAMP)
+	$(PY) -m pip install -q --disable-pip-version-check --no-deps --no-build-isolation --force-reinstall .
+
+test: install
+	cd tests && ../$(VENV)/bin/pytest -q -p no:cacheprovider
+
+demo: install
+	$(VENV)/bin/zoomcorr demo -o demo-out
+
+bench: install
+	$(VENV)/bin/zoomcorr bench
+
+clean:
+	rm -rf build *.egg-info demo-out

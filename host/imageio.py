@@ -1,0 +1,99 @@
+"""Reading and writing images: clear errors, and nothing overwritten half-way.
+
+Outputs are written to a temporary file in the destination folder and then
+renamed over the final name, so an interrupted or failed write never leaves a
+partial file under that name and never damages an existing one.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp")
+
+
+def read_image(path):
+    """Read an image as OpenCV does (BGR or BGRA, 8 or 16 bit, or gray), unchanged.
+
+    Raises
+    ------
+    InputError
+        If the file is missing or cannot be decoded.
+    """
+    import cv2
+
+    p = Path(path)
+    if not p.is_file():
+        raise InputError(f"image {str(p)!r} does not exist or is not a file")
+    data = np.fromfile(p, dtype=np.uint8)
+    img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
+    if img is None or img.size == 0:
+        raise InputError(f"image {str(p)!r} could not be decoded (unreadable, truncated, or not an image)")
+    if img.ndim == 3 and img.shape[2] == 1:
+        img = img[:, :, 0]
+    return img
+
+
+def check_output_path(path, *inputs, suffixes=IMAGE_SUFFIXES):
+    """Check that ``path`` can be written and is none of ``inputs``; return it as a Path."""
+    p = Path(path)
+    if p.suffix.lower() not in suffixes:
+        raise InputError(f"output {str(p)!r} must end in one of {', '.join(suffixes)}")
+    if not p.parent.resolve().is_dir():
+        raise InputError(f"output folder {str(p.parent)!r} does not exist")
+    for src in inputs:
+        if Path(src).resolve() == p.resolve():
+            raise InputError(f"output {str(p)!r} is the input; choose another name (the input is never overwritten)")
+    return p
+
+
+@contextlib.contextmanager
+def atomic_output(path):
+    """Yield a temporary path beside ``path`` with its suffix; rename it to ``path`` on success.
+
+    On any error (or interruption) the temporary file is removed and
+    ``path`` is left as it was.
+    """
+    p = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{p.stem}.", suffix=f".part{p.suffix}", dir=p.parent)
+    os.close(fd)
+    try:
+        yield Path(tmp)
+        os.replace(tmp, p)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
+def write_image(path, img, *, inputs=()):
+    """Write ``img`` to ``path`` atomically (temporary file, then rename).
+
+    Parameters
+    ----------
+    path : str or Path
+        Destination; its suffix picks the format (PNG, JPEG, TIFF, BMP).
+    img : ndarray
+        As OpenCV writes it: HxW, HxWx3 (BGR) or HxWx4 (BGRA).
+    inputs : sequence of paths
+        Files that must not be overwritten.
+    """
+    import cv2
+
+    p = check_output_path(path, *inputs)
+    ok, buf = cv2.imencode(p.suffix, img)
+    if not ok:
+        raise InputError(f"cannot encode a {img.dtype} {img.shape} image as {p.suffix}")
+    with atomic_output(p) as tmp:
+        try:
+            buf.tofile(tmp)
+        except OSError as exc:
+            raise InputError(f"cannot write {str(p)!r}: {exc.strerror or exc}") from None
+    return p

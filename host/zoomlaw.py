@@ -1,0 +1,189 @@
+"""Zoom laws: distortion parameters as functions of the focal length.
+
+A :class:`ZoomLaw` holds one curve per parameter (k1, xc, yc) and the
+calibrated focal range; :meth:`ZoomLaw.at` evaluates them for a frame. This is
+the per-frame, in-flight half; fitting laws to samples is
+:mod:`zoomcorr.calib`'s job. Focal lengths are in millimetres.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import InputError
+from .model import DivisionModel
+from .pixels import check_finite_number
+
+
+class FocalRangeWarning(UserWarning):
+    """A focal length outside the calibrated range: the nearest end was used."""
+
+
+@dataclass(frozen=True)
+class Table:
+    """Linear interpolation between samples (the paper's lookup table)."""
+
+    focal_mm: tuple
+    values: tuple
+    kind: str = field(default="table", init=False)
+
+    def __call__(self, f):
+        return np.interp(f, self.focal_mm, self.values)
+
+    def to_dict(self):
+        return {"kind": "table", "focal_mm": list(self.focal_mm), "values": list(self.values)}
+
+
+@dataclass(frozen=True)
+class Polynomial:
+    """``sum c_i x^(n-i)`` (highest power first) with ``x = f`` or ``x = 1/f``."""
+
+    coeffs: tuple
+    variable: str = "f"
+    kind: str = field(default="polynomial", init=False)
+
+    def __call__(self, f):
+        x = np.asarray(f, dtype=np.float64)
+        return np.polyval(self.coeffs, x if self.variable == "f" else 1.0 / x)
+
+    def to_dict(self):
+        return {"kind": "polynomial", "coeffs": list(self.coeffs), "variable": self.variable}
+
+
+@dataclass(frozen=True)
+class Rational:
+    """``a / (f + b)^2 + c`` (paper eq. 16)."""
+
+    a: float
+    b: float
+    c: float
+    kind: str = field(default="rational", init=False)
+
+    def __call__(self, f):
+        return self.a / (np.asarray(f, dtype=np.float64) + self.b) ** 2 + self.c
+
+    def to_dict(self):
+        return {"kind": "rational", "a": self.a, "b": self.b, "c": self.c}
+
+
+@dataclass(frozen=True)
+class Piecewise:
+    """``below(f)`` for ``f < breakpoint_mm``, ``above(f)`` from there on (paper eqs. 15-16)."""
+
+    breakpoint_mm: float
+    below: object
+    above: object
+    kind: str = field(default="piecewise", init=False)
+
+    def __call__(self, f):
+        f = np.asarray(f, dtype=np.float64)
+        return np.where(f < self.breakpoint_mm, self.below(f), self.above(f))
+
+    def to_dict(self):
+        return {"kind": "piecewise", "breakpoint_mm": self.breakpoint_mm,
+                "below": self.below.to_dict(), "above": self.above.to_dict()}
+
+
+def curve_from_dict(d, where="curve"):
+    """Rebuild a curve from :meth:`to_dict`'s output, with clear errors."""
+    if not isinstance(d, dict) or "kind" not in d:
+        raise InputError(f"{where} must be an object with a 'kind', got {d!r:.80}")
+    kind = d["kind"]
+    try:
+        if kind == "table":
+            f = tuple(float(v) for v in d["focal_mm"])
+            v = tuple(float(v) for v in d["values"])
+            if len(f) != len(v) or len(f) < 1 or any(b <= a for a, b in zip(f, f[1:])):
+                raise InputError(f"{where}: table needs equal-length focal_mm (increasing) and values")
+            return Table(f, v)
+        if kind == "polynomial":
+            var = d.get("variable", "f")
+            if var not in ("f", "1/f"):
+                raise InputError(f"{where}: polynomial variable must be 'f' or '1/f', got {var!r}")
+            return Polynomial(tuple(float(c) for c in d["coeffs"]), var)
+        if kind == "rational":
+            return Rational(float(d["a"]), float(d["b"]), float(d["c"]))
+        if kind == "piecewise":
+            return Piecewise(float(d["breakpoint_mm"]), curve_from_dict(d["below"], where + ".below"),
+                             curve_from_dict(d["above"], where + ".above"))
+    except (KeyError, TypeError, ValueError) as exc:
+        if isinstance(exc, InputError):
+            raise
+        raise InputError(f"{where}: malformed {kind} curve ({type(exc).__name__}: {exc})") from None
+    raise InputError(f"{where}: unknown curve kind {kind!r}; expected table, polynomial, rational or piecewise")
+
+
+@dataclass(frozen=True)
+class ZoomLaw:
+    """Distortion parameters of a zoom lens as functions of the focal length.
+
+    Parameters
+    ----------
+    k1, xc, yc : callable
+        Curves ``f_mm -> value`` (Table, Polynomial, Rational, Piecewise);
+        k1 in px^-2, the centre in px.
+    focal_range_mm : (float, float)
+        The calibrated range; outside it :meth:`at` holds the nearest end.
+    """
+
+    k1: object
+    xc: object
+    yc: object
+    focal_range_mm: tuple
+
+    def at(self, focal_mm, strict=False):
+        """The :class:`DivisionModel` at focal length ``focal_mm``.
+
+        Outside the calibrated range the nearest end is used and a
+        :class:`FocalRangeWarning` is issued; with ``strict=True`` an
+        :class:`InputError` is raised instead.
+        """
+        f = check_finite_number("focal length (mm)", focal_mm)
+        lo, hi = self.focal_range_mm
+        if not lo <= f <= hi:
+            msg = f"focal length {f:g} mm is outside the calibrated range {lo:g}-{hi:g} mm"
+            if strict:
+                raise InputError(msg)
+            warnings.warn(msg + "; using the nearest end", FocalRangeWarning, stacklevel=2)
+            f = min(max(f, lo), hi)
+        return DivisionModel(float(self.k1(f)), float(self.xc(f)), float(self.yc(f)))
+
+    def to_dict(self):
+        return {"k1": self.k1.to_dict(), "xc": self.xc.to_dict(), "yc": self.yc.to_dict(),
+                "focal_range_mm": list(self.focal_range_mm)}
+
+    @classmethod
+    def from_dict(cls, d, where="law"):
+        if not isinstance(d, dict):
+            raise InputError(f"{where} must be an object, got {type(d).__name__}")
+        try:
+            lo, hi = (float(v) for v in d["focal_range_mm"])
+        except (KeyError, TypeError, ValueError):
+            raise InputError(f"{where}.focal_range_mm must be [low, high] in mm") from None
+        if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo < hi):
+            raise InputError(f"{where}.focal_range_mm must be 0 < low < high, got [{lo}, {hi}]")
+        curves = {}
+        for name in ("k1", "xc", "yc"):
+            if name not in d:
+                raise InputError(f"{where} misses the curve {name!r}")
+            curves[name] = curve_from_dict(d[name], f"{where}.{name}")
+        return cls(focal_range_mm=(lo, hi), **curves)
+
+
+#: The paper's camera: 720x576 (PAL), 3-50 mm, the law of eqs. (15)-(17), with
+#: eq. (17) as corrected in NOTES.md (x_c = m1 f + n1, y_c = m2 f + n2).
+PAPER_FRAME_SIZE = (720, 576)
+PAPER_LAW = ZoomLaw(
+    k1=Piecewise(13.0,
+                 Polynomial((-2.3516e-9, 6.7492e-8, -5.2085e-7)),  # eq. (15): p, q, r
+                 Rational(-2.349e-5, 2.491, 5.949e-8)),              # eq. (16): a, b, c
+    xc=Polynomial((0.8502, 332.6718)),                               # eq. (17): m1, n1
+    yc=Polynomial((-1.3183, 323.0909)),                              # eq. (17): m2, n2
+    focal_range_mm=(3.0, 50.0),
+)
+#: The focal lengths of the paper's calibration templates (section 3.2), mm.
+PAPER_TEMPLATE_FOCALS_MM = (4.1, 5.6, 7.8, 13.2, 19.2, 29.0, 35.9, 43.0, 50.0)

@@ -1,0 +1,37 @@
+/* The division model of radial distortion on the device (paper eq. 3).
+ *
+ * Shared by every kernel, so the maths exists once on the device side. The
+ * NumPy twin is zoomcorr.host.model; when the two disagree, read the twin.
+ * Coordinates: pixel (0, 0) is the centre of the top-left pixel, x right, y down.
+ */
+#ifndef ZOOMCORR_DIVISION_H
+#define ZOOMCORR_DIVISION_H
+
+/* The compute type of the coordinate maths. */
+#ifndef REAL_T
+#define REAL_T float
+#endif
+typedef REAL_T real_t;
+
+/* Forward map (distorted -> undistorted): x_u - c = (x_d - c) * forward_scale. */
+inline real_t forward_scale(real_t k1, real_t rd2)
+{
+    return (real_t)1 / ((real_t)1 + k1 * rd2);
+}
+
+/* Inverse map (undistorted -> distorted), eqs. (4)-(8) with the root that is
+ * positive for every sign of k1 (the paper's eq. 7 takes the wrong one):
+ *     r_d = r_u * (1 + t),   t = 4 k1 r_u^2 / (1 + sqrt(1 - 4 k1 r_u^2))^2,
+ * the same number as 2 r_u / (1 + sqrt(1 - 4 k1 r_u^2)), written as a
+ * displacement so that x_d = x_u + t (x_u - c) keeps the exactness of x_u.
+ * Returns a negative number when the point has no source (k1 > 0 and
+ * r_u^2 > 1 / (4 k1)); t itself is always > -1. */
+inline real_t inverse_displacement(real_t k1, real_t ru2)
+{
+    real_t q = (real_t)4 * k1 * ru2;
+    real_t disc = (real_t)1 - q;
+    real_t root = (real_t)1 + sqrt(fmax(disc, (real_t)0));
+    return disc >= (real_t)0 ? q / (root * root) : (real_t)-2;
+}
+
+#endif

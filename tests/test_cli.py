@@ -1,0 +1,110 @@
+"""The command line, end to end, as a user runs it (the installed console script)."""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from zoomcorr import Corrector, DivisionModel
+from zoomcorr.demo import SAMPLE_K1, sample_path
+from zoomcorr.host.imageio import read_image
+
+EXE = shutil.which("zoomcorr", path=str(Path(sys.executable).parent))
+
+
+def run(*args, cwd=None):
+    return subprocess.run([EXE, *map(str, args)], capture_output=True, text=True, cwd=cwd, timeout=300)
+
+
+def test_console_script_installed():
+    assert EXE, "the zoomcorr console script is not installed beside this Python"
+
+
+@pytest.mark.parametrize("cmd", [[], ["info"], ["correct"], ["demo"]])
+def test_help(cmd):
+    r = run(*cmd, "--help")
+    assert r.returncode == 0 and "usage: zoomcorr" in r.stdout
+
+
+def test_info_lists_devices():
+    r = run("info")
+    assert r.returncode == 0, r.stderr
+    assert "platform 0:" in r.stdout and "chosen:" in r.stdout
+
+
+@pytest.mark.parametrize("suffix", [".png", ".tif", ".jpg"])
+def test_correct_writes_the_kernel_result(tmp_path, suffix):
+    src = tmp_path / "in.png"
+    shutil.copy(sample_path(), tmp_path / "in.jpg")
+    img = read_image(tmp_path / "in.jpg")
+    import cv2
+    cv2.imwrite(str(src), img)
+    out = tmp_path / f"out{suffix}"
+    r = run("correct", src, "-o", out, "--k1", SAMPLE_K1, "--center", "535.5,355.5")
+    assert r.returncode == 0, r.stderr
+    got = read_image(out)
+    want = Corrector(img.shape, img.dtype)(img, DivisionModel(SAMPLE_K1, 535.5, 355.5))
+    if suffix == ".jpg":
+        assert np.abs(got.astype(int) - want).mean() < 3
+    else:
+        np.testing.assert_array_equal(got, want)
+    assert not [p for p in tmp_path.iterdir() if ".part" in p.name]
+
+
+def test_correct_16bit_and_fits(tmp_path):
+    import cv2
+    img = (np.random.default_rng(0).random((50, 70)) * 60000).astype(np.uint16)
+    cv2.imwrite(str(tmp_path / "a.png"), img)
+    for fit in ("same", "full", "crop"):
+        r = run("correct", tmp_path / "a.png", "-o", tmp_path / f"b_{fit}.png", "--k1", "-1e-4", "--fit", fit)
+        assert r.returncode == 0, r.stderr
+        out = read_image(tmp_path / f"b_{fit}.png")
+        assert out.dtype == np.uint16
+    assert read_image(tmp_path / "b_same.png").shape == (50, 70)
+    assert read_image(tmp_path / "b_full.png").shape != (50, 70)
+
+
+@pytest.mark.parametrize("args,match", [
+    (["correct", "{missing}", "-o", "{out}", "--k1", "0"], "does not exist"),
+    (["correct", "{bad}", "-o", "{out}", "--k1", "0"], "could not be decoded"),
+    (["correct", "{img}", "-o", "{img}", "--k1", "0"], "is the input"),
+    (["correct", "{img}", "-o", "{tmp}/nofolder/x.png", "--k1", "0"], "does not exist"),
+    (["correct", "{img}", "-o", "{out}", "--k1", "1"], "outside the model's domain"),
+    (["correct", "{img}", "-o", "{out}", "--k1", "nan"], "k1 must be finite"),
+    (["correct", "{img}", "-o", "{tmp}/x.xyz", "--k1", "0"], "must end in one of"),
+])
+def test_correct_bad_input_is_one_line_exit_2(tmp_path, args, match):
+    img = tmp_path / "img.jpg"
+    shutil.copy(sample_path(), img)
+    (tmp_path / "bad.png").write_bytes(b"not a png at all")
+    before = img.read_bytes()
+    subs = {"missing": tmp_path / "nope.png", "out": tmp_path / "out.png", "bad": tmp_path / "bad.png",
+            "img": img, "tmp": tmp_path}
+    r = run(*[a.format(**subs) for a in args])
+    assert r.returncode == 2, (r.returncode, r.stderr)
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and match in lines[0], r.stderr
+    assert "Traceback" not in r.stderr
+    assert img.read_bytes() == before
+    assert not (tmp_path / "out.png").exists()
+
+
+def test_bad_usage_exit_2():
+    r = run("correct", "x.png")
+    assert r.returncode == 2 and "required" in r.stderr
+    r = run("correct", "x.png", "-o", "y.png", "--k1", "0", "--center", "12")
+    assert r.returncode == 2 and "X,Y" in r.stderr
+
+
+def test_demo(tmp_path):
+    r = run("demo", "-o", tmp_path / "out")
+    assert r.returncode == 0, r.stderr
+    summary = json.loads(r.stdout.strip().splitlines()[-1])
+    for name in ("before.jpg", "after_same.jpg", "after_crop.jpg", "before_after.jpg", "summary.json"):
+        assert (tmp_path / "out" / name).is_file()
+    assert summary["fits"]["same"]["size"] == [1072, 712]

@@ -1,0 +1,23 @@
+"""zoomcorr: real-time lens distortion correction for zoom cameras, on OpenCL.
+
+Public names::
+
+    DivisionModel  the one-parameter division model (k1, xc, yc)
+    Geometry       an output geometry (same / full / crop, or pinned)
+    Corrector      the frame corrector, a plan reused per frame
+
+Coordinates: pixel (0, 0) is the centre of the top-left pixel, x right, y
+down; points are (N, 2) float64 arrays of (x, y); k1 in px^-2.
+"""
+
+from .host.corrector import Corrector
+from .host.errors import DeviceError, DomainError, InputError, KernelBuildError, ZoomcorrError
+from .host.geometry import Geometry
+from .host.model import DivisionModel
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "Corrector", "DivisionModel", "Geometry",
+    "ZoomcorrError", "InputError", "DomainError", "DeviceError", "KernelBuildError",
+]

@@ -1,0 +1,147 @@
+"""The ``zoomcorr`` command line.
+
+Exit codes: 0 success, 2 bad usage or bad input (one line on stderr, no
+traceback; ``--debug`` shows it), 1 internal error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+import time
+
+import numpy as np
+
+from .host.errors import InputError, ZoomcorrError
+
+
+# argparse takes "-1e-6" for an option; let negative numbers in any notation
+# through as values (k1 is negative for barrel distortion).
+_NEGATIVE_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$")
+
+
+def _pair(text):
+    try:
+        x, y = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected X,Y (two numbers), got {text!r}") from None
+    return x, y
+
+
+def _fill(text):
+    try:
+        vals = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number or one per channel (a,b,c), got {text!r}") from None
+    return vals[0] if len(vals) == 1 else vals
+
+
+def cmd_info(args):
+    import pyopencl as cl
+
+    from .host.device import choose_device, list_devices
+
+    print(f"zoomcorr {__import__('zoomcorr').__version__}, pyopencl {cl.VERSION_TEXT}, "
+          f"numpy {np.__version__}")
+    devices = list_devices()
+    last = None
+    for pi, di, p, d in devices:
+        if pi != last:
+            print(f"platform {pi}: {p.name.strip()} ({p.version.strip()})")
+            last = pi
+        kind = cl.device_type.to_string(d.type)
+        print(f"  device {pi}:{di}: {d.name.strip()} [{kind}] {d.max_compute_units} compute units, "
+              f"{d.global_mem_size // 2**20} MiB, driver {d.driver_version.strip()}")
+    chosen = choose_device()
+    print(f"chosen: {chosen.name.strip()} (set ZOOMCORR_DEVICE to override)")
+    return 0
+
+
+def cmd_correct(args):
+    from .host.corrector import Corrector
+    from .host.imageio import check_output_path, read_image, write_image
+    from .host.model import DivisionModel
+
+    check_output_path(args.output, args.input)
+    img = read_image(args.input)
+    h, w = img.shape[:2]
+    xc, yc = args.center if args.center is not None else ((w - 1) / 2, (h - 1) / 2)
+    model = DivisionModel(args.k1, xc, yc)
+    t0 = time.perf_counter()
+    corr = Corrector(img.shape, img.dtype, fit=args.fit, fill=args.fill)
+    out = corr(img, model)
+    seconds = time.perf_counter() - t0
+    write_image(args.output, out, inputs=[args.input])
+    print(f"{args.input}: {w}x{h} -> {args.output}: {out.shape[1]}x{out.shape[0]} "
+          f"({model}, fit={args.fit}, {seconds * 1e3:.1f} ms with the plan's build)")
+    return 0
+
+
+def cmd_demo(args):
+    from .demo import run_demo
+
+    summary = run_demo(args.output)
+    print(json.dumps(summary))
+    return 0
+
+
+def build_parser():
+    parser = argparse.ArgumentParser(
+        prog="zoomcorr",
+        description="Real-time lens distortion correction for zoom cameras, on OpenCL.")
+    parser.add_argument("--debug", action="store_true", help="show tracebacks of errors")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    p = sub.add_parser("info", help="list OpenCL platforms and devices, and the one chosen",
+                       description="List OpenCL platforms and devices, and the one zoomcorr chooses.")
+    p.set_defaults(func=cmd_info)
+
+    p = sub.add_parser("correct", help="undistort an image with given parameters",
+                       description="Undistort an image (PNG, JPEG, TIFF) with the division model "
+                                   "x_u = c + (x_d - c) / (1 + k1 r_d^2).")
+    p.add_argument("input", metavar="IMAGE", help="distorted image")
+    p.add_argument("-o", "--output", required=True, metavar="OUT", help="corrected image (written atomically)")
+    p.add_argument("--k1", type=float, required=True, help="distortion coefficient, px^-2 (negative: barrel)")
+    p.add_argument("--center", type=_pair, metavar="X,Y",
+                   help="distortion centre in px (pixel (0,0) = centre of the top-left pixel); default: image centre")
+    p.add_argument("--fit", choices=["same", "full", "crop"], default="same",
+                   help="output geometry: input size unchanged, canvas of every source pixel, "
+                        "or largest valid rectangle scaled to the input size (default: same)")
+    p.add_argument("--fill", type=_fill, default=0.0, metavar="V[,V,V]",
+                   help="value of pixels with no source (default 0)")
+    p.set_defaults(func=cmd_correct)
+
+    p = sub.add_parser("demo", help="run the main job on the built-in sample",
+                       description="Correct the built-in sample and write before/after pictures and a summary.")
+    p.add_argument("-o", "--output", default="demo-out", metavar="DIR", help="output folder (default demo-out)")
+    p.set_defaults(func=cmd_demo)
+    for prs in [parser, *sub.choices.values()]:
+        prs._negative_number_matcher = _NEGATIVE_NUMBER
+    return parser
+
+
+def main(argv=None):
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except KeyboardInterrupt:
+        print("zoomcorr: interrupted", file=sys.stderr)
+        return 130
+    except (InputError, ZoomcorrError) as exc:
+        if args.debug:
+            raise
+        print(f"zoomcorr: error: {str(exc).splitlines()[0]}", file=sys.stderr)
+        return 2 if isinstance(exc, InputError) else 1
+    except Exception as exc:  # an internal error: say so, keep the traceback behind --debug
+        if args.debug:
+            raise
+        print(f"zoomcorr: internal error: {type(exc).__name__}: {exc} (run with --debug for the traceback)",
+              file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -133,6 +133,33 @@ class DivisionModel:
                 f"(need 1 + k1 r_d^2 > 0, i.e. r_d < {1 / math.sqrt(-self.k1) if self.k1 < 0 else math.inf:.6g} px)")
         return self.centre + d / denom
 
+    def undistort_normals(self, pts, normals):
+        """Transform unit normals of curves through distorted points (the twin of ``undistort_edge``).
+
+        Normals transform with the inverse transpose of the Jacobian of eq. (3):
+        ``J = g I + h d d^T`` with ``g = 1 / (1 + k1 r_d^2)``, ``h = -2 k1 g^2``
+        and ``d = p - c``; J is symmetric, so ``n_u ~ n - h (d.n) / (g + h r^2) d``.
+
+        Parameters
+        ----------
+        pts : array_like, shape (N, 2)
+            Distorted points, (x, y) px.
+        normals : array_like, shape (N, 2)
+            Unit normals (nx, ny) at those points.
+
+        Returns
+        -------
+        ndarray, float64, shape (N, 2)
+            Unit normals of the undistorted curves at the undistorted points.
+        """
+        p, n = _as_points(pts), _as_points(normals, "normals")
+        d = p - self.centre
+        r2 = np.sum(d * d, axis=-1, keepdims=True)
+        g = 1.0 / (1.0 + self.k1 * r2)
+        h = -2.0 * self.k1 * g * g
+        m = n - h * np.sum(d * n, axis=-1, keepdims=True) / (g + h * r2) * d
+        return m / np.linalg.norm(m, axis=-1, keepdims=True)
+
     def distort_points(self, pts, invalid="raise"):
         """Map undistorted points to distorted ones (the inverse of eq. 3).
 

@@ -34,4 +34,24 @@ inline real_t inverse_displacement(real_t k1, real_t ru2)
     return disc >= (real_t)0 ? q / (root * root) : (real_t)-2;
 }
 
+/* An edge point (x, y) with unit normal (nx, ny), distorted -> undistorted.
+ * The point by eq. (3); the normal by the inverse transpose of the map's
+ * Jacobian J = g I + h d d^T (g = 1 / (1 + k1 r^2), h = -2 k1 g^2, d = p - c),
+ * which is symmetric: J^-1 n = (n - h (d.n) / (g + h r^2) d) / g.
+ * Returns (xu, yu, mx, my), the normal renormalised; NaN beyond the pole. */
+inline float4 undistort_edge(float4 p, real_t k1, real_t xc, real_t yc)
+{
+    const real_t dx = p.x - xc, dy = p.y - yc;
+    const real_t r2 = dx * dx + dy * dy;
+    const real_t den = (real_t)1 + k1 * r2;
+    if (!(den > (real_t)0))
+        return (float4)(NAN, NAN, NAN, NAN);
+    const real_t g = (real_t)1 / den;
+    const real_t h = (real_t)-2 * k1 * g * g;
+    const real_t f = h * (dx * p.z + dy * p.w) / (g + h * r2);
+    real_t mx = p.z - f * dx, my = p.w - f * dy;
+    const real_t inv = rsqrt(mx * mx + my * my);
+    return (float4)(xc + dx * g, yc + dy * g, mx * inv, my * inv);
+}
+
 #endif

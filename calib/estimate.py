@@ -1,0 +1,174 @@
+"""Single-image estimation of (k1, xc, yc): edges, search, refinement, confidence."""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from ..host.model import DivisionModel
+from .edges import detect_edges
+from .refine import refine
+from .search import SearchConfig, VoteEngine, search, subsample
+
+#: Confidence rules (see :func:`estimate`).
+MIN_LINES = 4
+MIN_INLIER_FRACTION = 0.15
+MAX_BORDER_STD_PX = 0.5
+MAX_RESIDUAL_RMS_PX = 0.6
+MIN_ORIENTATION_SPREAD_DEG = 20.0
+
+
+@dataclass
+class Estimate:
+    """The distortion parameters of one image and how much to trust them.
+
+    Attributes
+    ----------
+    k1, xc, yc : float
+        The model (px^-2, px).
+    votes : float
+        Linearity votes of the search's best candidate (eq. 12).
+    votes_k1_zero : float
+        Votes of k1 = 0 at the same centre; ``gain = votes / votes_k1_zero``.
+    lines, inliers, edge_points : int
+        Straight lines and the edge points on them after refinement; all edge points.
+    residual_rms : float
+        RMS distance (px) of the inliers to their lines after refinement.
+    border_std : float
+        Standard deviation (px) of the corrected position of the frame's
+        corners and edge midpoints implied by the fit's covariance.
+    confident : bool
+        False when the image has too few long straight edges to trust the
+        answer: fewer than MIN_LINES lines, lines of one orientation only,
+        under MIN_INLIER_FRACTION of the edge points on lines, a border
+        uncertainty over MAX_BORDER_STD_PX or a residual over MAX_RESIDUAL_RMS_PX.
+    reasons : list of str
+        Which of those rules failed.
+    seconds : float
+        Wall time of the whole estimation.
+    """
+
+    k1: float
+    xc: float
+    yc: float
+    votes: float
+    votes_k1_zero: float
+    gain: float
+    lines: int
+    inliers: int
+    edge_points: int
+    residual_rms: float
+    border_std: float
+    confident: bool
+    reasons: list = field(default_factory=list)
+    seconds: float = 0.0
+    search_seconds: float = 0.0
+    search_k1: float = 0.0
+    search_centre: tuple = (0.0, 0.0)
+    levels: int = 0
+    candidates: int = 0
+    width: int = 0
+    height: int = 0
+
+    @property
+    def model(self):
+        return DivisionModel(self.k1, self.xc, self.yc)
+
+    def to_dict(self):
+        d = asdict(self)
+        for k, v in d.items():
+            if isinstance(v, float) and not math.isfinite(v):
+                d[k] = None
+        d["search_centre"] = list(self.search_centre)
+        return d
+
+
+def _orientation_spread_deg(edges, groups, model):
+    """Largest angle between the directions of the fitted lines, degrees (0..90)."""
+    if groups.max(initial=-1) < 1:
+        return 0.0
+    n = model.undistort_normals(edges.points[groups >= 0], edges.normals[groups >= 0])
+    g = groups[groups >= 0]
+    ang = np.mod(np.arctan2(n[:, 1], n[:, 0]), np.pi)
+    # circular mean of each line's direction (doubled angles)
+    c = np.bincount(g, np.cos(2 * ang))
+    s = np.bincount(g, np.sin(2 * ang))
+    dirs = np.mod(0.5 * np.arctan2(s, c), np.pi)
+    diff = np.abs(dirs[:, None] - dirs[None, :])
+    diff = np.minimum(diff, np.pi - diff)
+    return float(np.degrees(diff.max()))
+
+
+def estimate(image, centre="search", config: SearchConfig = SearchConfig(), engine="opencl",
+             progress=None):
+    """Estimate the division model of one image from its straight edges.
+
+    Parameters
+    ----------
+    image : ndarray, HxW or HxWxC (BGR), uint8, uint16 or float
+    centre : {"search", "fixed"}
+        Search the centre in the central 10 % window, or fix it at the image centre.
+    config : SearchConfig
+    engine : {"opencl", "numpy"}
+        The search's vote counter: the OpenCL kernel or its NumPy twin.
+    progress : callable, optional
+        See :func:`zoomcorr.calib.search.search`.
+
+    Returns
+    -------
+    Estimate
+    """
+    t0 = time.perf_counter()
+    edges = detect_edges(image)
+    h, w = edges.shape
+    if len(edges) < 50:
+        return Estimate(0.0, (w - 1) / 2, (h - 1) / 2, 0.0, 0.0, 1.0, 0, 0, len(edges), math.inf,
+                        math.inf, False, ["fewer than 50 edge points"], time.perf_counter() - t0,
+                        width=w, height=h)
+    sub = subsample(edges, config.max_points)
+    eng = VoteEngine(sub, config) if engine == "opencl" else "numpy"
+    res = search(sub, config, centre=centre, engine=eng, progress=progress)
+    t_search = time.perf_counter() - t0
+    ref = refine(edges, res.model, config, fit_centre=(centre == "search"))
+    m = ref.model
+    if eng == "numpy":
+        from .search import HoughFrame, vote_candidates_reference
+        frame = HoughFrame.for_image(w, h, config.rho_step)
+        v0 = float(vote_candidates_reference(sub, [[0.0, res.model.xc, res.model.yc]], config, frame)[0][0])
+    else:
+        v0 = float(eng.votes(np.array([[0.0, res.model.xc, res.model.yc]]))[0])
+    reasons = []
+    if ref.lines < MIN_LINES:
+        reasons.append(f"{ref.lines} straight lines (need {MIN_LINES})")
+    spread = _orientation_spread_deg(edges, ref.groups, m)
+    if spread < MIN_ORIENTATION_SPREAD_DEG:
+        reasons.append(f"lines of one orientation only ({spread:.0f} deg spread)")
+    if ref.inliers < MIN_INLIER_FRACTION * len(edges):
+        reasons.append(f"{ref.inliers} of {len(edges)} edge points on lines (need {MIN_INLIER_FRACTION:.0%})")
+    if not ref.corner_std <= MAX_BORDER_STD_PX:
+        reasons.append(f"border uncertainty {ref.corner_std:.2f} px (max {MAX_BORDER_STD_PX})")
+    if not ref.residual_rms <= MAX_RESIDUAL_RMS_PX:
+        reasons.append(f"residual {ref.residual_rms:.2f} px (max {MAX_RESIDUAL_RMS_PX})")
+    return Estimate(
+        k1=m.k1, xc=m.xc, yc=m.yc, votes=res.votes, votes_k1_zero=v0,
+        gain=res.votes / v0 if v0 > 0 else math.inf, lines=ref.lines, inliers=ref.inliers,
+        edge_points=len(edges), residual_rms=ref.residual_rms, border_std=ref.corner_std,
+        confident=not reasons, reasons=reasons, seconds=time.perf_counter() - t0,
+        search_seconds=t_search, search_k1=res.model.k1, search_centre=(res.model.xc, res.model.yc),
+        levels=res.levels, candidates=res.candidates, width=w, height=h)
+
+
+def checkpoint_rmse(true: DivisionModel, est: DivisionModel, width, height, step=16):
+    """RMSE (px) between true and estimated undistortion of a grid of checkpoints.
+
+    The paper's eq. (13), as corrected in NOTES.md:
+    ``sqrt(mean((x_p - x_b)^2 + (y_p - y_b)^2))`` over checkpoints every
+    ``step`` px of the distorted frame.
+    """
+    xs, ys = np.meshgrid(np.arange(0, width, step, dtype=float), np.arange(0, height, step, dtype=float))
+    p = np.column_stack([xs.ravel(), ys.ravel()])
+    d = true.undistort_points(p) - est.undistort_points(p)
+    return float(np.sqrt(np.mean(np.sum(d * d, axis=1))))

@@ -1,0 +1,275 @@
+/* The edge-voting search (paper section 2.2, steps 2-4): for each candidate
+ * (k1, xc, yc), undistort the edge points and their normals, build an
+ * orientation-restricted Hough transform, take its top lines and sum the
+ * linearity votes 1/(1 + d) of the points that lie within DELTA_A of a
+ * line's direction and DELTA_D of the line.
+ *
+ * One launch evaluates a whole level of the search: one work-group per
+ * candidate at a time (groups loop over candidates), its work-items sharing
+ * the edge points. The NumPy twin is zoomcorr.calib.search.vote_candidates_reference.
+ *
+ * Build options (all have defaults):
+ *   -D WG=64          work-group size (the local arrays are sized by it)
+ *   -D TOP_N=24       lines taken from the Hough transform per candidate
+ *   -D MAX_HOT=4096   bins per candidate that may reach MIN_VOTES
+ *   -D MAX_PEAKS=512  local maxima kept per candidate
+ *   -D MAX_BETA=360   largest n_beta
+ *
+ * Hough space: normal angle beta in [0, pi) in n_beta bins, signed distance
+ * rho in [-rho_max, rho_max) in n_rho bins, both measured from the origin
+ * (ox, oy). A point votes in the beta bin of its own undistorted normal
+ * and its two neighbours (the orientation restriction). A line (beta, rho) is the line
+ * (beta + pi, -rho): the beta axis wraps with rho mirrored.
+ */
+#include "division.h"
+
+#ifndef WG
+#define WG 64
+#endif
+#ifndef TOP_N
+#define TOP_N 24
+#endif
+#ifndef MAX_HOT
+#define MAX_HOT 4096
+#endif
+#ifndef MAX_PEAKS
+#define MAX_PEAKS 512
+#endif
+#ifndef MAX_BETA
+#define MAX_BETA 360
+#endif
+/* The box of Hough bins around a line whose points vote for it. */
+#define MARK_DB 1
+#define MARK_DR 2
+
+#define PI_F 3.14159265358979f
+
+/* Neighbour (b + db, r + dr) of a Hough bin with the beta axis wrapped;
+ * returns -1 outside the rho range. */
+inline int hough_neighbour(int b, int r, int db, int dr, int n_beta, int n_rho)
+{
+    int nb = b + db, nr = r + dr;
+    if (nb < 0) { nb += n_beta; nr = n_rho - 1 - nr; }
+    else if (nb >= n_beta) { nb -= n_beta; nr = n_rho - 1 - nr; }
+    if (nr < 0 || nr >= n_rho)
+        return -1;
+    return nb * n_rho + nr;
+}
+
+/* atan2(y, x) to about 1e-5 rad, much cheaper than the library's on CPU
+ * devices: the polynomial of Abramowitz & Stegun 4.4.47 on [0, 1], then the
+ * octant. Bins are 1 degree (0.017 rad) wide, so the error does not matter.
+ * The twin is zoomcorr.calib.search.fast_atan2. */
+inline float fast_atan2(float y, float x)
+{
+    const float ax = fabs(x), ay = fabs(y);
+    const float z = fmin(ax, ay) / fmax(fmax(ax, ay), 1e-30f);
+    const float z2 = z * z;
+    float a = z * (0.9998660f + z2 * (-0.3302995f + z2 * (0.1801410f + z2 * (-0.0851330f + z2 * 0.0208351f))));
+    if (ay > ax) a = 0.5f * PI_F - a;
+    if (x < 0.f) a = PI_F - a;
+    return y < 0.f ? -a : a;
+}
+
+/* Sum of the 3x3 bins around (b, r), the beta axis wrapped. */
+inline int box_sum(__global const int *acc, int b, int r, int n_beta, int n_rho)
+{
+    int sum = 0;
+    for (int db = -1; db <= 1; ++db)
+        for (int dr = -1; dr <= 1; ++dr) {
+            const int nj = hough_neighbour(b, r, db, dr, n_beta, n_rho);
+            if (nj >= 0) sum += acc[nj];
+        }
+    return sum;
+}
+
+__kernel __attribute__((reqd_work_group_size(WG, 1, 1)))
+void vote_candidates(__global const float4 *pts, int n_pts,
+                     __global const float4 *cands, int n_cands,
+                     float ox, float oy, float rho_max, int n_rho, int n_beta,
+                     int min_votes, float delta_a, float delta_d,
+                     __global int *acc_all, __global float4 *upts_all,
+                     __global int4 *ubin_all, __global int *hot_all,
+                     __global float *votes, __global int *n_lines_out,
+                     __global float2 *lines_out)
+{
+    const int lid = get_local_id(0);
+    const int grp = get_group_id(0);
+    __global int *acc = acc_all + (size_t)grp * n_beta * n_rho;
+    __global float4 *upts = upts_all + (size_t)grp * n_pts;
+    __global int4 *ubin = ubin_all + (size_t)grp * n_pts;
+    __global int *hot = hot_all + (size_t)grp * MAX_HOT;
+
+    __local int n_hot, n_peaks, n_lines;
+    __local int peak_bin[MAX_PEAKS], peak_val[MAX_PEAKS];
+    __local float line_c[TOP_N], line_s[TOP_N], line_b[TOP_N], line_r[TOP_N];
+    __local float partial[WG];
+    __local float bin_cos[MAX_BETA], bin_sin[MAX_BETA];
+
+    const int hot_votes = max(1, min_votes / 3);
+    const float beta_step = PI_F / (float)n_beta;
+    const float rho_step = 2.0f * rho_max / (float)n_rho;
+    for (int b = lid; b < n_beta; b += WG) {
+        bin_cos[b] = cos(((float)b + 0.5f) * beta_step);
+        bin_sin[b] = sin(((float)b + 0.5f) * beta_step);
+    }
+
+    for (int c = grp; c < n_cands; c += get_num_groups(0)) {
+        const float4 cand = cands[c];
+        if (lid == 0) { n_hot = 0; n_peaks = 0; }
+        barrier(CLK_LOCAL_MEM_FENCE);
+
+        /* 1. Undistort points and normals; each point votes in the beta bin
+         * of its own normal and the two beside it (the orientation
+         * restriction), rho computed at each bin's centre angle. Bins are
+         * kept per point in the order (own, own - 1, own + 1). */
+        for (int i = lid; i < n_pts; i += WG) {
+            const float4 u = undistort_edge(pts[i], cand.x, cand.y, cand.z);
+            int vb[3] = {-1, -1, -1};
+            float beta = 0.f, valid = 0.f;
+            const float x = u.x - ox, y = u.y - oy;
+            if (isfinite(u.x)) {
+                valid = 1.f;
+                beta = fast_atan2(u.w, u.z);
+                if (beta < 0.f) beta += PI_F;
+                if (beta >= PI_F) beta -= PI_F;
+                const int bb = min((int)(beta / beta_step), n_beta - 1);
+                for (int o = 0; o < 3; ++o) {
+                    int b = o == 0 ? bb : (o == 1 ? bb - 1 : bb + 1);
+                    b = b < 0 ? b + n_beta : (b >= n_beta ? b - n_beta : b);
+                    const float rho = x * bin_cos[b] + y * bin_sin[b];
+                    const int br = (int)floor((rho + rho_max) / rho_step);
+                    if (br >= 0 && br < n_rho) {
+                        const int bin = b * n_rho + br;
+                        vb[o] = bin;
+                        if (atomic_inc(&acc[bin]) == hot_votes - 1) {
+                            const int k = atomic_inc(&n_hot);
+                            if (k < MAX_HOT) hot[k] = bin;
+                        }
+                    }
+                }
+            }
+            upts[i] = (float4)(x, y, beta, valid);
+            ubin[i] = (int4)(vb[0], vb[1], vb[2], -1);
+        }
+        barrier(CLK_GLOBAL_MEM_FENCE | CLK_LOCAL_MEM_FENCE);
+
+        /* 2. Peaks: local maxima of the 3x3 box sums, among the bins that
+         * reached min_votes / 3 (the hot list); a peak needs a box sum of
+         * min_votes. The box sum spares a line whose angle falls on a bin
+         * edge from being split below the threshold. */
+        const int nh = min(n_hot, MAX_HOT);
+        for (int k = lid; k < nh; k += WG) {
+            const int j = hot[k];
+            const int b = j / n_rho, r = j % n_rho;
+            const int v = box_sum(acc, b, r, n_beta, n_rho);
+            if (v < min_votes) continue;
+            bool is_max = true;
+            for (int db = -1; db <= 1 && is_max; ++db)
+                for (int dr = -1; dr <= 1; ++dr) {
+                    if (db == 0 && dr == 0) continue;
+                    const int nj = hough_neighbour(b, r, db, dr, n_beta, n_rho);
+                    if (nj < 0) continue;
+                    const int u = box_sum(acc, nj / n_rho, nj % n_rho, n_beta, n_rho);
+                    if (u > v || (u == v && nj < j)) { is_max = false; break; }
+                }
+            if (is_max) {
+                const int p = atomic_inc(&n_peaks);
+                if (p < MAX_PEAKS) { peak_bin[p] = j; peak_val[p] = v; }
+            }
+        }
+        barrier(CLK_GLOBAL_MEM_FENCE | CLK_LOCAL_MEM_FENCE);
+
+        /* 3. The TOP_N strongest peaks (ties: lower bin first), each moved
+         * off its bin centre to the vote-weighted centroid of its 3x3 box;
+         * then the bins around each peak (MARK_DB x MARK_DR) are marked
+         * with -(line + 1), weakest first so that stronger lines win. */
+        if (lid == 0) {
+            const int np = min(n_peaks, MAX_PEAKS);
+            const int nl = min(np, TOP_N);
+            for (int q = 0; q < nl; ++q) {
+                int best = q;
+                for (int p = q + 1; p < np; ++p)
+                    if (peak_val[p] > peak_val[best]
+                        || (peak_val[p] == peak_val[best] && peak_bin[p] < peak_bin[best]))
+                        best = p;
+                const int tb = peak_bin[best], tv = peak_val[best];
+                peak_bin[best] = peak_bin[q]; peak_val[best] = peak_val[q];
+                peak_bin[q] = tb; peak_val[q] = tv;
+            }
+            for (int q = 0; q < nl; ++q) {
+                const int b = peak_bin[q] / n_rho, r = peak_bin[q] % n_rho;
+                float w = 0.f, wb = 0.f, wr = 0.f;
+                for (int db = -1; db <= 1; ++db)
+                    for (int dr = -1; dr <= 1; ++dr) {
+                        const int nj = hough_neighbour(b, r, db, dr, n_beta, n_rho);
+                        if (nj < 0) continue;
+                        const float v = (float)acc[nj];
+                        w += v; wb += v * (float)db; wr += v * (float)dr;
+                    }
+                float beta = ((float)b + 0.5f + wb / w) * beta_step;
+                float rho = -rho_max + ((float)r + 0.5f + wr / w) * rho_step;
+                if (beta < 0.f) { beta += PI_F; rho = -rho; }
+                if (beta >= PI_F) { beta -= PI_F; rho = -rho; }
+                line_b[q] = beta; line_r[q] = rho;
+                line_c[q] = cos(beta); line_s[q] = sin(beta);
+                lines_out[(size_t)c * TOP_N + q] = (float2)(beta, rho);
+            }
+            for (int q = nl - 1; q >= 0; --q) {
+                const int b = peak_bin[q] / n_rho, r = peak_bin[q] % n_rho;
+                for (int db = -MARK_DB; db <= MARK_DB; ++db)
+                    for (int dr = -MARK_DR; dr <= MARK_DR; ++dr) {
+                        const int nj = hough_neighbour(b, r, db, dr, n_beta, n_rho);
+                        if (nj >= 0) acc[nj] = -(q + 1);
+                    }
+            }
+            n_lines = nl;
+            n_lines_out[c] = nl;
+        }
+        barrier(CLK_GLOBAL_MEM_FENCE | CLK_LOCAL_MEM_FENCE);
+
+        /* 4. Linearity votes (eqs. 11-12): a point votes for the line marked
+         * at the first of its bins that carries a mark, if it lies within
+         * delta_a of the line's direction and delta_d of the line. */
+        float sum = 0.f;
+        for (int i = lid; i < n_pts; i += WG) {
+            const float4 u = upts[i];
+            const int4 bins = ubin[i];
+            if (u.w == 0.f) continue;
+            int q = -1;
+            if (bins.x >= 0 && acc[bins.x] < 0) q = -acc[bins.x] - 1;
+            else if (bins.y >= 0 && acc[bins.y] < 0) q = -acc[bins.y] - 1;
+            else if (bins.z >= 0 && acc[bins.z] < 0) q = -acc[bins.z] - 1;
+            if (q < 0) continue;
+            float da = fabs(u.z - line_b[q]);
+            da = fmin(da, PI_F - da);
+            const float d = fabs(u.x * line_c[q] + u.y * line_s[q] - line_r[q]);
+            if (da < delta_a && d < delta_d) sum += 1.f / (1.f + d);
+        }
+        partial[lid] = sum;
+        barrier(CLK_GLOBAL_MEM_FENCE | CLK_LOCAL_MEM_FENCE);
+
+        /* 5. Clear the accumulator for the next candidate: the points' bins
+         * and the marked boxes. */
+        for (int i = lid; i < n_pts; i += WG) {
+            const int4 b = ubin[i];
+            if (b.x >= 0) acc[b.x] = 0;
+            if (b.y >= 0) acc[b.y] = 0;
+            if (b.z >= 0) acc[b.z] = 0;
+        }
+        for (int k = lid; k < n_lines * (2 * MARK_DB + 1) * (2 * MARK_DR + 1); k += WG) {
+            const int q = k / ((2 * MARK_DB + 1) * (2 * MARK_DR + 1));
+            const int o = k % ((2 * MARK_DB + 1) * (2 * MARK_DR + 1));
+            const int nj = hough_neighbour(peak_bin[q] / n_rho, peak_bin[q] % n_rho,
+                                           o / (2 * MARK_DR + 1) - MARK_DB, o % (2 * MARK_DR + 1) - MARK_DR,
+                                           n_beta, n_rho);
+            if (nj >= 0) acc[nj] = 0;
+        }
+        for (int s = WG / 2; s > 0; s >>= 1) {
+            barrier(CLK_LOCAL_MEM_FENCE);
+            if (lid < s) partial[lid] += partial[lid + s];
+        }
+        barrier(CLK_GLOBAL_MEM_FENCE | CLK_LOCAL_MEM_FENCE);
+        if (lid == 0) votes[c] = partial[0];
+    }
+}

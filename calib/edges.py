@@ -28,6 +28,10 @@ class Edges:
         Unit gradient directions (nx, ny): the edges' normals.
     strength : ndarray, float64, shape (N,)
         Gradient magnitude.
+    coherence : ndarray, float64, shape (N,)
+        How consistent the gradient direction is around the point (0..1,
+        from the structure tensor over 7x7 px): near 1 on straight or gently
+        curved edges, low on texture and corners.
     shape : (int, int)
         Image (height, width).
     """
@@ -35,13 +39,15 @@ class Edges:
     points: np.ndarray
     normals: np.ndarray
     strength: np.ndarray
+    coherence: np.ndarray
     shape: tuple
 
     def __len__(self):
         return len(self.points)
 
     def subset(self, index):
-        return Edges(self.points[index], self.normals[index], self.strength[index], self.shape)
+        return Edges(self.points[index], self.normals[index], self.strength[index],
+                     self.coherence[index], self.shape)
 
 
 def to_gray_float(image):
@@ -96,7 +102,7 @@ def detect_edges(image, sigma=1.0, high_percentile=90.0, low_ratio=0.4, subpixel
     mag = np.hypot(gx, gy)
     nonzero = mag[mag > 1e-3]
     if nonzero.size < 100:
-        return Edges(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0), (h, w))
+        return Edges(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0), np.zeros(0), (h, w))
     high = float(np.percentile(nonzero, high_percentile))
     low = low_ratio * high
     # cv2.Canny on given derivatives: int16 dx, dy scaled so thresholds keep their meaning.
@@ -120,7 +126,13 @@ def detect_edges(image, sigma=1.0, high_percentile=90.0, low_ratio=0.4, subpixel
         off = np.where(denom < -1e-9, 0.5 * (mm - mp) / np.where(denom < -1e-9, denom, -1), 0.0)
         off = np.clip(off, -0.5, 0.5)
         px, py = px + off * nx, py + off * ny
-    return Edges(np.column_stack([px, py]), np.column_stack([nx, ny]).astype(np.float64), m0, (h, w))
+    # structure-tensor coherence ((l1 - l2) / (l1 + l2))^2 over a 7x7 window
+    jxx = cv2.boxFilter(gx * gx, -1, (7, 7))
+    jyy = cv2.boxFilter(gy * gy, -1, (7, 7))
+    jxy = cv2.boxFilter(gx * gy, -1, (7, 7))
+    coh = ((jxx - jyy) ** 2 + 4 * jxy ** 2) / np.maximum((jxx + jyy) ** 2, 1e-12)
+    return Edges(np.column_stack([px, py]), np.column_stack([nx, ny]).astype(np.float64), m0,
+                 coh[ys, xs].astype(np.float64), (h, w))
 
 
 def _bilinear(img, x, y):

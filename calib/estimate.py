@@ -15,10 +15,13 @@ from .search import SearchConfig, VoteEngine, search, subsample
 
 #: Confidence rules (see :func:`estimate`).
 MIN_LINES = 4
-MIN_INLIER_FRACTION = 0.15
-MAX_BORDER_STD_PX = 0.5
+MIN_INLIERS = 300
+MIN_INLIER_FRACTION = 0.05
+MAX_BORDER_STD_PX = 1.0
 MAX_RESIDUAL_RMS_PX = 0.6
 MIN_ORIENTATION_SPREAD_DEG = 20.0
+MIN_LONG_LINES = 4
+LONG_LINE_FRACTION = 0.25  # of the shorter image side
 
 
 @dataclass
@@ -38,12 +41,14 @@ class Estimate:
     residual_rms : float
         RMS distance (px) of the inliers to their lines after refinement.
     border_std : float
-        Standard deviation (px) of the corrected position of the frame's
-        corners and edge midpoints implied by the fit's covariance.
+        Standard deviation of the corrected position of the frame's corners
+        and edge midpoints implied by the fit's covariance, in pixels of the
+        distorted image (divided by the map's radial stretch there).
     confident : bool
         False when the image has too few long straight edges to trust the
-        answer: fewer than MIN_LINES lines, lines of one orientation only,
-        under MIN_INLIER_FRACTION of the edge points on lines, a border
+        answer: fewer than MIN_LINES lines or MIN_LONG_LINES long ones (at
+        least LONG_LINE_FRACTION of the shorter side), lines of one orientation only,
+        fewer than MIN_INLIERS (or MIN_INLIER_FRACTION) edge points on lines, a border
         uncertainty over MAX_BORDER_STD_PX or a residual over MAX_RESIDUAL_RMS_PX.
     reasons : list of str
         Which of those rules failed.
@@ -102,6 +107,20 @@ def _orientation_spread_deg(edges, groups, model):
     return float(np.degrees(diff.max()))
 
 
+def long_lines(edges, groups, min_length):
+    """How many point groups span at least ``min_length`` px along their line."""
+    n = 0
+    for q in range(groups.max(initial=-1) + 1):
+        p = edges.points[groups == q]
+        if len(p) < 2:
+            continue
+        c = p - p.mean(axis=0)
+        _, _, vt = np.linalg.svd(c, full_matrices=False)
+        t = c @ vt[0]
+        n += int(t.max() - t.min() >= min_length)
+    return n
+
+
 def estimate(image, centre="search", config: SearchConfig = SearchConfig(), engine="opencl",
              progress=None):
     """Estimate the division model of one image from its straight edges.
@@ -143,11 +162,16 @@ def estimate(image, centre="search", config: SearchConfig = SearchConfig(), engi
     reasons = []
     if ref.lines < MIN_LINES:
         reasons.append(f"{ref.lines} straight lines (need {MIN_LINES})")
+    n_long = long_lines(edges, ref.groups, LONG_LINE_FRACTION * min(w, h))
+    if n_long < MIN_LONG_LINES:
+        reasons.append(f"{n_long} lines longer than {LONG_LINE_FRACTION:.0%} of the image side "
+                       f"(need {MIN_LONG_LINES})")
     spread = _orientation_spread_deg(edges, ref.groups, m)
     if spread < MIN_ORIENTATION_SPREAD_DEG:
         reasons.append(f"lines of one orientation only ({spread:.0f} deg spread)")
-    if ref.inliers < MIN_INLIER_FRACTION * len(edges):
-        reasons.append(f"{ref.inliers} of {len(edges)} edge points on lines (need {MIN_INLIER_FRACTION:.0%})")
+    need = max(MIN_INLIERS, MIN_INLIER_FRACTION * len(edges))
+    if ref.inliers < need:
+        reasons.append(f"{ref.inliers} of {len(edges)} edge points on lines (need {need:.0f})")
     if not ref.corner_std <= MAX_BORDER_STD_PX:
         reasons.append(f"border uncertainty {ref.corner_std:.2f} px (max {MAX_BORDER_STD_PX})")
     if not ref.residual_rms <= MAX_RESIDUAL_RMS_PX:

@@ -13,7 +13,7 @@ that would reach the model's pole are refused.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -31,13 +31,23 @@ class Refinement:
     lines: int
     inliers: int
     residual_rms: float
-    corner_std: float
+    corner_std: float  # px of the distorted image, at the frame's corners and edge midpoints
     rounds: int
     groups: np.ndarray  # line index of every edge point (-1: not an inlier)
 
 
-def group_points(edges: Edges, model: DivisionModel, config: SearchConfig, min_points=20):
-    """Inliers of the lines found under ``model``: a line index per edge point (-1: none)."""
+#: Lines the refinement takes from the Hough transform (more than the search's
+#: top_n: every long straight edge adds a constraint).
+REFINE_TOP_N = 64
+
+
+def group_points(edges: Edges, model: DivisionModel, config: SearchConfig, min_points=20, max_gap=8.0):
+    """Inliers of the lines found under ``model``: a segment index per edge point (-1: none).
+
+    Each line's inliers are split where consecutive points along the line lie
+    more than ``max_gap`` px apart; segments under ``min_points`` are dropped.
+    """
+    config = replace(config, top_n=max(config.top_n, REFINE_TOP_N))
     h, w = edges.shape
     frame = HoughFrame.for_image(w, h, config.rho_step)
     pts = np.column_stack([edges.points, edges.normals])
@@ -47,13 +57,28 @@ def group_points(edges: Edges, model: DivisionModel, config: SearchConfig, min_p
     member = line_membership(bins, peaks, config, frame)
     votes = line_votes(x, y, beta, member, lines, config)
     groups = np.where(votes > 0, member, -1)
-    counts = np.bincount(groups[groups >= 0], minlength=len(lines))
-    groups = np.where((groups >= 0) & (counts[np.maximum(groups, 0)] >= min_points), groups, -1)
-    # renumber 0..L-1
-    used = np.unique(groups[groups >= 0])
-    lut = np.full(len(lines) + 1, -1)
-    lut[used] = np.arange(len(used))
-    return lut[groups]
+    d = edges.points - model.centre
+    kr2 = model.k1 * np.sum(d * d, axis=1)
+    stretch = np.maximum(1 / (1 + kr2), (1 - kr2) / (1 + kr2) ** 2)
+    # A Hough line can gather separate segments that only look collinear
+    # under a wrong model; split each group at gaps along the line so that a
+    # group is one connected edge.
+    out = np.full(len(groups), -1)
+    n_out = 0
+    for q in range(len(lines)):
+        idx = np.flatnonzero(groups == q)
+        if len(idx) < min_points:
+            continue
+        t = -x[idx] * math.sin(lines[q, 0]) + y[idx] * math.cos(lines[q, 0])
+        order = np.argsort(t)
+        # the gap is measured in distorted pixels: divide by the map's stretch
+        s_ = stretch[idx[order]]
+        cuts = np.flatnonzero(np.diff(t[order]) > max_gap * np.maximum(s_[1:], s_[:-1])) + 1
+        for seg in np.split(idx[order], cuts):
+            if len(seg) >= min_points:
+                out[seg] = n_out
+                n_out += 1
+    return out
 
 
 def straightness_residuals(points, groups, model: DivisionModel, n_groups):
@@ -81,7 +106,7 @@ def straightness_residuals(points, groups, model: DivisionModel, n_groups):
 
 
 def refine(edges: Edges, start: DivisionModel, config: SearchConfig = SearchConfig(), fit_centre=True,
-           rounds=3, iterations=30, huber=1.0, max_k1_fraction=0.98):
+           rounds=3, iterations=30, huber=1.0, max_k1_fraction=0.98, centre_window=0.2):
     """Levenberg-Marquardt fit of (k1[, xc, yc]) that straightens the inlier edges.
 
     Parameters
@@ -98,6 +123,9 @@ def refine(edges: Edges, start: DivisionModel, config: SearchConfig = SearchConf
         Residuals beyond this (px) are down-weighted.
     max_k1_fraction : float
         Steps to ``|k1| >= max_k1_fraction * K_max`` are refused (the pole).
+    centre_window : float
+        Steps that take the centre out of the central ``centre_window`` of
+        the width and height are refused (twice the search's window).
 
     Returns
     -------
@@ -112,7 +140,7 @@ def refine(edges: Edges, start: DivisionModel, config: SearchConfig = SearchConf
         return DivisionModel(theta[0] / R ** 2, start.xc, start.yc)
 
     def allowed(m):
-        if not (0 <= m.xc <= w - 1 and 0 <= m.yc <= h - 1):
+        if abs(m.xc - (w - 1) / 2) > centre_window / 2 * w or abs(m.yc - (h - 1) / 2) > centre_window / 2 * h:
             return False
         return abs(m.k1) < max_k1_fraction * m.k1_limit(w, h)
 
@@ -185,7 +213,11 @@ def refine(edges: Edges, start: DivisionModel, config: SearchConfig = SearchConf
                 tp[k] += step
                 Jc[:, :, k] = (model_of(tp).undistort_points(border) - base) / step
             var = np.einsum("nik,kl,nil->n", Jc, cov, Jc)
-            corner_std = float(np.sqrt(np.max(var)))
+            # in distorted pixels: divide by the map's radial stretch dr_u/dr_d there
+            d = border - model.centre
+            kr2 = model.k1 * np.sum(d * d, axis=1)
+            stretch = (1 - kr2) / (1 + kr2) ** 2
+            corner_std = float(np.sqrt(np.max(var / stretch ** 2)))
         except np.linalg.LinAlgError:
             pass
     n_lines = int(groups.max()) + 1 if (groups >= 0).any() else 0

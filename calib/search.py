@@ -388,11 +388,17 @@ class SearchResult:
     history: list = field(default_factory=list)
 
 
-def subsample(edges: Edges, max_points):
-    """An even subsample of at most ``max_points`` edge points (deterministic)."""
-    if len(edges) <= max_points:
-        return edges
-    idx = np.linspace(0, len(edges) - 1, max_points).round().astype(int)
+def subsample(edges: Edges, max_points, min_coherence=0.7):
+    """At most ``max_points`` edge points for the search (deterministic).
+
+    Points on texture and at corners (structure-tensor coherence under
+    ``min_coherence``) are dropped first, when enough remain; then an even
+    subsample is taken.
+    """
+    coherent = np.flatnonzero(edges.coherence >= min_coherence)
+    idx = coherent if len(coherent) >= min(max_points, len(edges)) // 2 else np.arange(len(edges))
+    if len(idx) > max_points:
+        idx = idx[np.linspace(0, len(idx) - 1, max_points).round().astype(int)]
     return edges.subset(idx)
 
 

@@ -79,6 +79,27 @@ def cmd_correct(args):
     return 0
 
 
+def cmd_estimate(args):
+    from .calib.estimate import estimate
+    from .calib.search import stderr_progress
+    from .host.imageio import read_image
+
+    img = read_image(args.input)
+    progress = None if args.quiet else stderr_progress
+    est = estimate(img, centre=args.center, progress=progress)
+    if args.save_diagnostics:
+        from .calib.diagnostics import save_diagnostics
+        save_diagnostics(img, est, args.save_diagnostics)
+    if args.json:
+        print(json.dumps(est.to_dict()))
+    else:
+        print(f"{args.input}: k1 = {est.k1:.6g} px^-2, centre = ({est.xc:.2f}, {est.yc:.2f}), "
+              f"{est.lines} lines, {est.inliers} of {est.edge_points} edge points on them, "
+              f"residual {est.residual_rms:.3f} px, {est.seconds:.2f} s")
+        print("confident" if est.confident else "NOT confident: " + "; ".join(est.reasons))
+    return 0
+
+
 def cmd_demo(args):
     from .demo import run_demo
 
@@ -112,6 +133,19 @@ def build_parser():
     p.add_argument("--fill", type=_fill, default=0.0, metavar="V[,V,V]",
                    help="value of pixels with no source (default 0)")
     p.set_defaults(func=cmd_correct)
+
+    p = sub.add_parser("estimate", help="estimate k1 and the centre of one image from its straight edges",
+                       description="Estimate the division model (k1, xc, yc) of one image by the "
+                                   "edge-voting search and a least-squares refinement.")
+    p.add_argument("input", metavar="IMAGE", help="distorted image with straight edges")
+    p.add_argument("--center", choices=["search", "fixed"], default="search",
+                   help="search the distortion centre (default) or fix it at the image centre")
+    p.add_argument("--json", action="store_true",
+                   help="print one JSON object on the last line of stdout")
+    p.add_argument("--save-diagnostics", metavar="DIR",
+                   help="write edges, lines, corrected image and votes-against-k1 PNGs to DIR")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress indicator on stderr")
+    p.set_defaults(func=cmd_estimate)
 
     p = sub.add_parser("demo", help="run the main job on the built-in sample",
                        description="Correct the built-in sample and write before/after pictures and a summary.")

@@ -1,0 +1,54 @@
+"""Helpers shared by the benchmarks: timing, environment record, atomic JSON."""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+
+RESULTS = Path(os.environ.get("ZOOMCORR_RESULTS", Path.cwd() / "perf" / "results"))
+
+
+def median_time(fn, repeats=20, warmup=3, min_seconds=0.0):
+    """Median wall time (s) of ``fn()`` after ``warmup`` calls."""
+    for _ in range(warmup):
+        fn()
+    times = []
+    t_end = time.perf_counter() + min_seconds
+    while len(times) < repeats or time.perf_counter() < t_end:
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def environment(queue=None):
+    """What the figures were measured on: machine, device, driver, versions."""
+    import cv2
+    import pyopencl as cl
+
+    env = {"machine": platform.machine(), "processor": platform.processor() or platform.machine(),
+           "cpus": os.cpu_count(), "python": platform.python_version(), "numpy": np.__version__,
+           "opencv": cv2.__version__, "opencv_threads": cv2.getNumThreads(),
+           "pyopencl": cl.VERSION_TEXT, "pocl_max_pthread_count": os.environ.get("POCL_MAX_PTHREAD_COUNT")}
+    if queue is not None:
+        d = queue.device
+        env.update(device=d.name.strip(), device_type=cl.device_type.to_string(d.type),
+                   platform=d.platform.name.strip(), platform_version=d.platform.version.strip(),
+                   driver=d.driver_version.strip(), compute_units=d.max_compute_units)
+    return env
+
+
+def write_json(path, data):
+    """Write JSON atomically (temporary file, then rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".part")
+    tmp.write_text(json.dumps(data, indent=2) + "\n")
+    os.replace(tmp, path)
+    return path

@@ -15,6 +15,8 @@ from .pixels import PIXEL_TYPES, describe, fill_values, frame_layout
 #: Work-group size (x, y). Kept fixed for every launch: PoCL compiles a kernel
 #: once per work-group size, so a size that followed the frame would recompile.
 LOCAL_SIZE = (32, 4)
+#: Output pixels per work-item along x (undistort_run8 in kernels/undistort.cl).
+PIXELS_PER_ITEM = 8
 
 
 def _round_up(n, m):
@@ -155,7 +157,8 @@ class Corrector:
 
     def _global_size(self, geometry, n=None):
         lx, ly = LOCAL_SIZE
-        g = (_round_up(geometry.width, lx), _round_up(geometry.height, ly))
+        # each work-item writes PIXELS_PER_ITEM consecutive pixels of a row
+        g = (_round_up(-(-geometry.width // PIXELS_PER_ITEM), lx), _round_up(geometry.height, ly))
         return (g + (n,), LOCAL_SIZE + (1,)) if n is not None else (g, LOCAL_SIZE)
 
     # -- correction ----------------------------------------------------------

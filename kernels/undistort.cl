@@ -9,8 +9,12 @@
  *                                   which are rounded to nearest (ties to
  *                                   even) and saturated (default 0)
  *
- * The bilinear weights are float, from the exact source position (as
- * OpenCV 5's remap with float maps; no 1/32 px quantisation).
+ * Per output pixel: output geometry -> undistorted point -> inverse radial
+ * map (division.h) -> bilinear sample; a neighbour outside the frame takes
+ * the fill value (OpenCV's BORDER_CONSTANT). The bilinear weights are float,
+ * from the exact source position (as OpenCV 5's remap with float maps; no
+ * 1/32 px quantisation). Each work-item computes 8 pixels of a row with
+ * float8 vectors; there are no data-dependent branches but the tail store.
  *
  * Argument order: source (pointer, row step, width, height), destination
  * (pointer, row step, width, height), then per-frame scalars. Steps are in
@@ -31,79 +35,92 @@
 #define PIXEL_FLOAT 0
 #endif
 
-#if PIXEL_FLOAT
-#define TO_PIXEL(v) (v)
-#else
-#define CONVERT_SAT_RTE_(T) convert_##T##_sat_rte
-#define CONVERT_SAT_RTE(T) CONVERT_SAT_RTE_(T)
-#define TO_PIXEL(v) CONVERT_SAT_RTE(PIXEL_T)(v)
-#endif
 
-/* One output pixel (X, Y) of one frame. `fill` holds the border value per
- * channel, already rounded and in range for PIXEL_T. */
-inline void undistort_pixel(__global const PIXEL_T *src, int src_step, int src_w, int src_h,
-                            __global PIXEL_T *dst, int dst_step,
-                            int X, int Y,
-                            real_t k1, real_t xc, real_t yc,
-                            real_t x0, real_t y0, real_t sx, real_t sy, float4 fill)
+#define CAT_(a, b) a##b
+#define CAT(a, b) CAT_(a, b)
+#define PIXEL8_T CAT(PIXEL_T, 8)
+#define VSTORE8(v, o, p) vstore8(v, o, p)
+#if PIXEL_FLOAT
+#define TO_PIXEL8(v) (v)
+#else
+#define TO_PIXEL8(v) CAT(CAT(convert_, PIXEL8_T), _sat_rte)(v)
+#endif
+/* Eight scalar loads at element offsets `a` (+ channel c), as a float8. */
+#define GATHER8(p, a, c) ((float8)((float)p[a.s0 + c], (float)p[a.s1 + c], (float)p[a.s2 + c], \
+                                   (float)p[a.s3 + c], (float)p[a.s4 + c], (float)p[a.s5 + c], \
+                                   (float)p[a.s6 + c], (float)p[a.s7 + c]))
+
+/* Eight consecutive output pixels of row Y from X0 (a work-item's run), the coordinate maths in
+ * float8 vectors: per-row terms once, then the inverse map and the weights
+ * for 8 pixels at a time. The neighbour loads are gathers; the stores are
+ * one vstore8 per channel plane for gray and per pixel otherwise. */
+inline void undistort_run8(__global const PIXEL_T *src, int src_step, int src_w, int src_h,
+                           __global PIXEL_T *dst, int dst_step, int dst_w,
+                           int X0, int Y,
+                           real_t k1, real_t xc, real_t yc,
+                           real_t x0, real_t y0, real_t sx, real_t sy, float4 fill)
 {
     const float f[4] = {fill.x, fill.y, fill.z, fill.w};
-    __global PIXEL_T *out = dst + (size_t)Y * dst_step + (size_t)X * CN;
-    const real_t xu = x0 + sx * (real_t)X;
-    const real_t yu = y0 + sy * (real_t)Y;
-    const real_t dx = xu - xc, dy = yu - yc;
-    const real_t t = inverse_displacement(k1, dx * dx + dy * dy);
-    const real_t xd = xu + t * dx;
-    const real_t yd = yu + t * dy;
-    /* No source, or all four neighbours outside the frame (NaN fails too). */
-    if (!(t > (real_t)-1 && xd > (real_t)-1 && yd > (real_t)-1
-          && xd < (real_t)src_w && yd < (real_t)src_h)) {
-#pragma unroll
-        for (int c = 0; c < CN; ++c)
-            out[c] = TO_PIXEL(f[c]);
-        return;
-    }
-    const real_t fx = floor(xd), fy = floor(yd);
-    const int ix = (int)fx, iy = (int)fy;
-    const float ax = (float)(xd - fx), ay = (float)(yd - fy);
-    const float w00 = (1.f - ax) * (1.f - ay), w01 = ax * (1.f - ay);
-    const float w10 = (1.f - ax) * ay, w11 = ax * ay;
-    if (ix >= 0 && iy >= 0 && ix + 1 < src_w && iy + 1 < src_h) {
-        __global const PIXEL_T *p0 = src + (size_t)iy * src_step + (size_t)ix * CN;
-        __global const PIXEL_T *p1 = p0 + src_step;
-#pragma unroll
-        for (int c = 0; c < CN; ++c)
-            out[c] = TO_PIXEL(w00 * (float)p0[c] + w01 * (float)p0[c + CN]
-                              + w10 * (float)p1[c] + w11 * (float)p1[c + CN]);
-        return;
-    }
-    /* Border: a neighbour outside the frame takes the fill value (OpenCV's
-     * BORDER_CONSTANT). Addresses are formed only for neighbours inside. */
-    const bool in_x0 = ix >= 0, in_x1 = ix + 1 < src_w;
-    const bool in_y0 = iy >= 0, in_y1 = iy + 1 < src_h;
-    const size_t r0 = (size_t)max(iy, 0) * src_step, r1 = (size_t)min(iy + 1, src_h - 1) * src_step;
-    const size_t c0 = (size_t)max(ix, 0) * CN, c1 = (size_t)min(ix + 1, src_w - 1) * CN;
+    const float8 X = (float8)((float)X0) + (float8)(0.f, 1.f, 2.f, 3.f, 4.f, 5.f, 6.f, 7.f);
+    const float8 xu = (float8)x0 + (float8)sx * X;
+    const float yu = y0 + sy * (float)Y;
+    const float dy = yu - yc;
+    const float8 dx = xu - (float8)xc;
+    const float8 q = (float8)(4.f * k1) * (dx * dx + (float8)(dy * dy));
+    const float8 disc = (float8)1.f - q;
+    const float8 root = (float8)1.f + sqrt(fmax(disc, (float8)0.f));
+    const float8 t = select((float8)-2.f, q / (root * root), disc >= (float8)0.f);
+    const float8 xd = xu + t * dx;
+    const float8 yd = (float8)yu + t * (float8)dy;
+    const int8 valid = (t > (float8)-1.f) & (xd > (float8)-1.f) & (yd > (float8)-1.f)
+                       & (xd < (float8)(float)src_w) & (yd < (float8)(float)src_h);
+    const float8 xs = select((float8)0.f, xd, valid), ys = select((float8)0.f, yd, valid);
+    const float8 fx = floor(xs), fy = floor(ys);
+    const int8 ix = convert_int8(fx), iy = convert_int8(fy);
+    const float8 ax = xs - fx, ay = ys - fy;
+    const float8 w00 = ((float8)1.f - ax) * ((float8)1.f - ay), w01 = ax * ((float8)1.f - ay);
+    const float8 w10 = ((float8)1.f - ax) * ay, w11 = ax * ay;
+    const int8 in_x0 = ix >= (int8)0, in_x1 = ix + (int8)1 < (int8)src_w;
+    const int8 in_y0 = iy >= (int8)0, in_y1 = iy + (int8)1 < (int8)src_h;
+    const int8 cx0 = max(ix, (int8)0) * CN, cx1 = min(ix + (int8)1, (int8)(src_w - 1)) * CN;
+    const int8 ry0 = max(iy, (int8)0) * src_step, ry1 = min(iy + (int8)1, (int8)(src_h - 1)) * src_step;
+    const int8 a00 = ry0 + cx0, a01 = ry0 + cx1, a10 = ry1 + cx0, a11 = ry1 + cx1;
+    const int8 m00 = in_y0 & in_x0, m01 = in_y0 & in_x1, m10 = in_y1 & in_x0, m11 = in_y1 & in_x1;
+    __global PIXEL_T *out = dst + (size_t)Y * dst_step + (size_t)X0 * CN;
+    const bool full = X0 + 8 <= dst_w;
 #pragma unroll
     for (int c = 0; c < CN; ++c) {
-        const float v00 = (in_y0 && in_x0) ? (float)src[r0 + c0 + c] : f[c];
-        const float v01 = (in_y0 && in_x1) ? (float)src[r0 + c1 + c] : f[c];
-        const float v10 = (in_y1 && in_x0) ? (float)src[r1 + c0 + c] : f[c];
-        const float v11 = (in_y1 && in_x1) ? (float)src[r1 + c1 + c] : f[c];
-        out[c] = TO_PIXEL(w00 * v00 + w01 * v01 + w10 * v10 + w11 * v11);
+        const float8 fc = (float8)f[c];
+        const float8 v00 = select(fc, GATHER8(src, a00, c), m00);
+        const float8 v01 = select(fc, GATHER8(src, a01, c), m01);
+        const float8 v10 = select(fc, GATHER8(src, a10, c), m10);
+        const float8 v11 = select(fc, GATHER8(src, a11, c), m11);
+        const float8 v = select(fc, w00 * v00 + w01 * v01 + w10 * v10 + w11 * v11, valid);
+        PIXEL8_T p = TO_PIXEL8(v);
+#if CN == 1
+        if (full) {
+            VSTORE8(p, 0, out);
+            continue;
+        }
+#endif
+        PIXEL_T lanes[8];
+        VSTORE8(p, 0, lanes);
+        for (int k = 0; k < 8; ++k)
+            if (X0 + k < dst_w) out[k * CN + c] = lanes[k];
     }
 }
 
-/* One frame; the parameters are scalars. Global size (>= dst_w, >= dst_h). */
+/* One frame; the parameters are scalars. Global size (>= dst_w / 8, >= dst_h). */
 __kernel void undistort(__global const PIXEL_T *src, int src_step, int src_w, int src_h,
                         __global PIXEL_T *dst, int dst_step, int dst_w, int dst_h,
                         real_t k1, real_t xc, real_t yc,
                         real_t x0, real_t y0, real_t sx, real_t sy, float4 fill)
 {
-    const int X = get_global_id(0), Y = get_global_id(1);
-    if (X >= dst_w || Y >= dst_h)
+    const int X0 = get_global_id(0) * 8, Y = get_global_id(1);
+    if (X0 >= dst_w || Y >= dst_h)
         return;
-    undistort_pixel(src, src_step, src_w, src_h, dst, dst_step, X, Y,
-                    k1, xc, yc, x0, y0, sx, sy, fill);
+    undistort_run8(src, src_step, src_w, src_h, dst, dst_step, dst_w, X0, Y,
+                   k1, xc, yc, x0, y0, sx, sy, fill);
 }
 
 /* A batch of frames, one per index of dimension 2, each with its own
@@ -113,11 +130,11 @@ __kernel void undistort_batch(__global const PIXEL_T *src, int src_step, int src
                               int src_frame_step, int dst_frame_step,
                               __global const real_t *params, float4 fill)
 {
-    const int X = get_global_id(0), Y = get_global_id(1), n = get_global_id(2);
-    if (X >= dst_w || Y >= dst_h)
+    const int X0 = get_global_id(0) * 8, Y = get_global_id(1), n = get_global_id(2);
+    if (X0 >= dst_w || Y >= dst_h)
         return;
     __global const real_t *p = params + 8 * n;
-    undistort_pixel(src + (size_t)n * src_frame_step, src_step, src_w, src_h,
-                    dst + (size_t)n * dst_frame_step, dst_step, X, Y,
-                    p[0], p[1], p[2], p[3], p[4], p[5], p[6], fill);
+    undistort_run8(src + (size_t)n * src_frame_step, src_step, src_w, src_h,
+                   dst + (size_t)n * dst_frame_step, dst_step, dst_w, X0, Y,
+                   p[0], p[1], p[2], p[3], p[4], p[5], p[6], fill);
 }

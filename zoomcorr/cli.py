@@ -100,6 +100,14 @@ def cmd_estimate(args):
     return 0
 
 
+def cmd_bench(args):
+    if args.search:
+        from .perf.search_bench import main as bench_main
+    else:
+        from .perf.corrector_bench import main as bench_main
+    return bench_main(args.rest)
+
+
 def cmd_demo(args):
     from .demo import run_demo
 
@@ -147,6 +155,15 @@ def build_parser():
     p.add_argument("-q", "--quiet", action="store_true", help="no progress indicator on stderr")
     p.set_defaults(func=cmd_estimate)
 
+    p = sub.add_parser("bench", help="benchmark the corrector (or the search) against OpenCV",
+                       description="Throughput of the corrector against OpenCV on the same frames "
+                                   "(perf/corrector_bench.py), or with --search the estimation "
+                                   "benchmark (perf/search_bench.py). Other options go to the benchmark; "
+                                   "'zoomcorr bench -- --help' lists them.")
+    p.add_argument("--search", action="store_true", help="run the search benchmark instead")
+    p.add_argument("rest", nargs=argparse.REMAINDER, help="options of the benchmark (e.g. --quick)")
+    p.set_defaults(func=cmd_bench)
+
     p = sub.add_parser("demo", help="run the main job on the built-in sample",
                        description="Correct the built-in sample and write before/after pictures and a summary.")
     p.add_argument("-o", "--output", default="demo-out", metavar="DIR", help="output folder (default demo-out)")
@@ -158,7 +175,16 @@ def build_parser():
 
 def main(argv=None):
     parser = build_parser()
-    args = parser.parse_args(argv)
+    argv = list(sys.argv[1:] if argv is None else argv)
+    # `bench` hands every option after it to the benchmark itself
+    cmd_at = next((i for i, a in enumerate(argv) if not a.startswith("-")), None)
+    if cmd_at is not None and argv[cmd_at] == "bench" and "-h" not in argv[cmd_at + 1:2 + cmd_at] \
+            and "--help" not in argv[cmd_at + 1:2 + cmd_at]:
+        rest = argv[cmd_at + 1:]
+        args = parser.parse_args(argv[:cmd_at + 1] + (["--search"] if "--search" in rest else []))
+        args.rest = [a for a in rest if a not in ("--search", "--")]
+    else:
+        args = parser.parse_args(argv)
     try:
         return args.func(args)
     except KeyboardInterrupt:

@@ -1,0 +1,211 @@
+"""Throughput of the frame corrector against OpenCV, in one run, on the same frames.
+
+For each size (720x576, 1920x1080, 3840x2160) and pixel format (gray, BGR
+uint8), the median time per frame after warm-up of:
+
+- ``zoomcorr``: the public API as a drop-in user calls it, NumPy frame in and
+  NumPy frame out, the parameters changing on every frame;
+- ``zoomcorr_batch``: the same through ``correct_batch`` (8 frames a call);
+- ``zoomcorr_device``: frames already on the device, result left there
+  (no host<->device transfers);
+- ``cv_remap_16sc2`` / ``cv_remap_32fc1``: ``cv2.remap`` with a map computed
+  once (OpenCV's best case, which cannot follow a changing zoom);
+- ``cv_initmap_remap``: ``cv2.initUndistortRectifyMap`` + ``cv2.remap`` per
+  frame, and ``cv_undistort``: ``cv2.undistort`` per frame (what an OpenCV
+  user must do when the zoom changes);
+- ``numpy_twin``: the NumPy reference (720x576 only, it is slow).
+
+OpenCV runs with as many threads as there are cores. Run:
+``zoomcorr bench [--quick]``; writes ``perf/results/corrector.json`` and ``.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from ..host.corrector import Corrector
+from ..host.model import DivisionModel
+from ..host.reference import undistort_reference
+from .common import RESULTS, environment, median_time, write_json
+
+SIZES = {"720x576": (720, 576), "1920x1080": (1920, 1080), "3840x2160": (3840, 2160)}
+
+
+def frames_for(w, h, channels, n=8, seed=0):
+    """``n`` textured test frames (a real photo, tiled and shifted)."""
+    import cv2
+
+    from ..demo import sample_path
+    from ..host.imageio import read_image
+
+    photo = read_image(sample_path())
+    rng = np.random.default_rng(seed)
+    reps = (int(np.ceil(h / photo.shape[0])) + 1, int(np.ceil(w / photo.shape[1])) + 1, 1)
+    big = np.tile(photo, reps)
+    out = []
+    for _ in range(n):
+        y0, x0 = rng.integers(0, photo.shape[0]), rng.integers(0, photo.shape[1])
+        f = np.ascontiguousarray(big[y0:y0 + h, x0:x0 + w])
+        out.append(cv2.cvtColor(f, cv2.COLOR_BGR2GRAY) if channels == 1 else f)
+    return out
+
+
+def zoom_models(w, h, n):
+    """Parameters changing every frame: a zoom sweep from barrel to pincushion."""
+    c = ((w - 1) / 2, (h - 1) / 2)
+    kmax = DivisionModel(0, *c).k1_limit(w, h)
+    return [DivisionModel(f * kmax, c[0] + 3 * np.sin(i), c[1] - 2 * np.cos(i))
+            for i, f in enumerate(np.linspace(-0.5, 0.3, n))]
+
+
+def opencv_camera(model, w, h):
+    """A Brown-model camera of similar strength, for OpenCV's per-frame map (cost, not accuracy)."""
+    f = float(max(w, h))
+    K = np.array([[f, 0, model.xc], [0, f, model.yc], [0, 0, 1]], np.float64)
+    dist = np.array([model.k1 * f * f, 0, 0, 0, 0], np.float64)
+    return K, dist
+
+
+def bench_case(w, h, channels, repeats, with_twin):
+    import cv2
+    import pyopencl.array as cla
+
+    frames = frames_for(w, h, channels)
+    models = zoom_models(w, h, 64)
+    shape = frames[0].shape
+    corr = Corrector(shape, np.uint8)
+    it = {"i": 0}
+
+    def nxt():
+        it["i"] += 1
+        return frames[it["i"] % len(frames)], models[it["i"] % len(models)]
+
+    out = np.empty(shape, np.uint8)
+
+    def zc():
+        f, m = nxt()
+        corr(f, m, out=out)
+
+    stack = np.stack(frames)
+    bout = np.empty_like(stack)
+
+    def zc_batch():
+        i = it["i"] = it["i"] + 1
+        corr.correct_batch(stack, [models[(i + k) % len(models)] for k in range(len(frames))], out=bout)
+
+    dev_in = cla.to_device(corr.queue, frames[0])
+    dev_out = cla.empty(corr.queue, shape, np.uint8)
+
+    def zc_device():
+        _, m = nxt()
+        corr(dev_in, m, out=dev_out)
+        corr.queue.finish()
+
+    m0 = models[0]
+    K, dist = opencv_camera(m0, w, h)
+    map16 = cv2.initUndistortRectifyMap(K, dist, None, K, (w, h), cv2.CV_16SC2)
+    map32 = cv2.initUndistortRectifyMap(K, dist, None, K, (w, h), cv2.CV_32FC1)
+
+    def cv16():
+        f, _ = nxt()
+        cv2.remap(f, map16[0], map16[1], cv2.INTER_LINEAR, dst=out)
+
+    def cv32():
+        f, _ = nxt()
+        cv2.remap(f, map32[0], map32[1], cv2.INTER_LINEAR, dst=out)
+
+    def cv_init():
+        f, m = nxt()
+        Km, dm = opencv_camera(m, w, h)
+        mx, my = cv2.initUndistortRectifyMap(Km, dm, None, Km, (w, h), cv2.CV_16SC2)
+        cv2.remap(f, mx, my, cv2.INTER_LINEAR, dst=out)
+
+    def cv_und():
+        f, m = nxt()
+        Km, dm = opencv_camera(m, w, h)
+        cv2.undistort(f, Km, dm, dst=out)
+
+    res = {}
+    for name, fn, reps in [("zoomcorr", zc, repeats), ("zoomcorr_device", zc_device, repeats),
+                           ("cv_remap_16sc2", cv16, repeats), ("cv_remap_32fc1", cv32, repeats),
+                           ("cv_initmap_remap", cv_init, max(5, repeats // 2)),
+                           ("cv_undistort", cv_und, max(5, repeats // 2))]:
+        res[name] = median_time(fn, repeats=reps)
+    res["zoomcorr_batch"] = median_time(zc_batch, repeats=max(3, repeats // 8)) / len(frames)
+    if with_twin:
+        res["numpy_twin"] = median_time(lambda: undistort_reference(*nxt()), repeats=3, warmup=1)
+    return {k: {"ms": v * 1e3, "fps": 1.0 / v} for k, v in res.items()}
+
+
+def plot(results, path):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    keys = ["zoomcorr", "zoomcorr_batch", "zoomcorr_device", "cv_remap_16sc2", "cv_remap_32fc1",
+            "cv_initmap_remap", "cv_undistort"]
+    cases = list(results)
+    fig, ax = plt.subplots(figsize=(11, 4.5))
+    width = 0.8 / len(keys)
+    for i, k in enumerate(keys):
+        ax.bar(np.arange(len(cases)) + i * width, [results[c][k]["fps"] for c in cases], width, label=k)
+    ax.set_xticks(np.arange(len(cases)) + 0.4 - width / 2)
+    ax.set_xticklabels(cases, fontsize=8)
+    ax.set_yscale("log")
+    ax.set_ylabel("frames / s (median)")
+    ax.set_title("frame correction throughput (parameters change every frame for zoomcorr and cv per-frame maps)")
+    ax.legend(fontsize=7, ncol=4)
+    fig.tight_layout()
+    tmp = Path(str(path) + ".part.png")
+    fig.savefig(tmp, dpi=90)
+    os.replace(tmp, path)
+    plt.close(fig)
+
+
+def main(argv=None):
+    import cv2
+
+    ap = argparse.ArgumentParser(prog="zoomcorr bench", description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="720x576 only, few repetitions (a smoke run)")
+    ap.add_argument("--sizes", default=None, help="comma-separated, e.g. 720x576,1920x1080")
+    ap.add_argument("--repeats", type=int, default=None)
+    ap.add_argument("-o", "--output", default=str(RESULTS / "corrector.json"))
+    args = ap.parse_args(argv)
+    cv2.setNumThreads(os.cpu_count() or 1)
+    sizes = args.sizes.split(",") if args.sizes else (["720x576"] if args.quick else list(SIZES))
+    repeats = args.repeats or (5 if args.quick else 40)
+    results = {}
+    for size in sizes:
+        if size not in SIZES:
+            print(f"zoomcorr bench: unknown size {size!r}; expected one of {', '.join(SIZES)}", file=sys.stderr)
+            return 2
+        w, h = SIZES[size]
+        for channels, fmt in ((1, "gray"), (3, "bgr")):
+            key = f"{size} {fmt}"
+            results[key] = bench_case(w, h, channels, repeats, with_twin=(size == "720x576"))
+            r = results[key]
+            print(f"{key:16s} zoomcorr {r['zoomcorr']['ms']:7.3f} ms ({r['zoomcorr']['fps']:7.1f} fps) | "
+                  f"remap16 {r['cv_remap_16sc2']['ms']:7.3f} | initmap+remap {r['cv_initmap_remap']['ms']:7.3f}"
+                  f" | device-only {r['zoomcorr_device']['ms']:7.3f} | batch {r['zoomcorr_batch']['ms']:7.3f}",
+                  flush=True)
+    ratios = {k: {"vs_remap_16sc2": v["cv_remap_16sc2"]["ms"] / v["zoomcorr"]["ms"],
+                  "vs_initmap_remap": v["cv_initmap_remap"]["ms"] / v["zoomcorr"]["ms"],
+                  "vs_undistort": v["cv_undistort"]["ms"] / v["zoomcorr"]["ms"]} for k, v in results.items()}
+    corr = Corrector((8, 8), np.uint8)
+    data = {"environment": environment(corr.queue), "results": results, "ratios": ratios,
+            "command": "zoomcorr bench" + (" --quick" if args.quick else "")}
+    out = write_json(args.output, data)
+    plot(results, Path(args.output).with_suffix(".png"))
+    print(json.dumps(ratios, indent=1))
+    print(f"wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

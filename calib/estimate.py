@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
@@ -148,15 +148,18 @@ def estimate(image, centre="search", config: SearchConfig = SearchConfig(), engi
                         math.inf, False, ["fewer than 50 edge points"], time.perf_counter() - t0,
                         width=w, height=h)
     sub = subsample(edges, config.max_points)
-    eng = VoteEngine(sub, config) if engine == "opencl" else "numpy"
-    res = search(sub, config, centre=centre, engine=eng, progress=progress)
+    # A line needs min_line_points edge points at full resolution; the
+    # subsample holds fewer of them.
+    scfg = replace(config, min_line_points=max(8, round(config.min_line_points * len(sub) / len(edges))))
+    eng = VoteEngine(sub, scfg) if engine == "opencl" else "numpy"
+    res = search(sub, scfg, centre=centre, engine=eng, progress=progress)
     t_search = time.perf_counter() - t0
     ref = refine(edges, res.model, config, fit_centre=(centre == "search"))
     m = ref.model
     if eng == "numpy":
         from .search import HoughFrame, vote_candidates_reference
         frame = HoughFrame.for_image(w, h, config.rho_step)
-        v0 = float(vote_candidates_reference(sub, [[0.0, res.model.xc, res.model.yc]], config, frame)[0][0])
+        v0 = float(vote_candidates_reference(sub, [[0.0, res.model.xc, res.model.yc]], scfg, frame)[0][0])
     else:
         v0 = float(eng.votes(np.array([[0.0, res.model.xc, res.model.yc]]))[0])
     reasons = []

@@ -51,11 +51,11 @@ def group_points(edges: Edges, model: DivisionModel, config: SearchConfig, min_p
     h, w = edges.shape
     frame = HoughFrame.for_image(w, h, config.rho_step)
     pts = np.column_stack([edges.points, edges.normals])
-    x, y, beta, valid = undistorted_edges(pts, model, frame)
+    x, y, beta, valid, scale = undistorted_edges(pts, model, frame)
     bins = hough_bins(x, y, beta, valid, config, frame)
     lines, peaks = hough_lines(bins, config, frame)
     member = line_membership(bins, peaks, config, frame)
-    votes = line_votes(x, y, beta, member, lines, config)
+    votes = line_votes(x, y, beta, member, lines, config, scale)
     groups = np.where(votes > 0, member, -1)
     d = edges.points - model.centre
     kr2 = model.k1 * np.sum(d * d, axis=1)

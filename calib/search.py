@@ -52,7 +52,8 @@ class SearchConfig:
     rho_step : float
         Hough bin width in distance, px.
     min_line_points : int
-        A Hough peak needs this many points to count as a line.
+        A Hough peak needs this many points to count as a line (at full
+        resolution: :func:`zoomcorr.calib.estimate` scales it to the subsample).
     max_points : int
         The search uses at most this many edge points (an even subsample).
     """
@@ -68,7 +69,7 @@ class SearchConfig:
     top_n: int = 24
     n_beta: int = 180
     rho_step: float = 2.0
-    min_line_points: int = 20
+    min_line_points: int = 60
     max_points: int = 1500
 
 
@@ -131,7 +132,7 @@ def fast_atan2(y, x):
 
 
 def undistorted_edges(pts, model, frame):
-    """Undistorted (x - ox, y - oy), normal angle beta in [0, pi), and validity."""
+    """Undistorted (x - ox, y - oy), normal angle beta in [0, pi), validity, and 1 + k1 r_d^2."""
     d = pts[:, :2] - model.centre
     den = 1.0 + model.k1 * np.sum(d * d, axis=1)
     valid = den > 0
@@ -145,7 +146,7 @@ def undistorted_edges(pts, model, frame):
     beta = np.where(beta < 0, beta + np.pi, beta)
     beta = np.where(beta >= np.pi, beta - np.pi, beta)
     x, y = u[:, 0] - frame.ox, u[:, 1] - frame.oy
-    return x, y, beta, valid
+    return x, y, beta, valid, den
 
 
 MARK_DB, MARK_DR = 1, 2  # the box of bins around a line whose points vote for it (vote.cl)
@@ -263,8 +264,13 @@ def line_membership(bins, peaks, config, frame):
     return q
 
 
-def line_votes(x, y, beta, member, lines, config):
-    """Per point: its vote 1/(1 + d) for its line (0 if it misses it), eqs. (11)-(12)."""
+def line_votes(x, y, beta, member, lines, config, scale):
+    """Per point: its vote 1/(1 + d) for its line (0 if it misses it), eqs. (11)-(12).
+
+    ``d`` is measured in distorted pixels: the undistorted distance times
+    ``scale`` = 1 + k1 r_d^2, so that shrinking the image (a pincushion
+    correction) cannot gain votes.
+    """
     votes = np.zeros(len(x))
     has = member >= 0
     if not has.any():
@@ -272,18 +278,18 @@ def line_votes(x, y, beta, member, lines, config):
     bq, rq = lines[member[has], 0], lines[member[has], 1]
     da = np.abs(beta[has] - bq)
     da = np.minimum(da, np.pi - da)
-    d = np.abs(x[has] * np.cos(bq) + y[has] * np.sin(bq) - rq)
+    d = np.abs(x[has] * np.cos(bq) + y[has] * np.sin(bq) - rq) * scale[has]
     ok = (da < math.radians(config.delta_a_deg)) & (d < config.delta_d)
     votes[has] = np.where(ok, 1.0 / (1.0 + d), 0.0)
     return votes
 
 
 def _vote_one(pts, model, config, frame):
-    x, y, beta, valid = undistorted_edges(pts, model, frame)
+    x, y, beta, valid, scale = undistorted_edges(pts, model, frame)
     bins = hough_bins(x, y, beta, valid, config, frame)
     lines, peaks = hough_lines(bins, config, frame)
     member = line_membership(bins, peaks, config, frame)
-    return float(line_votes(x, y, beta, member, lines, config).sum()), lines
+    return float(line_votes(x, y, beta, member, lines, config, scale).sum()), lines
 
 
 # -- the OpenCL engine --------------------------------------------------------

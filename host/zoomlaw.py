@@ -128,12 +128,15 @@ class ZoomLaw:
         k1 in px^-2, the centre in px.
     focal_range_mm : (float, float)
         The calibrated range; outside it :meth:`at` holds the nearest end.
+    choices : dict, optional
+        How each curve was chosen (set by the fit; informative only).
     """
 
     k1: object
     xc: object
     yc: object
     focal_range_mm: tuple
+    choices: dict = field(default=None, compare=False)
 
     def at(self, focal_mm, strict=False):
         """The :class:`DivisionModel` at focal length ``focal_mm``.
@@ -153,8 +156,11 @@ class ZoomLaw:
         return DivisionModel(float(self.k1(f)), float(self.xc(f)), float(self.yc(f)))
 
     def to_dict(self):
-        return {"k1": self.k1.to_dict(), "xc": self.xc.to_dict(), "yc": self.yc.to_dict(),
-                "focal_range_mm": list(self.focal_range_mm)}
+        d = {"k1": self.k1.to_dict(), "xc": self.xc.to_dict(), "yc": self.yc.to_dict(),
+             "focal_range_mm": list(self.focal_range_mm)}
+        if self.choices:
+            d["choices"] = dict(self.choices)
+        return d
 
     @classmethod
     def from_dict(cls, d, where="law"):
@@ -171,7 +177,8 @@ class ZoomLaw:
             if name not in d:
                 raise InputError(f"{where} misses the curve {name!r}")
             curves[name] = curve_from_dict(d[name], f"{where}.{name}")
-        return cls(focal_range_mm=(lo, hi), **curves)
+        choices = d.get("choices")
+        return cls(focal_range_mm=(lo, hi), choices=dict(choices) if isinstance(choices, dict) else None, **curves)
 
 
 #: The paper's camera: 720x576 (PAL), 3-50 mm, the law of eqs. (15)-(17), with

@@ -129,7 +129,10 @@ void vote_candidates(__global const float4 *pts, int n_pts,
             float beta = 0.f, valid = 0.f;
             const float x = u.x - ox, y = u.y - oy;
             if (isfinite(u.x)) {
-                valid = 1.f;
+                /* 1 + k1 r_d^2: converts distances at this point back to
+                 * distorted pixels (see step 4) */
+                const float ddx = pts[i].x - cand.y, ddy = pts[i].y - cand.z;
+                valid = 1.f + cand.x * (ddx * ddx + ddy * ddy);
                 beta = fast_atan2(u.w, u.z);
                 if (beta < 0.f) beta += PI_F;
                 if (beta >= PI_F) beta -= PI_F;
@@ -243,7 +246,9 @@ void vote_candidates(__global const float4 *pts, int n_pts,
             if (q < 0) continue;
             float da = fabs(u.z - line_b[q]);
             da = fmin(da, PI_F - da);
-            const float d = fabs(u.x * line_c[q] + u.y * line_s[q] - line_r[q]);
+            /* the distance in distorted pixels: a candidate that shrinks the
+             * image (pincushion correction) must not gain votes by it */
+            const float d = fabs(u.x * line_c[q] + u.y * line_s[q] - line_r[q]) * u.w;
             if (da < delta_a && d < delta_d) sum += 1.f / (1.f + d);
         }
         partial[lid] = sum;

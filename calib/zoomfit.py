@@ -1,0 +1,179 @@
+"""Fitting zoom laws to per-focal-length samples (paper section 3.2, and beyond).
+
+Kinds of curve, per parameter:
+
+``table``
+    The paper's lookup table: linear between neighbouring focal lengths.
+``paper``
+    Eqs. (15)-(17): for k1 a quadratic in f below a breakpoint and
+    a / (f + b)^2 + c above it, the breakpoint chosen by the fit; a straight
+    line in f for the centre (eq. 17 as corrected in NOTES.md).
+``inverse``
+    A polynomial in 1/f (degree 2 for k1, 1 for the centre): on real zoom
+    lenses distortion coefficients follow roughly 1/f.
+``rational``
+    a / (f + b)^2 + c over the whole range.
+``auto``
+    Per parameter, the form with the smallest leave-one-out error among
+    polynomials in f and in 1/f of degree 1-3 (as the samples allow), the
+    rational form and, when the law is used only inside the sampled range,
+    the table.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+
+from ..host.errors import InputError
+from ..host.zoomlaw import Piecewise, Polynomial, Rational, Table, ZoomLaw
+
+KINDS = ("table", "paper", "inverse", "rational", "auto")
+
+
+def _poly(f, v, degree, variable):
+    x = f if variable == "f" else 1.0 / f
+    return Polynomial(tuple(float(c) for c in np.polyfit(x, v, degree)), variable)
+
+
+def _rational(f, v):
+    """a / (f + b)^2 + c: b on a grid (then refined), a and c by linear least squares."""
+    best = None
+    lo = -0.9 * f.min()
+
+    def fit_b(b):
+        A = np.column_stack([1.0 / (f + b) ** 2, np.ones_like(f)])
+        coef, *_ = np.linalg.lstsq(A, v, rcond=None)
+        err = float(np.sum((A @ coef - v) ** 2))
+        return err, coef
+
+    grid = np.concatenate([np.linspace(lo, 0, 20, endpoint=False), np.geomspace(1e-3, 10 * f.max(), 80)])
+    for b in grid:
+        err, coef = fit_b(b)
+        if best is None or err < best[0]:
+            best = (err, b, coef)
+    _, b, coef = best
+    step = max(abs(b) * 0.1, 1e-2)
+    for _ in range(40):  # golden-section-like shrink around the best b
+        cands = [b - step, b, b + step]
+        cands = [c for c in cands if c > lo]
+        errs = [fit_b(c)[0] for c in cands]
+        b = cands[int(np.argmin(errs))]
+        step *= 0.6
+    coef = fit_b(b)[1]
+    return Rational(float(coef[0]), float(b), float(coef[1]))
+
+
+def _paper_k1(f, v):
+    """Eqs. (15)-(16): quadratic below the breakpoint, rational above; breakpoint by least squares."""
+    order = np.argsort(f)
+    f, v = f[order], v[order]
+    best = None
+    for i in range(3, len(f) - 2):  # at least 3 samples each side
+        bp = 0.5 * (f[i - 1] + f[i])
+        below = _poly(f[:i], v[:i], 2, "f")
+        above = _rational(f[i:], v[i:])
+        err = float(np.sum((below(f[:i]) - v[:i]) ** 2) + np.sum((above(f[i:]) - v[i:]) ** 2))
+        if best is None or err < best[0]:
+            best = (err, Piecewise(float(bp), below, above))
+    if best is None:
+        raise InputError(f"the paper's k1 law needs at least 6 samples (3 each side of the breakpoint), got {len(f)}")
+    return best[1]
+
+
+def _candidates(n, name, with_table):
+    """(label, fitter) pairs for 'auto', as the sample count allows."""
+    out = []
+    for variable, degree in itertools.product(("f", "1/f"), (1, 2, 3)):
+        if n >= degree + 2:
+            out.append((f"poly{degree}({variable})",
+                        lambda f, v, d=degree, var=variable: _poly(f, v, d, var)))
+    if name == "k1" and n >= 4:
+        out.append(("rational", _rational))
+    if with_table:
+        out.append(("table", lambda f, v: Table(tuple(map(float, f)), tuple(map(float, v)))))
+    return out
+
+
+def leave_one_out(f, v, fitter):
+    """Leave-one-out errors of ``fitter`` at the interior samples (the ends would be extrapolation)."""
+    order = np.argsort(f)
+    f, v = f[order], v[order]
+    errs = []
+    for i in range(1, len(f) - 1):
+        keep = np.arange(len(f)) != i
+        try:
+            curve = fitter(f[keep], v[keep])
+            errs.append(float(curve(f[i]) - v[i]))
+        except (np.linalg.LinAlgError, InputError, ValueError):
+            errs.append(math.inf)
+    return np.array(errs)
+
+
+def _fit_one(name, f, v, kind, with_table):
+    if kind == "table":
+        return Table(tuple(map(float, f)), tuple(map(float, v))), "table"
+    if kind == "paper":
+        return (_paper_k1(f, v), "paper") if name == "k1" else (_poly(f, v, 1, "f"), "paper (line)")
+    if kind == "inverse":
+        deg = 2 if name == "k1" else 1
+        return _poly(f, v, min(deg, len(f) - 1), "1/f"), f"poly{deg}(1/f)"
+    if kind == "rational":
+        return (_rational(f, v), "rational") if name == "k1" else (_poly(f, v, 1, "f"), "line")
+    # auto: smallest RMS leave-one-out error
+    scores = []
+    for label, fitter in _candidates(len(f), name, with_table):
+        e = leave_one_out(f, v, fitter)
+        scores.append((float(np.sqrt(np.mean(e ** 2))) if len(e) else math.inf, label, fitter))
+    scores.sort(key=lambda s: s[0])
+    _, label, fitter = scores[0]
+    return fitter(f, v), label
+
+
+def fit_zoom_law(focal_mm, k1, xc, yc, kind="auto", focal_range_mm=None, weights_px=None):
+    """Fit a :class:`~zoomcorr.host.zoomlaw.ZoomLaw` to per-focal-length samples.
+
+    Parameters
+    ----------
+    focal_mm, k1, xc, yc : array_like, shape (N,)
+        Samples: focal length (mm), k1 (px^-2), centre (px). N >= 3, focal
+        lengths distinct.
+    kind : {"table", "paper", "inverse", "rational", "auto"} or dict
+        One kind for every parameter, or a dict per parameter name.
+    focal_range_mm : (float, float), optional
+        The range the law may be evaluated in (outside it the nearest end is
+        held). Defaults to the samples' range; a wider one (the lens's
+        nominal range) lets a parametric law extrapolate there, and keeps
+        'auto' from choosing the table, which cannot.
+
+    Returns
+    -------
+    ZoomLaw
+        With ``.choices`` naming the form chosen for each parameter.
+    """
+    arrays = [np.asarray(a, dtype=np.float64).ravel() for a in (focal_mm, k1, xc, yc)]
+    f = arrays[0]
+    if len({len(a) for a in arrays}) != 1:
+        raise InputError(f"focal_mm, k1, xc and yc must have equal lengths, got {[len(a) for a in arrays]}")
+    if len(f) < 3:
+        raise InputError(f"a zoom law needs at least 3 samples, got {len(f)}")
+    if not all(np.all(np.isfinite(a)) for a in arrays) or np.any(f <= 0):
+        raise InputError("samples must be finite, with focal lengths > 0 mm")
+    if len(np.unique(f)) != len(f):
+        raise InputError(f"focal lengths must be distinct, got {sorted(f.tolist())}")
+    kinds = kind if isinstance(kind, dict) else {n: kind for n in ("k1", "xc", "yc")}
+    for n, k in kinds.items():
+        if k not in KINDS:
+            raise InputError(f"law kind for {n} must be one of {', '.join(KINDS)}, got {k!r}")
+    order = np.argsort(f)
+    f, *vals = (a[order] for a in arrays)
+    lo, hi = (float(f.min()), float(f.max())) if focal_range_mm is None else map(float, focal_range_mm)
+    if not (lo <= f.min() and hi >= f.max() and lo > 0):
+        raise InputError(f"focal_range_mm {focal_range_mm} must contain every sample ({f.min():g}-{f.max():g} mm)")
+    with_table = lo >= f.min() and hi <= f.max()
+    curves, choices = {}, {}
+    for name, v in zip(("k1", "xc", "yc"), vals):
+        curves[name], choices[name] = _fit_one(name, f, v, kinds.get(name, "auto"), with_table)
+    return ZoomLaw(focal_range_mm=(lo, hi), choices=choices, **curves)

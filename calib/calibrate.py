@@ -52,6 +52,7 @@ def calibrate_templates(templates, kind="auto", focal_range_mm=None, progress=Tr
             raise InputError(f"template {name} is {w}x{h}, the others {size[0]}x{size[1]}")
         est = estimate(image)
         s = {"focal_mm": float(focal), "k1": est.k1, "xc": est.xc, "yc": est.yc,
+             "centre_std_px": float(max(est.xc_std, est.yc_std)),
              "confident": bool(est.confident), "source": str(name), "lines": est.lines,
              "residual_px": est.residual_rms, "border_std_px": est.border_std, "seconds": est.seconds}
         if not est.confident:
@@ -67,7 +68,8 @@ def calibrate_templates(templates, kind="auto", focal_range_mm=None, progress=Tr
                          f"a zoom law needs at least {MIN_SAMPLES}")
     f = [s["focal_mm"] for s in good]
     law = fit_zoom_law(f, [s["k1"] for s in good], [s["xc"] for s in good], [s["yc"] for s in good],
-                       kind=kind, focal_range_mm=focal_range_mm)
+                       kind=kind, focal_range_mm=focal_range_mm,
+                       centre_std_px=[s["centre_std_px"] for s in good])
     from .. import __version__
     return Calibration(size, law, samples, {"tool": f"zoomcorr {__version__}", "law_kind": kind,
                                             "templates": n, "used": len(good)})

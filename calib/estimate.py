@@ -40,6 +40,9 @@ class Estimate:
         Straight lines and the edge points on them after refinement; all edge points.
     residual_rms : float
         RMS distance (px) of the inliers to their lines after refinement.
+    k1_std, xc_std, yc_std : float
+        Standard deviations of the parameters from the fit's covariance
+        (the centre's is large where the distortion is weak).
     border_std : float
         Standard deviation of the corrected position of the frame's corners
         and edge midpoints implied by the fit's covariance, in pixels of the
@@ -69,6 +72,9 @@ class Estimate:
     border_std: float
     confident: bool
     reasons: list = field(default_factory=list)
+    k1_std: float = math.inf
+    xc_std: float = math.inf
+    yc_std: float = math.inf
     seconds: float = 0.0
     search_seconds: float = 0.0
     search_k1: float = 0.0
@@ -183,7 +189,8 @@ def estimate(image, centre="search", config: SearchConfig = SearchConfig(), engi
         k1=m.k1, xc=m.xc, yc=m.yc, votes=res.votes, votes_k1_zero=v0,
         gain=res.votes / v0 if v0 > 0 else math.inf, lines=ref.lines, inliers=ref.inliers,
         edge_points=len(edges), residual_rms=ref.residual_rms, border_std=ref.corner_std,
-        confident=not reasons, reasons=reasons, seconds=time.perf_counter() - t0,
+        confident=not reasons, reasons=reasons, k1_std=ref.param_std[0], xc_std=ref.param_std[1],
+        yc_std=ref.param_std[2], seconds=time.perf_counter() - t0,
         search_seconds=t_search, search_k1=res.model.k1, search_centre=(res.model.xc, res.model.yc),
         levels=res.levels, candidates=res.candidates, width=w, height=h)
 

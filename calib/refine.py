@@ -33,7 +33,8 @@ class Refinement:
     residual_rms: float
     corner_std: float  # px of the distorted image, at the frame's corners and edge midpoints
     rounds: int
-    groups: np.ndarray  # line index of every edge point (-1: not an inlier)
+    groups: np.ndarray
+    param_std: tuple = (math.inf, math.inf, math.inf)  # standard deviations of k1 (px^-2), xc, yc (px)  # line index of every edge point (-1: not an inlier)
 
 
 #: Lines the refinement takes from the Hough transform (more than the search's
@@ -195,6 +196,7 @@ def refine(edges: Edges, start: DivisionModel, config: SearchConfig = SearchConf
     # uncertainty of the corrected border from the parameters' covariance
     corner_std = math.inf
     rms = math.inf
+    param_std = (math.inf, math.inf, math.inf)
     if isinstance(info[1], np.ndarray):
         m_pts, A, wgt, r = info
         n_groups = int(groups.max()) + 1 if (groups >= 0).any() else 0
@@ -203,6 +205,8 @@ def refine(edges: Edges, start: DivisionModel, config: SearchConfig = SearchConf
         rms = float(np.sqrt(np.mean(r * r)))
         try:
             cov = sigma2 * np.linalg.inv(A)
+            sd = np.sqrt(np.maximum(np.diag(cov), 0))
+            param_std = (float(sd[0] / R ** 2),) + ((float(sd[1] * R), float(sd[2] * R)) if fit_centre else (0.0, 0.0))
             border = np.array([[0, 0], [w - 1, 0], [0, h - 1], [w - 1, h - 1],
                                [(w - 1) / 2, 0], [0, (h - 1) / 2]], float)
             base = model.undistort_points(border)
@@ -221,4 +225,4 @@ def refine(edges: Edges, start: DivisionModel, config: SearchConfig = SearchConf
         except np.linalg.LinAlgError:
             pass
     n_lines = int(groups.max()) + 1 if (groups >= 0).any() else 0
-    return Refinement(model, n_lines, int((groups >= 0).sum()), rms, corner_std, rounds, groups)
+    return Refinement(model, n_lines, int((groups >= 0).sum()), rms, corner_std, rounds, groups, param_std)

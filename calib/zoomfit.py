@@ -15,8 +15,8 @@ Kinds of curve, per parameter:
     a / (f + b)^2 + c over the whole range.
 ``auto``
     Per parameter, the form with the smallest leave-one-out error among
-    polynomials in f and in 1/f of degree 1-3 (as the samples allow), the
-    rational form and, when the law is used only inside the sampled range,
+    polynomials in f and in 1/f of degree 1-3 (as the samples allow; a
+    constant for the centre), the rational and the paper's forms for k1 and, when the law is used only inside the sampled range,
     the table.
 """
 
@@ -33,9 +33,9 @@ from ..host.zoomlaw import Piecewise, Polynomial, Rational, Table, ZoomLaw
 KINDS = ("table", "paper", "inverse", "rational", "auto")
 
 
-def _poly(f, v, degree, variable):
+def _poly(f, v, degree, variable, w=None):
     x = f if variable == "f" else 1.0 / f
-    return Polynomial(tuple(float(c) for c in np.polyfit(x, v, degree)), variable)
+    return Polynomial(tuple(float(c) for c in np.polyfit(x, v, degree, w=w)), variable)
 
 
 def _rational(f, v):
@@ -67,14 +67,23 @@ def _rational(f, v):
 
 
 def _paper_k1(f, v):
-    """Eqs. (15)-(16): quadratic below the breakpoint, rational above; breakpoint by least squares."""
+    """Eqs. (15)-(16): quadratic below the breakpoint, rational above.
+
+    The split of the samples is chosen by least squares; the breakpoint
+    between the two samples either side of it is where the branches meet.
+    """
     order = np.argsort(f)
     f, v = f[order], v[order]
     best = None
     for i in range(3, len(f) - 2):  # at least 3 samples each side
-        bp = 0.5 * (f[i - 1] + f[i])
         below = _poly(f[:i], v[:i], 2, "f")
         above = _rational(f[i:], v[i:])
+        # the breakpoint: where the branches meet between the two samples
+        # (the law stays continuous), else where they come closest
+        gap = np.linspace(f[i - 1], f[i], 201)
+        diff = below(gap) - above(gap)
+        cross = np.flatnonzero(np.sign(diff[:-1]) != np.sign(diff[1:]))
+        bp = float(gap[cross[0]] if len(cross) else gap[np.argmin(np.abs(diff))])
         err = float(np.sum((below(f[:i]) - v[:i]) ** 2) + np.sum((above(f[i:]) - v[i:]) ** 2))
         if best is None or err < best[0]:
             best = (err, Piecewise(float(bp), below, above))
@@ -84,55 +93,72 @@ def _paper_k1(f, v):
 
 
 def _candidates(n, name, with_table):
-    """(label, fitter) pairs for 'auto', as the sample count allows."""
+    """(label, fitter) pairs for 'auto', as the sample count allows; fitters take (f, v, w)."""
     out = []
-    for variable, degree in itertools.product(("f", "1/f"), (1, 2, 3)):
-        if n >= degree + 2:
+    for variable, degree in itertools.product(("f", "1/f"), (0, 1, 2, 3)):
+        if n >= degree + 2 and not (degree == 0 and name == "k1") and not (degree == 0 and variable == "1/f"):
             out.append((f"poly{degree}({variable})",
-                        lambda f, v, d=degree, var=variable: _poly(f, v, d, var)))
+                        lambda f, v, w=None, d=degree, var=variable: _poly(f, v, d, var, w)))
     if name == "k1" and n >= 4:
-        out.append(("rational", _rational))
+        out.append(("rational", lambda f, v, w=None: _rational(f, v)))
+    if name == "k1" and n >= 7:  # leave-one-out still leaves 3 samples each side
+        out.append(("paper", lambda f, v, w=None: _paper_k1(f, v)))
     if with_table:
-        out.append(("table", lambda f, v: Table(tuple(map(float, f)), tuple(map(float, v)))))
+        out.append(("table", lambda f, v, w=None: Table(tuple(map(float, f)), tuple(map(float, v)))))
     return out
 
 
-def leave_one_out(f, v, fitter):
-    """Leave-one-out errors of ``fitter`` at the interior samples (the ends would be extrapolation)."""
+def _complexity(label, n):
+    """Number of coefficients of a candidate form (for the parsimony rule)."""
+    if label.startswith("poly"):
+        return int(label[4]) + 1
+    return {"rational": 3, "paper": 6, "table": n}[label]
+
+
+def leave_one_out(f, v, fitter, w=None, ends=False):
+    """Leave-one-out errors of ``fitter`` at the interior samples, and at the ends if ``ends``.
+
+    Leaving out an end sample tests extrapolation: wanted when the law will
+    be used beyond the samples. With weights ``w`` (1 / standard deviation),
+    each error is weighted too.
+    """
     order = np.argsort(f)
     f, v = f[order], v[order]
+    w = None if w is None else np.asarray(w, float)[order]
     errs = []
-    for i in range(1, len(f) - 1):
+    for i in (range(len(f)) if ends else range(1, len(f) - 1)):
         keep = np.arange(len(f)) != i
         try:
-            curve = fitter(f[keep], v[keep])
-            errs.append(float(curve(f[i]) - v[i]))
+            curve = fitter(f[keep], v[keep], None if w is None else w[keep])
+            errs.append(float(curve(f[i]) - v[i]) * (1.0 if w is None else w[i] / w.mean()))
         except (np.linalg.LinAlgError, InputError, ValueError):
             errs.append(math.inf)
     return np.array(errs)
 
 
-def _fit_one(name, f, v, kind, with_table):
+def _fit_one(name, f, v, kind, with_table, w=None):
     if kind == "table":
         return Table(tuple(map(float, f)), tuple(map(float, v))), "table"
     if kind == "paper":
-        return (_paper_k1(f, v), "paper") if name == "k1" else (_poly(f, v, 1, "f"), "paper (line)")
+        return (_paper_k1(f, v), "paper") if name == "k1" else (_poly(f, v, 1, "f", w), "paper (line)")
     if kind == "inverse":
         deg = 2 if name == "k1" else 1
-        return _poly(f, v, min(deg, len(f) - 1), "1/f"), f"poly{deg}(1/f)"
+        return _poly(f, v, min(deg, len(f) - 1), "1/f", w), f"poly{deg}(1/f)"
     if kind == "rational":
-        return (_rational(f, v), "rational") if name == "k1" else (_poly(f, v, 1, "f"), "line")
+        return (_rational(f, v), "rational") if name == "k1" else (_poly(f, v, 1, "f", w), "line")
     # auto: smallest RMS leave-one-out error
     scores = []
     for label, fitter in _candidates(len(f), name, with_table):
-        e = leave_one_out(f, v, fitter)
+        e = leave_one_out(f, v, fitter, w, ends=not with_table)
         scores.append((float(np.sqrt(np.mean(e ** 2))) if len(e) else math.inf, label, fitter))
-    scores.sort(key=lambda s: s[0])
-    _, label, fitter = scores[0]
-    return fitter(f, v), label
+    # parsimony: the simplest form whose error is within 10 % of the best
+    best = min(sc[0] for sc in scores)
+    ok = [sc for sc in scores if sc[0] <= 1.1 * best]
+    _, label, fitter = min(ok, key=lambda sc: (_complexity(sc[1], len(f)), sc[0]))
+    return fitter(f, v, w), label
 
 
-def fit_zoom_law(focal_mm, k1, xc, yc, kind="auto", focal_range_mm=None, weights_px=None):
+def fit_zoom_law(focal_mm, k1, xc, yc, kind="auto", focal_range_mm=None, centre_std_px=None):
     """Fit a :class:`~zoomcorr.host.zoomlaw.ZoomLaw` to per-focal-length samples.
 
     Parameters
@@ -147,6 +173,10 @@ def fit_zoom_law(focal_mm, k1, xc, yc, kind="auto", focal_range_mm=None, weights
         held). Defaults to the samples' range; a wider one (the lens's
         nominal range) lets a parametric law extrapolate there, and keeps
         'auto' from choosing the table, which cannot.
+    centre_std_px : array_like, shape (N,), optional
+        Uncertainty of each sample's centre (px): the centre's curves are
+        fitted with weights 1/std. Where the distortion is weak the centre
+        is barely observable, and such samples should not bend the law.
 
     Returns
     -------
@@ -173,7 +203,16 @@ def fit_zoom_law(focal_mm, k1, xc, yc, kind="auto", focal_range_mm=None, weights
     if not (lo <= f.min() and hi >= f.max() and lo > 0):
         raise InputError(f"focal_range_mm {focal_range_mm} must contain every sample ({f.min():g}-{f.max():g} mm)")
     with_table = lo >= f.min() and hi <= f.max()
+    w_c = None
+    if centre_std_px is not None:
+        sd = np.asarray(centre_std_px, dtype=np.float64).ravel()[order]
+        if len(sd) != len(f):
+            raise InputError(f"centre_std_px must have {len(f)} values, got {len(sd)}")
+        sd = np.where(np.isfinite(sd) & (sd > 0), sd, np.nanmax(np.where(np.isfinite(sd), sd, np.nan)) * 10
+                      if np.any(np.isfinite(sd)) else 1.0)
+        w_c = 1.0 / np.maximum(sd, 1e-3)
     curves, choices = {}, {}
     for name, v in zip(("k1", "xc", "yc"), vals):
-        curves[name], choices[name] = _fit_one(name, f, v, kinds.get(name, "auto"), with_table)
+        curves[name], choices[name] = _fit_one(name, f, v, kinds.get(name, "auto"), with_table,
+                                               None if name == "k1" else w_c)
     return ZoomLaw(focal_range_mm=(lo, hi), choices=choices, **curves)

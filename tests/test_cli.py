@@ -102,9 +102,13 @@ def test_bad_usage_exit_2():
 
 
 def test_demo(tmp_path):
+    """The main job end to end: templates -> calibration -> flight -> corrected video and figures."""
     r = run("demo", "-o", tmp_path / "out")
     assert r.returncode == 0, r.stderr
     summary = json.loads(r.stdout.strip().splitlines()[-1])
-    for name in ("before.jpg", "after_same.jpg", "after_crop.jpg", "before_after.jpg", "summary.json"):
-        assert (tmp_path / "out" / name).is_file()
-    assert summary["fits"]["same"]["size"] == [1072, 712]
+    for name in summary["outputs"]:
+        assert (tmp_path / "out" / name).stat().st_size > 100, name
+    assert summary["samples_used"] == 9
+    assert summary["law_max_difference_px"] < 1.0
+    assert summary["flight_mean_abs_error_grey"]["corrected"] < summary["flight_mean_abs_error_grey"]["uncorrected"] / 3
+    assert summary["video"]["frames"] == summary["flight_frames"]

@@ -59,16 +59,49 @@ def cmd_info(args):
     return 0
 
 
-def cmd_correct(args):
-    from .host.corrector import Corrector
-    from .host.imageio import check_output_path, read_image, write_image
+def _model_for_image(args, w, h):
     from .host.model import DivisionModel
 
+    if args.calib is not None:
+        if args.focal is None:
+            raise InputError("with --calib, give --focal F (mm) for an image")
+        return _load_calibration(args.calib, w, h).at(args.focal, strict=args.strict)
+    if args.k1 is None:
+        raise InputError("give --k1 (and optionally --center), or --calib with --focal")
+    xc, yc = args.center if args.center is not None else ((w - 1) / 2, (h - 1) / 2)
+    return DivisionModel(args.k1, xc, yc)
+
+
+def _load_calibration(path, w=None, h=None):
+    from .host.calibration import Calibration
+
+    cal = Calibration.load(path)
+    if w is not None and tuple(cal.frame_size) != (w, h):
+        raise InputError(f"calibration {path} is for {cal.frame_size[0]}x{cal.frame_size[1]} frames, "
+                         f"the input is {w}x{h}")
+    return cal
+
+
+def cmd_correct(args):
+    from pathlib import Path
+
+    from .host.corrector import Corrector
+    from .host.imageio import check_output_path, read_image, write_image
+    from .host.video import VIDEO_SUFFIXES, correct_video
+
+    if Path(args.input).suffix.lower() in VIDEO_SUFFIXES:
+        if args.calib is None or (args.focal is None) == (args.focal_log is None):
+            raise InputError("a video needs --calib lens.json and one of --focal F or --focal-log LOG.csv")
+        cal = _load_calibration(args.calib)
+        stats = correct_video(args.input, args.output, cal, focal=args.focal, focal_log=args.focal_log,
+                              fit=args.fit, progress=not args.quiet)
+        print(f"{args.input} -> {args.output}: {stats['frames']} frames, {stats['frames_per_s']:.1f} frames/s "
+              f"(decode + correct + encode), focal {stats['focal_mm'][0]:g}-{stats['focal_mm'][1]:g} mm")
+        return 0
     check_output_path(args.output, args.input)
     img = read_image(args.input)
     h, w = img.shape[:2]
-    xc, yc = args.center if args.center is not None else ((w - 1) / 2, (h - 1) / 2)
-    model = DivisionModel(args.k1, xc, yc)
+    model = _model_for_image(args, w, h)
     t0 = time.perf_counter()
     corr = Corrector(img.shape, img.dtype, fit=args.fit, fill=args.fill)
     out = corr(img, model)
@@ -76,6 +109,62 @@ def cmd_correct(args):
     write_image(args.output, out, inputs=[args.input])
     print(f"{args.input}: {w}x{h} -> {args.output}: {out.shape[1]}x{out.shape[0]} "
           f"({model}, fit={args.fit}, {seconds * 1e3:.1f} ms with the plan's build)")
+    return 0
+
+
+def _parse_templates(args):
+    """(name, path, focal) from TEMPLATE@FOCAL arguments or --folder with --focals CSV."""
+    import csv
+    from pathlib import Path
+
+    items = []
+    for t in args.templates:
+        path, sep, focal = t.rpartition("@")
+        if not sep:
+            raise InputError(f"template {t!r} must be PATH@FOCAL_MM, e.g. board.png@4.1")
+        try:
+            f = float(focal)
+        except ValueError:
+            raise InputError(f"template {t!r}: focal length {focal!r} is not a number (mm)") from None
+        items.append((path, Path(path), f))
+    if args.folder:
+        if not args.focals:
+            raise InputError("--folder needs --focals CSV (columns: file, focal_mm)")
+        try:
+            rows = list(csv.DictReader(Path(args.focals).read_text().splitlines()))
+        except OSError as exc:
+            raise InputError(f"cannot read {args.focals!r}: {exc.strerror or exc}") from None
+        for n, row in enumerate(rows, start=2):
+            try:
+                items.append((row["file"], Path(args.folder) / row["file"], float(row["focal_mm"])))
+            except (KeyError, TypeError, ValueError):
+                raise InputError(f"{args.focals} line {n}: expected columns file, focal_mm; got {row}") from None
+    if not items:
+        raise InputError("no templates: give PATH@FOCAL_MM arguments or --folder with --focals")
+    return items
+
+
+def cmd_calibrate(args):
+    from pathlib import Path
+
+    from .calib.calibrate import calibrate_templates, plot_law
+    from .host.imageio import read_image
+
+    out = Path(args.output)
+    if out.suffix.lower() != ".json":
+        raise InputError(f"output {args.output!r} must end in .json")
+    if not out.parent.resolve().is_dir():
+        raise InputError(f"output folder {str(out.parent)!r} does not exist")
+    items = _parse_templates(args)
+    templates = [(name, read_image(p), f) for name, p, f in items]
+    cal = calibrate_templates(templates, kind=args.law, focal_range_mm=args.focal_range,
+                              progress=not args.quiet)
+    cal.save(out)
+    plot = Path(args.plot) if args.plot else out.with_suffix(".png")
+    plot_law(cal, plot)
+    used = sum(1 for s in cal.samples if s["confident"])
+    print(f"{out}: law {cal.law.choices} from {used} of {len(cal.samples)} templates, "
+          f"{cal.law.focal_range_mm[0]:g}-{cal.law.focal_range_mm[1]:g} mm; plot {plot}")
     return 0
 
 
@@ -127,12 +216,14 @@ def build_parser():
                        description="List OpenCL platforms and devices, and the one zoomcorr chooses.")
     p.set_defaults(func=cmd_info)
 
-    p = sub.add_parser("correct", help="undistort an image with given parameters",
+    p = sub.add_parser("correct", help="undistort an image or a video",
                        description="Undistort an image (PNG, JPEG, TIFF) with the division model "
-                                   "x_u = c + (x_d - c) / (1 + k1 r_d^2).")
-    p.add_argument("input", metavar="IMAGE", help="distorted image")
+                                   "x_u = c + (x_d - c) / (1 + k1 r_d^2), given --k1 [--center], or "
+                                   "--calib with --focal; or a video (MP4, AVI, MKV, MOV) with --calib and "
+                                   "--focal or --focal-log (CSV: frame or time_s, focal_mm).")
+    p.add_argument("input", metavar="IMAGE|VIDEO", help="distorted image or video")
     p.add_argument("-o", "--output", required=True, metavar="OUT", help="corrected image (written atomically)")
-    p.add_argument("--k1", type=float, required=True, help="distortion coefficient, px^-2 (negative: barrel)")
+    p.add_argument("--k1", type=float, help="distortion coefficient, px^-2 (negative: barrel)")
     p.add_argument("--center", type=_pair, metavar="X,Y",
                    help="distortion centre in px (pixel (0,0) = centre of the top-left pixel); default: image centre")
     p.add_argument("--fit", choices=["same", "full", "crop"], default="same",
@@ -140,7 +231,28 @@ def build_parser():
                         "or largest valid rectangle scaled to the input size (default: same)")
     p.add_argument("--fill", type=_fill, default=0.0, metavar="V[,V,V]",
                    help="value of pixels with no source (default 0)")
+    p.add_argument("--calib", metavar="LENS.json", help="calibration file (zoom law)")
+    p.add_argument("--focal", type=float, metavar="MM", help="focal length of the image or of every frame")
+    p.add_argument("--focal-log", metavar="LOG.csv", help="focal length per frame or time, for a video")
+    p.add_argument("--strict", action="store_true", help="refuse focal lengths outside the calibrated range")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress indicator")
     p.set_defaults(func=cmd_correct)
+
+    p = sub.add_parser("calibrate", help="calibrate a zoom lens from templates at several focal lengths",
+                       description="Estimate the parameters on each template (chessboards, parallel lines), "
+                                   "leave out the ones that are not confident, fit the zoom law and write "
+                                   "the calibration file and a plot of the law.")
+    p.add_argument("templates", nargs="*", metavar="TEMPLATE@FOCAL_MM", help="e.g. board_4.1.png@4.1")
+    p.add_argument("--folder", help="folder of templates (with --focals)")
+    p.add_argument("--focals", metavar="CSV", help="CSV with columns file, focal_mm (with --folder)")
+    p.add_argument("-o", "--output", required=True, metavar="LENS.json", help="calibration file to write")
+    p.add_argument("--law", default="auto", choices=["auto", "table", "paper", "inverse", "rational"],
+                   help="zoom law kind (default auto: per parameter, by leave-one-out error)")
+    p.add_argument("--focal-range", type=_pair, metavar="LO,HI",
+                   help="the lens's focal range (mm) if wider than the templates'")
+    p.add_argument("--plot", metavar="PNG", help="plot of the law (default: beside the output)")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress lines")
+    p.set_defaults(func=cmd_calibrate)
 
     p = sub.add_parser("estimate", help="estimate k1 and the centre of one image from its straight edges",
                        description="Estimate the division model (k1, xc, yc) of one image by the "

@@ -75,7 +75,7 @@ def render_templates(size, focals, log=sys.stderr):
     for f in focals:
         t0 = time.perf_counter()
         img = render_distorted(lambda x, y: chessboard(x, y, square=32, origin=(7, 5), angle_deg=2),
-                               PAPER_LAW.at(f), w, h, supersample=2, noise=1.0, seed=int(f * 10))
+                               PAPER_LAW.at(f), w, h, supersample=3, noise=1.0, seed=int(f * 10))
         out.append((f"template_f{f:g}mm", img, f))
         print(f"rendered template at {f:g} mm ({time.perf_counter() - t0:.2f} s)", file=log, flush=True)
     return out
@@ -179,8 +179,16 @@ def run_demo(out_dir="demo-out", log=sys.stderr):
            for fr, t in zip(frames, truths)]
 
     # 6. pictures and summary
+    import cv2
+
     picks = [0, len(focals) // 4, len(focals) // 2 - 1]
-    rows = [montage([frames[i], corr(frames[i], cal.at(focals[i])), truths[i]], height=240) for i in picks]
+    rows = []
+    for i in picks:
+        tiles = [frames[i].copy(), corr(frames[i], cal.at(focals[i])), truths[i].copy()]
+        for tile, text in zip(tiles, (f"as seen, f = {focals[i]:.1f} mm", "corrected", "ground truth")):
+            cv2.putText(tile, text, (12, 36), cv2.FONT_HERSHEY_SIMPLEX, 1.1, (0, 0, 0), 5, cv2.LINE_AA)
+            cv2.putText(tile, text, (12, 36), cv2.FONT_HERSHEY_SIMPLEX, 1.1, (255, 255, 255), 2, cv2.LINE_AA)
+        rows.append(montage(tiles, height=240))
     write_image(out / "before_after.jpg", np.concatenate(rows, axis=0))
     summary = {
         "frame_size": list(size),

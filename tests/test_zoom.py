@@ -1,0 +1,194 @@
+"""Zoom laws fitted to samples, the calibration file, calibration from templates, video."""
+
+import json
+import subprocess
+import sys
+import warnings
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from zoomcorr import InputError
+from zoomcorr.calib.calibrate import calibrate_templates
+from zoomcorr.calib.synth import chessboard, render_distorted
+from zoomcorr.calib.zoomfit import fit_zoom_law
+from zoomcorr.host.calibration import SCHEMA_VERSION, Calibration
+from zoomcorr.host.video import correct_stream, correct_video, focal_per_frame, read_focal_log
+from zoomcorr.host.zoomlaw import PAPER_LAW, PAPER_TEMPLATE_FOCALS_MM
+
+EXE = str(Path(sys.executable).parent / "zoomcorr")
+F = np.array(PAPER_TEMPLATE_FOCALS_MM)
+
+
+def paper_samples(focals=F):
+    ms = [PAPER_LAW.at(f) for f in focals]
+    return focals, [m.k1 for m in ms], [m.xc for m in ms], [m.yc for m in ms]
+
+
+@pytest.mark.parametrize("kind", ["table", "paper", "inverse", "rational", "auto"])
+def test_fit_reproduces_samples_or_the_law(kind):
+    f, k, x, y = paper_samples()
+    law = fit_zoom_law(f, k, x, y, kind=kind)
+    assert law.focal_range_mm == (4.1, 50.0)
+    if kind in ("table", "paper", "auto"):
+        for fi, ki, xi in zip(f, k, x):
+            assert law.at(fi).k1 == pytest.approx(ki, rel=0.05, abs=3e-9)
+            assert law.at(fi).xc == pytest.approx(xi, abs=0.05)
+    # between samples every kind stays close to the generating law
+    for fm in (5.0, 9.9, 25.0, 40.0):
+        assert abs(law.at(fm).k1 - PAPER_LAW.at(fm).k1) < 3e-8
+
+
+def test_table_is_monotone_between_samples():
+    f, k, x, y = paper_samples()
+    law = fit_zoom_law(f, k, x, y, kind="table")
+    fs = np.linspace(4.1, 50, 500)
+    ks = np.array([law.at(v).k1 for v in fs])
+    for a, b in zip(f[:-1], f[1:]):
+        seg = ks[(fs >= a) & (fs <= b)]
+        assert np.all(np.diff(seg) >= -1e-20) or np.all(np.diff(seg) <= 1e-20)
+
+
+def test_auto_picks_a_parametric_form_when_extrapolating():
+    f, k, x, y = paper_samples()
+    law = fit_zoom_law(f, k, x, y, kind="auto", focal_range_mm=(3.0, 50.0))
+    assert law.choices["k1"] != "table"
+    assert abs(law.at(3.6).k1 - PAPER_LAW.at(3.6).k1) < 1e-8   # NOTES.md test vector -3.084e-7
+
+
+def test_outside_range_is_flagged():
+    f, k, x, y = paper_samples()
+    law = fit_zoom_law(f, k, x, y, kind="table")
+    with pytest.warns(UserWarning, match="outside the calibrated range"):
+        law.at(60.0)
+    with pytest.raises(InputError):
+        law.at(2.0, strict=True)
+
+
+@pytest.mark.parametrize("args,match", [
+    (([4.0, 5.0], [0, 0], [1, 1], [1, 1]), "at least 3"),
+    (([4.0, 4.0, 5.0], [0, 0, 0], [1, 1, 1], [1, 1, 1]), "distinct"),
+    (([4.0, 5.0, 6.0], [0, 0], [1, 1, 1], [1, 1, 1]), "equal lengths"),
+    (([4.0, 5.0, float("nan")], [0, 0, 0], [1, 1, 1], [1, 1, 1]), "finite"),
+])
+def test_fit_bad_samples(args, match):
+    with pytest.raises(InputError, match=match):
+        fit_zoom_law(*args)
+
+
+def test_calibration_file_round_trip(tmp_path):
+    f, k, x, y = paper_samples()
+    cal = Calibration((720, 576), fit_zoom_law(f, k, x, y), [{"focal_mm": 4.1, "k1": k[0], "xc": x[0], "yc": y[0],
+                                                              "confident": True, "source": "t.png"}])
+    p = cal.save(tmp_path / "lens.json")
+    back = Calibration.load(p)
+    assert back.frame_size == (720, 576)
+    for fm in (4.1, 10.0, 50.0):
+        assert back.at(fm) == cal.at(fm)
+    assert json.loads(p.read_text())["schema_version"] == SCHEMA_VERSION
+
+
+@pytest.mark.parametrize("mutate,match", [
+    (lambda d: d.update(schema_version=SCHEMA_VERSION + 1), "newer than this zoomcorr reads"),
+    (lambda d: d.pop("law"), "misses 'law'"),
+    (lambda d: d.update(frame_size="big"), "frame_size"),
+    (lambda d: d["law"]["k1"].update(kind="magic"), "unknown curve kind"),
+    (lambda d: d.update(schema="other"), "not a zoomcorr calibration"),
+    (lambda d: d["law"].update(focal_range_mm=[5, 1]), "0 < low < high"),
+])
+def test_bad_calibration_files(tmp_path, mutate, match):
+    d = Calibration.paper_camera().to_dict()
+    mutate(d)
+    p = tmp_path / "bad.json"
+    p.write_text(json.dumps(d))
+    with pytest.raises(InputError, match=match):
+        Calibration.load(p)
+
+
+def test_malformed_json(tmp_path):
+    p = tmp_path / "bad.json"
+    p.write_text("{not json")
+    with pytest.raises(InputError, match="not valid JSON"):
+        Calibration.load(p)
+
+
+def test_focal_log(tmp_path):
+    p = tmp_path / "log.csv"
+    p.write_text("frame,focal_mm\n0,4\n10,14\n\n20,24\n")
+    log = read_focal_log(p)
+    np.testing.assert_allclose(focal_per_frame(log, 25, 25.0)[[0, 5, 10, 15, 20, 24]], [4, 9, 14, 19, 24, 24])
+    p.write_text("time_s,focal_mm\n0,4\n1,8\n")
+    np.testing.assert_allclose(focal_per_frame(read_focal_log(p), 26, 25.0)[[0, 25]], [4, 8])
+    for text, match in [("frame,focal_mm\n0,4\n0,5\n", "does not increase"),
+                        ("frame,focal_mm\n0,4\nx,5\n", "line 3"),
+                        ("a,b\n1,2\n", "needs a header"),
+                        ("frame,focal_mm\n0,-4\n", "focal_mm > 0")]:
+        p.write_text(text)
+        with pytest.raises(InputError, match=match):
+            read_focal_log(p)
+
+
+def board(x, y):
+    return chessboard(x, y, square=32, origin=(7, 5), angle_deg=2)
+
+
+def test_calibrate_from_templates_refuses_blank_ones():
+    focals = [4.1, 7.8, 19.2, 43.0]
+    templates = [(f"t{f}", render_distorted(board, PAPER_LAW.at(f), 720, 576, noise=1.0), f) for f in focals]
+    templates.insert(2, ("blank", np.full((576, 720), 128, np.uint8), 13.2))
+    cal = calibrate_templates(templates, kind="auto", progress=False)
+    used = [s for s in cal.samples if s["confident"]]
+    assert len(used) == 4 and not [s for s in cal.samples if s["source"] == "blank"][0]["confident"]
+    for f in focals:
+        assert abs(cal.at(f).k1 - PAPER_LAW.at(f).k1) < 1.2e-8  # 4 samples, a 3-coefficient law
+    with pytest.raises(InputError, match="only 1 of 2"):
+        calibrate_templates(templates[1:3], progress=False)
+
+
+def test_correct_stream_and_video(tmp_path):
+    cal = Calibration.paper_camera()
+    rng = np.random.default_rng(0)
+    frames = [cv2.GaussianBlur((rng.random((576, 720, 3)) * 255).astype(np.uint8), (0, 0), 2) for _ in range(6)]
+    focals = [4.0, 8.0, 12.0, 20.0, 35.0, 50.0]
+    out = list(correct_stream(frames, focals, cal, fit="crop"))
+    assert len(out) == 6 and len({o.shape for o in out}) == 1
+    src = tmp_path / "in.avi"
+    wr = cv2.VideoWriter(str(src), cv2.VideoWriter_fourcc(*"MJPG"), 25, (720, 576))
+    for fr in frames:
+        wr.write(fr)
+    wr.release()
+    log = tmp_path / "log.csv"
+    log.write_text("frame,focal_mm\n0,4\n5,50\n")
+    cal.save(tmp_path / "lens.json")
+    r = subprocess.run([EXE, "correct", str(src), "-o", str(tmp_path / "out.avi"), "--calib",
+                        str(tmp_path / "lens.json"), "--focal-log", str(log)], capture_output=True, text=True,
+                       timeout=300)
+    assert r.returncode == 0, r.stderr
+    cap = cv2.VideoCapture(str(tmp_path / "out.avi"))
+    n = 0
+    while cap.read()[0]:
+        n += 1
+    assert n == 6
+    assert not [p for p in tmp_path.iterdir() if ".part" in p.name]
+    r = subprocess.run([EXE, "correct", str(src), "-o", str(src), "--calib", str(tmp_path / "lens.json"),
+                        "--focal", "5"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2 and "is the input" in r.stderr
+
+
+def test_cli_calibrate(tmp_path):
+    args = []
+    for f in (4.1, 7.8, 19.2, 43.0):
+        p = tmp_path / f"t{f}.png"
+        cv2.imwrite(str(p), render_distorted(board, PAPER_LAW.at(f), 720, 576, noise=1.0))
+        args.append(f"{p}@{f}")
+    r = subprocess.run([EXE, "calibrate", *args, "-o", str(tmp_path / "lens.json"), "-q"],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    cal = Calibration.load(tmp_path / "lens.json")
+    assert cal.frame_size == (720, 576) and len(cal.samples) == 4
+    assert (tmp_path / "lens.png").stat().st_size > 1000
+    r = subprocess.run([EXE, "calibrate", "nofocal.png", "-o", str(tmp_path / "x.json")],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and "PATH@FOCAL_MM" in r.stderr

@@ -54,13 +54,15 @@
  * float8 vectors: per-row terms once, then the inverse map and the weights
  * for 8 pixels at a time. The neighbour loads are gathers; the stores are
  * one vstore8 per channel plane for gray and per pixel otherwise. */
-inline void undistort_run8(__global const PIXEL_T *src, int src_step, int src_w, int src_h,
+__attribute__((always_inline)) inline void undistort_run8(__global const PIXEL_T *src, int src_step, int src_w, int src_h,
                            __global PIXEL_T *dst, int dst_step, int dst_w,
                            int X0, int Y,
                            real_t k1, real_t xc, real_t yc,
                            real_t x0, real_t y0, real_t sx, real_t sy, float4 fill)
 {
     const float f[4] = {fill.x, fill.y, fill.z, fill.w};
+    /* Plain operators rather than select/min/max/floor builtins: PoCL calls
+     * those as functions, which costs more than the arithmetic here. */
     const float8 X = (float8)((float)X0) + (float8)(0.f, 1.f, 2.f, 3.f, 4.f, 5.f, 6.f, 7.f);
     const float8 xu = (float8)x0 + (float8)sx * X;
     const float yu = y0 + sy * (float)Y;
@@ -68,22 +70,23 @@ inline void undistort_run8(__global const PIXEL_T *src, int src_step, int src_w,
     const float8 dx = xu - (float8)xc;
     const float8 q = (float8)(4.f * k1) * (dx * dx + (float8)(dy * dy));
     const float8 disc = (float8)1.f - q;
-    const float8 root = (float8)1.f + sqrt(fmax(disc, (float8)0.f));
-    const float8 t = select((float8)-2.f, q / (root * root), disc >= (float8)0.f);
+    const int8 has_source = disc >= (float8)0.f;
+    const float8 root = (float8)1.f + native_sqrt(has_source ? disc : (float8)0.f);
+    const float8 t = has_source ? q / (root * root) : (float8)-2.f;
     const float8 xd = xu + t * dx;
     const float8 yd = (float8)yu + t * (float8)dy;
     const int8 valid = (t > (float8)-1.f) & (xd > (float8)-1.f) & (yd > (float8)-1.f)
                        & (xd < (float8)(float)src_w) & (yd < (float8)(float)src_h);
-    const float8 xs = select((float8)0.f, xd, valid), ys = select((float8)0.f, yd, valid);
-    const float8 fx = floor(xs), fy = floor(ys);
-    const int8 ix = convert_int8(fx), iy = convert_int8(fy);
-    const float8 ax = xs - fx, ay = ys - fy;
+    /* xs, ys in (-1, w) x (-1, h): floor(v) = (int)(v + 1) - 1 */
+    const float8 xs = valid ? xd : (float8)0.f, ys = valid ? yd : (float8)0.f;
+    const int8 ix = convert_int8(xs + (float8)1.f) - (int8)1, iy = convert_int8(ys + (float8)1.f) - (int8)1;
+    const float8 ax = xs - convert_float8(ix), ay = ys - convert_float8(iy);
     const float8 w00 = ((float8)1.f - ax) * ((float8)1.f - ay), w01 = ax * ((float8)1.f - ay);
     const float8 w10 = ((float8)1.f - ax) * ay, w11 = ax * ay;
     const int8 in_x0 = ix >= (int8)0, in_x1 = ix + (int8)1 < (int8)src_w;
     const int8 in_y0 = iy >= (int8)0, in_y1 = iy + (int8)1 < (int8)src_h;
-    const int8 cx0 = max(ix, (int8)0) * CN, cx1 = min(ix + (int8)1, (int8)(src_w - 1)) * CN;
-    const int8 ry0 = max(iy, (int8)0) * src_step, ry1 = min(iy + (int8)1, (int8)(src_h - 1)) * src_step;
+    const int8 cx0 = (in_x0 ? ix : (int8)0) * CN, cx1 = (in_x1 ? ix + (int8)1 : (int8)(src_w - 1)) * CN;
+    const int8 ry0 = (in_y0 ? iy : (int8)0) * src_step, ry1 = (in_y1 ? iy + (int8)1 : (int8)(src_h - 1)) * src_step;
     const int8 a00 = ry0 + cx0, a01 = ry0 + cx1, a10 = ry1 + cx0, a11 = ry1 + cx1;
     const int8 m00 = in_y0 & in_x0, m01 = in_y0 & in_x1, m10 = in_y1 & in_x0, m11 = in_y1 & in_x1;
     __global PIXEL_T *out = dst + (size_t)Y * dst_step + (size_t)X0 * CN;
@@ -91,11 +94,11 @@ inline void undistort_run8(__global const PIXEL_T *src, int src_step, int src_w,
 #pragma unroll
     for (int c = 0; c < CN; ++c) {
         const float8 fc = (float8)f[c];
-        const float8 v00 = select(fc, GATHER8(src, a00, c), m00);
-        const float8 v01 = select(fc, GATHER8(src, a01, c), m01);
-        const float8 v10 = select(fc, GATHER8(src, a10, c), m10);
-        const float8 v11 = select(fc, GATHER8(src, a11, c), m11);
-        const float8 v = select(fc, w00 * v00 + w01 * v01 + w10 * v10 + w11 * v11, valid);
+        const float8 v00 = m00 ? GATHER8(src, a00, c) : fc;
+        const float8 v01 = m01 ? GATHER8(src, a01, c) : fc;
+        const float8 v10 = m10 ? GATHER8(src, a10, c) : fc;
+        const float8 v11 = m11 ? GATHER8(src, a11, c) : fc;
+        const float8 v = valid ? w00 * v00 + w01 * v01 + w10 * v10 + w11 * v11 : fc;
         PIXEL8_T p = TO_PIXEL8(v);
 #if CN == 1
         if (full) {

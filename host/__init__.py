@@ -9,3 +9,7 @@ top-left pixel, x grows to the right and y downwards; point arrays are
 ``(N, 2)`` float64 arrays of ``(x, y)``. Distortion parameters are in pixels:
 ``k1`` in px^-2, the centre ``(xc, yc)`` in px.
 """
+
+from .device import prepare_caches as _prepare_caches
+
+_prepare_caches()

@@ -14,12 +14,55 @@ from __future__ import annotations
 import functools
 import os
 import re
+import tempfile
 import threading
 from importlib import resources
 
 from .errors import DeviceError, InputError, KernelBuildError
 
 INSTALL_HINT = "install one with 'pip install pocl-binary-distribution' (CPU OpenCL)"
+
+
+def _writable_dir(path):
+    try:
+        os.makedirs(path, exist_ok=True)
+        probe = tempfile.NamedTemporaryFile(dir=path, prefix=".zoomcorr-probe-")
+        probe.close()
+        return True
+    except OSError:
+        return False
+
+
+def prepare_caches():
+    """Make the kernel caches usable before OpenCL starts.
+
+    PoCL keeps compiled kernels in POCL_CACHE_DIR (default ~/.cache/pocl) and
+    finds no device at all when it cannot write there; pyopencl keeps built
+    programs under the user's cache folder. When a default folder is not
+    writable, PoCL's moves to the system's temp dir and pyopencl's cache is
+    switched off; a POCL_CACHE_DIR that is set but not writable is refused
+    (see :func:`list_devices`). Called when zoomcorr.host is imported.
+    """
+    if not os.environ.get("PYOPENCL_NO_CACHE"):
+        try:
+            import platformdirs
+            if not _writable_dir(platformdirs.user_cache_dir("pyopencl", "pyopencl")):
+                os.environ["PYOPENCL_NO_CACHE"] = "1"
+        except ImportError:  # pragma: no cover - a pyopencl dependency
+            pass
+    if not os.environ.get("POCL_CACHE_DIR"):
+        default = os.path.join(os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "pocl")
+        if not _writable_dir(default):
+            os.environ["POCL_CACHE_DIR"] = os.path.join(tempfile.gettempdir(), f"zoomcorr-pocl-cache-{os.getuid()}")
+
+
+def _check_kernel_cache():
+    """A POCL_CACHE_DIR that is set but not writable: say so (PoCL would only find no device)."""
+    given = os.environ.get("POCL_CACHE_DIR")
+    if given:
+        if not _writable_dir(given):
+            raise DeviceError(f"the kernel cache folder POCL_CACHE_DIR={given!r} is not writable; "
+                              "set POCL_CACHE_DIR to a writable folder")
 
 
 def _cl():
@@ -33,6 +76,7 @@ def _cl():
 def list_devices():
     """Every OpenCL device as ``(platform index, device index, platform, device)``."""
     cl = _cl()
+    _check_kernel_cache()
     try:
         platforms = cl.get_platforms()
     except cl.Error:

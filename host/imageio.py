@@ -93,7 +93,15 @@ def write_image(path, img, *, inputs=()):
         raise InputError(f"cannot encode a {img.dtype} {img.shape} image as {p.suffix}")
     with atomic_output(p) as tmp:
         try:
-            buf.tofile(tmp)
+            _write_bytes(tmp, buf)
         except OSError as exc:
             raise InputError(f"cannot write {str(p)!r}: {exc.strerror or exc}") from None
     return p
+
+
+def _write_bytes(path, buf):
+    """Write an encoded image and flush it to disk (a full disk shows here, not later)."""
+    with open(path, "wb") as fh:
+        fh.write(buf.tobytes())
+        fh.flush()
+        os.fsync(fh.fileno())

@@ -134,19 +134,34 @@ def correct_video(src, dst, calibration, focal=None, focal_log=None, fit="same",
     cap = cv2.VideoCapture(str(src))
     if not cap.isOpened():
         raise InputError(f"video {str(src)!r} could not be opened (unreadable or not a video)")
+    repeated = []
     try:
         fps = cap.get(cv2.CAP_PROP_FPS) or 25.0
         n_hint = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
-        frames = []
+        frames, misses = [], 0
+        # A frame that does not decode, before the container's frame count is
+        # reached, is replaced by the previous one (and reported), so that
+        # every input frame has an output frame; 25 bad frames in a row end it.
         while True:
             ok, frame = cap.read()
-            if not ok:
+            if ok:
+                frames.append(frame)
+                misses = 0
+                continue
+            if len(frames) >= n_hint or not frames:
                 break
-            frames.append(frame)
+            misses += 1
+            if misses > 25:
+                break
+            repeated.append(len(frames))
+            frames.append(frames[-1])
     finally:
         cap.release()
     if not frames:
         raise InputError(f"video {str(src)!r} has no decodable frame")
+    if repeated and progress:
+        print(f"warning: {len(repeated)} frame(s) did not decode and repeat the previous one: "
+              f"{repeated[:10]}{' ...' if len(repeated) > 10 else ''}", file=log)
     n = len(frames)
     if focal_log is not None:
         focals = focal_per_frame(read_focal_log(focal_log), n, fps)
@@ -174,5 +189,5 @@ def correct_video(src, dst, calibration, focal=None, focal_log=None, fit="same",
         if progress:
             print(file=log)
     seconds = time.perf_counter() - t0
-    return {"frames": written, "frames_in_header": n_hint, "seconds": seconds,
+    return {"frames": written, "frames_in_header": n_hint, "repeated_frames": repeated, "seconds": seconds,
             "frames_per_s": written / seconds, "focal_mm": [float(focals.min()), float(focals.max())]}

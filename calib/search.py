@@ -197,7 +197,7 @@ def hough_lines(bins, config, frame):
     """Orientation-restricted Hough transform: its top lines and their peak bins.
 
     Peaks are local maxima of the 3x3 box sums among bins with at least
-    ``min_line_points / 3`` votes and box sums of at least
+    ``max(3, min_line_points / 2)`` votes and box sums of at least
     ``min_line_points``; the ``top_n`` strongest (ties: lower bin first) are
     each moved to the vote-weighted centroid of their 3x3 box.
 
@@ -216,7 +216,7 @@ def hough_lines(bins, config, frame):
     def box_of(j):
         return accz[nbr[:, j]].sum(axis=0)
 
-    hot = np.flatnonzero(acc >= max(1, config.min_line_points // 3))
+    hot = np.flatnonzero(acc >= max(3, config.min_line_points // 2))
     box = box_of(hot)
     keep = box >= config.min_line_points
     hot, box = hot[keep], box[keep]

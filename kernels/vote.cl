@@ -106,7 +106,7 @@ void vote_candidates(__global const float4 *pts, int n_pts,
     __local float partial[WG];
     __local float bin_cos[MAX_BETA], bin_sin[MAX_BETA];
 
-    const int hot_votes = max(1, min_votes / 3);
+    const int hot_votes = max(3, min_votes / 2);
     const float beta_step = PI_F / (float)n_beta;
     const float rho_step = 2.0f * rho_max / (float)n_rho;
     for (int b = lid; b < n_beta; b += WG) {
@@ -158,7 +158,7 @@ void vote_candidates(__global const float4 *pts, int n_pts,
         barrier(CLK_GLOBAL_MEM_FENCE | CLK_LOCAL_MEM_FENCE);
 
         /* 2. Peaks: local maxima of the 3x3 box sums, among the bins that
-         * reached min_votes / 3 (the hot list); a peak needs a box sum of
+         * reached max(3, min_votes / 2) (the hot list); a peak needs a box sum of
          * min_votes. The box sum spares a line whose angle falls on a bin
          * edge from being split below the threshold. */
         const int nh = min(n_hot, MAX_HOT);

@@ -33,7 +33,7 @@ class Estimate:
     k1, xc, yc : float
         The model (px^-2, px).
     votes : float
-        Linearity votes of the search's best candidate (eq. 12).
+        Linearity votes (eq. 12) of the estimate.
     votes_k1_zero : float
         Votes of k1 = 0 at the same centre; ``gain = votes / votes_k1_zero``.
     lines, inliers, edge_points : int
@@ -158,17 +158,37 @@ def estimate(image, centre="search", config: SearchConfig = SearchConfig(), engi
     # subsample holds fewer of them.
     scfg = replace(config, min_line_points=max(8, round(config.min_line_points * len(sub) / len(edges))))
     eng = VoteEngine(sub, scfg) if engine == "opencl" else "numpy"
-    res = search(sub, scfg, centre=centre, engine=eng, progress=progress)
-    t_search = time.perf_counter() - t0
-    ref = refine(edges, res.model, config, fit_centre=(centre == "search"))
-    m = ref.model
     if eng == "numpy":
         from .search import HoughFrame, vote_candidates_reference
         frame = HoughFrame.for_image(w, h, config.rho_step)
-        v0 = float(vote_candidates_reference(sub, [[0.0, res.model.xc, res.model.yc]], scfg, frame)[0][0])
+
+        def votes_of(c):
+            return vote_candidates_reference(sub, c, scfg, frame)[0]
     else:
-        v0 = float(eng.votes(np.array([[0.0, res.model.xc, res.model.yc]]))[0])
+        votes_of = eng.votes
+    res = search(sub, scfg, centre=centre, engine=eng, progress=progress)
+    t_search = time.perf_counter() - t0
+    fit_centre = centre == "search"
+    # Two starts for the refinement: the full search's best and the best k1
+    # at the image centre (a cheap 1-D search). The coarse grid can settle on
+    # a wrong centre; of the refined results, the one whose centre stayed
+    # inside the allowed window and that straightens the most edge points wins.
+    starts = [res.model]
+    if fit_centre:
+        starts.append(search(sub, scfg, centre="fixed", engine=eng).model)
+    refs = [refine(edges, s, config, fit_centre=fit_centre) for s in starts]
+    win = 0.1  # refine()'s default centre window: a centre at its edge was stopped there
+
+    def at_edge(mm):
+        return fit_centre and (abs(mm.xc - (w - 1) / 2) > win * w - 1 or abs(mm.yc - (h - 1) / 2) > win * h - 1)
+
+    ref = max(refs, key=lambda r: (not at_edge(r.model), r.inliers, -r.residual_rms))
+    m = ref.model
+    final_votes = votes_of(np.array([[m.k1, m.xc, m.yc]]))
+    v0 = float(votes_of(np.array([[0.0, m.xc, m.yc]]))[0])
     reasons = []
+    if at_edge(m):
+        reasons.append(f"centre ({m.xc:.1f}, {m.yc:.1f}) at the edge of the allowed window")
     if ref.lines < MIN_LINES:
         reasons.append(f"{ref.lines} straight lines (need {MIN_LINES})")
     n_long = long_lines(edges, ref.groups, LONG_LINE_FRACTION * min(w, h))
@@ -186,8 +206,8 @@ def estimate(image, centre="search", config: SearchConfig = SearchConfig(), engi
     if not ref.residual_rms <= MAX_RESIDUAL_RMS_PX:
         reasons.append(f"residual {ref.residual_rms:.2f} px (max {MAX_RESIDUAL_RMS_PX})")
     return Estimate(
-        k1=m.k1, xc=m.xc, yc=m.yc, votes=res.votes, votes_k1_zero=v0,
-        gain=res.votes / v0 if v0 > 0 else math.inf, lines=ref.lines, inliers=ref.inliers,
+        k1=m.k1, xc=m.xc, yc=m.yc, votes=float(final_votes.max()), votes_k1_zero=v0,
+        gain=float(final_votes.max()) / v0 if v0 > 0 else math.inf, lines=ref.lines, inliers=ref.inliers,
         edge_points=len(edges), residual_rms=ref.residual_rms, border_std=ref.corner_std,
         confident=not reasons, reasons=reasons, k1_std=ref.param_std[0], xc_std=ref.param_std[1],
         yc_std=ref.param_std[2], seconds=time.perf_counter() - t0,

@@ -151,9 +151,10 @@ def _fit_one(name, f, v, kind, with_table, w=None):
     for label, fitter in _candidates(len(f), name, with_table):
         e = leave_one_out(f, v, fitter, w, ends=not with_table)
         scores.append((float(np.sqrt(np.mean(e ** 2))) if len(e) else math.inf, label, fitter))
-    # parsimony: the simplest form whose error is within 10 % of the best
+    # parsimony for the centre (noisy where the distortion is weak): the
+    # simplest form whose error is within 10 % of the best
     best = min(sc[0] for sc in scores)
-    ok = [sc for sc in scores if sc[0] <= 1.1 * best]
+    ok = [sc for sc in scores if sc[0] <= (1.1 if name != "k1" else 1.0) * best]
     _, label, fitter = min(ok, key=lambda sc: (_complexity(sc[1], len(f)), sc[0]))
     return fitter(f, v, w), label
 

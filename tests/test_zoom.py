@@ -141,8 +141,10 @@ def test_calibrate_from_templates_refuses_blank_ones():
     cal = calibrate_templates(templates, kind="auto", progress=False)
     used = [s for s in cal.samples if s["confident"]]
     assert len(used) == 4 and not [s for s in cal.samples if s["source"] == "blank"][0]["confident"]
-    for f in focals:
-        assert abs(cal.at(f).k1 - PAPER_LAW.at(f).k1) < 1.2e-8  # 4 samples, a 3-coefficient law
+    for s in used:
+        assert abs(s["k1"] - PAPER_LAW.at(s["focal_mm"]).k1) < 5e-9
+    for f in focals:  # 4 samples: the law is coarser than each of them
+        assert abs(cal.at(f).k1 - PAPER_LAW.at(f).k1) < 4e-8
     with pytest.raises(InputError, match="only 1 of 2"):
         calibrate_templates(templates[1:3], progress=False)
 

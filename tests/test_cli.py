@@ -112,3 +112,24 @@ def test_demo(tmp_path):
     assert summary["law_max_difference_px"] < 1.0
     assert summary["flight_mean_abs_error_grey"]["corrected"] < summary["flight_mean_abs_error_grey"]["uncorrected"] / 3
     assert summary["video"]["frames"] == summary["flight_frames"]
+
+
+def test_bench_quick(tmp_path):
+    """The benchmark's smoke mode runs and writes its JSON and plot."""
+    out = tmp_path / "corrector.json"
+    r = run("bench", "--quick", "--repeats", "2", "-o", out)
+    assert r.returncode == 0, r.stderr
+    data = json.loads(out.read_text())
+    row = data["results"]["720x576 gray"]
+    for key in ("zoomcorr", "zoomcorr_batch", "zoomcorr_device", "cv_remap_16sc2", "cv_remap_32fc1",
+                "cv_initmap_remap", "cv_undistort", "numpy_twin"):
+        assert row[key]["ms"] > 0
+    assert data["environment"]["device"] and out.with_suffix(".png").stat().st_size > 1000
+
+
+def test_public_names():
+    import zoomcorr
+    for name in ("DivisionModel", "Corrector", "Geometry", "Calibration", "ZoomLaw", "fit_zoom_law", "estimate"):
+        assert hasattr(zoomcorr, name)
+    cal = zoomcorr.Calibration.paper_camera()
+    assert cal.at(5.0).k1 == pytest.approx(-2.422e-7, rel=1e-3)

@@ -181,3 +181,30 @@ def test_table_law_is_monotone_between_samples(samples):
         assert all(lo - 1e-18 <= v <= hi + 1e-18 for v in vals)
         d = np.diff(vals)
         assert np.all(d >= -1e-20) or np.all(d <= 1e-20)
+
+
+def test_unreadable_video(tmp_path):
+    bad = tmp_path / "bad.mp4"
+    bad.write_bytes(b"\x00" * 1000)
+    Calibration.paper_camera().save(tmp_path / "lens.json")
+    r = run("correct", bad, "-o", tmp_path / "o.mp4", "--calib", tmp_path / "lens.json", "--focal", "5")
+    assert r.returncode == 2 and ("could not be opened" in r.stderr or "no decodable frame" in r.stderr), r.stderr
+
+
+def test_corrupt_frame_in_the_middle_keeps_the_frame_count(tmp_path):
+    src = tmp_path / "in.avi"
+    long_video(src, n=30)
+    data = bytearray(src.read_bytes())
+    starts = [i for i in range(len(data) - 1) if data[i] == 0xFF and data[i + 1] == 0xD8]
+    mid = starts[len(starts) // 2]
+    data[mid + 600:mid + 4000] = bytes(3400)  # garble one frame's entropy-coded data
+    src.write_bytes(bytes(data))
+    Calibration.paper_camera().save(tmp_path / "lens.json")
+    out = tmp_path / "out.avi"
+    r = run("correct", src, "-o", out, "--calib", tmp_path / "lens.json", "--focal", "8")
+    assert r.returncode == 0, r.stderr
+    cap = cv2.VideoCapture(str(out))
+    n = 0
+    while cap.read()[0]:
+        n += 1
+    assert n == 30

@@ -32,6 +32,12 @@ from ..host.zoomlaw import Piecewise, Polynomial, Rational, Table, ZoomLaw
 
 KINDS = ("table", "paper", "inverse", "rational", "auto")
 
+#: "auto" takes, of the k1 forms within K1_TOLERANCE times the smallest
+#: leave-one-out error, the first in this order.
+K1_PREFERENCE = ("poly2(1/f)", "poly1(1/f)", "rational", "poly3(1/f)", "paper", "table",
+                 "poly1(f)", "poly2(f)", "poly3(f)")
+K1_TOLERANCE = 1.25
+
 
 def _poly(f, v, degree, variable, w=None):
     x = f if variable == "f" else 1.0 / f
@@ -151,11 +157,17 @@ def _fit_one(name, f, v, kind, with_table, w=None):
     for label, fitter in _candidates(len(f), name, with_table):
         e = leave_one_out(f, v, fitter, w, ends=not with_table)
         scores.append((float(np.sqrt(np.mean(e ** 2))) if len(e) else math.inf, label, fitter))
-    # parsimony for the centre (noisy where the distortion is weak): the
-    # simplest form whose error is within 10 % of the best
+    # Of the forms close to the smallest error (10 %; K1_TOLERANCE for k1): for the centre (noisy
+    # where the distortion is weak) the simplest; for k1 the first in the
+    # order of K1_PREFERENCE (forms in 1/f first: real zoom lenses follow
+    # them, and leave-one-out on a handful of samples is itself noisy).
     best = min(sc[0] for sc in scores)
-    ok = [sc for sc in scores if sc[0] <= (1.1 if name != "k1" else 1.0) * best]
-    _, label, fitter = min(ok, key=lambda sc: (_complexity(sc[1], len(f)), sc[0]))
+    ok = [sc for sc in scores if sc[0] <= (K1_TOLERANCE if name == "k1" else 1.1) * best]
+    if name == "k1":
+        rank = {lab: i for i, lab in enumerate(K1_PREFERENCE)}
+        _, label, fitter = min(ok, key=lambda sc: (rank.get(sc[1], len(rank)), sc[0]))
+    else:
+        _, label, fitter = min(ok, key=lambda sc: (_complexity(sc[1], len(f)), sc[0]))
     return fitter(f, v, w), label
 
 

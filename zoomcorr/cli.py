@@ -168,6 +168,52 @@ def cmd_calibrate(args):
     return 0
 
 
+def _size(text):
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected WxH (e.g. 720x576), got {text!r}") from None
+    if w < 2 or h < 2:
+        raise argparse.ArgumentTypeError(f"frame size must be at least 2x2, got {text!r}")
+    return w, h
+
+
+def _check_json_output(path):
+    from pathlib import Path
+
+    out = Path(path)
+    if out.suffix.lower() != ".json":
+        raise InputError(f"output {path!r} must end in .json")
+    if not out.parent.resolve().is_dir():
+        raise InputError(f"output folder {str(out.parent)!r} does not exist")
+    return out
+
+
+def cmd_import_lensfun(args):
+    from .calib.importers import import_lensfun
+
+    out = _check_json_output(args.output)
+    cal = import_lensfun(args.lens, *args.size, db=args.db, kind=args.law)
+    cal.save(out)
+    worst = max(s["conversion_error_px"] for s in cal.samples)
+    print(f"{out}: {cal.provenance['lens']}, {len(cal.samples)} focal lengths "
+          f"{cal.law.focal_range_mm[0]:g}-{cal.law.focal_range_mm[1]:g} mm, law {cal.law.choices}, "
+          f"division-model conversion error <= {worst:.3f} px")
+    return 0
+
+
+def cmd_import_opencv(args):
+    from .calib.importers import import_opencv
+
+    out = _check_json_output(args.output)
+    w, h = args.size if args.size else (None, None)
+    cal = import_opencv(args.input, args.focal, w, h)
+    cal.save(out)
+    s = cal.samples[0]
+    print(f"{out}: k1 = {s['k1']:.6g} px^-2, centre = ({s['xc']:.2f}, {s['yc']:.2f}) at {args.focal:g} mm")
+    return 0
+
+
 def cmd_estimate(args):
     from .calib.estimate import estimate
     from .calib.search import stderr_progress
@@ -266,6 +312,26 @@ def build_parser():
                    help="write edges, lines, corrected image and votes-against-k1 PNGs to DIR")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress indicator on stderr")
     p.set_defaults(func=cmd_estimate)
+
+    p = sub.add_parser("import-lensfun", help="a calibration from lensfun's database",
+                       description="Convert a zoom lens of lensfun's database (Debian's liblensfun-data-v1, "
+                                   "or --db PATH) to the division model at a frame size, per focal length, "
+                                   "and fit the zoom law.")
+    p.add_argument("lens", metavar='"MAKER MODEL"', help="words that the lens's maker and model contain")
+    p.add_argument("--size", type=_size, required=True, metavar="WxH", help="frame size, e.g. 720x576")
+    p.add_argument("--db", help="lensfun XML file or folder")
+    p.add_argument("--law", default="auto", choices=["auto", "table", "paper", "inverse", "rational"])
+    p.add_argument("-o", "--output", required=True, metavar="LENS.json")
+    p.set_defaults(func=cmd_import_lensfun)
+
+    p = sub.add_parser("import-opencv", help="a one-focal-length calibration from an OpenCV YAML",
+                       description="Convert an OpenCV calibration (camera_matrix, distortion_coefficients) "
+                                   "to the division model; the radial part is fitted over the frame.")
+    p.add_argument("input", metavar="CALIB.yaml")
+    p.add_argument("--focal", type=float, required=True, metavar="MM", help="the focal length it was taken at")
+    p.add_argument("--size", type=_size, metavar="WxH", help="frame size, if the file has none")
+    p.add_argument("-o", "--output", required=True, metavar="LENS.json")
+    p.set_defaults(func=cmd_import_opencv)
 
     p = sub.add_parser("bench", help="benchmark the corrector (or the search) against OpenCV",
                        description="Throughput of the corrector against OpenCV on the same frames "

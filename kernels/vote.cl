@@ -188,17 +188,25 @@ void vote_candidates(__global const float4 *pts, int n_pts,
          * then the bins around each peak (MARK_DB x MARK_DR) are marked
          * with -(line + 1), weakest first so that stronger lines win. */
         if (lid == 0) {
+            /* one pass over the peaks, inserting into a sorted list of at
+             * most TOP_N (most peaks fall below its last entry) */
             const int np = min(n_peaks, MAX_PEAKS);
-            const int nl = min(np, TOP_N);
-            for (int q = 0; q < nl; ++q) {
-                int best = q;
-                for (int p = q + 1; p < np; ++p)
-                    if (peak_val[p] > peak_val[best]
-                        || (peak_val[p] == peak_val[best] && peak_bin[p] < peak_bin[best]))
-                        best = p;
-                const int tb = peak_bin[best], tv = peak_val[best];
-                peak_bin[best] = peak_bin[q]; peak_val[best] = peak_val[q];
-                peak_bin[q] = tb; peak_val[q] = tv;
+            int nl = 0;
+            for (int p = 0; p < np; ++p) {
+                const int v = peak_val[p], bn = peak_bin[p];
+                if (nl == TOP_N && (v < peak_val[nl - 1] || (v == peak_val[nl - 1] && bn > peak_bin[nl - 1])))
+                    continue;
+                int at = nl < TOP_N ? nl : TOP_N - 1;
+                while (at > 0 && (peak_val[at - 1] < v || (peak_val[at - 1] == v && peak_bin[at - 1] > bn))) {
+                    peak_val[at] = peak_val[at - 1];
+                    peak_bin[at] = peak_bin[at - 1];
+                    --at;
+                }
+                /* the list lives in the first TOP_N slots of the peak arrays:
+                 * entries p' > p are unread yet, p' < p were read already */
+                peak_val[at] = v;
+                peak_bin[at] = bn;
+                if (nl < TOP_N) ++nl;
             }
             for (int q = 0; q < nl; ++q) {
                 const int b = peak_bin[q] / n_rho, r = peak_bin[q] % n_rho;

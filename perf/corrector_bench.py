@@ -32,7 +32,7 @@ import numpy as np
 from ..host.corrector import Corrector
 from ..host.model import DivisionModel
 from ..host.reference import undistort_reference
-from .common import RESULTS, environment, median_time, write_json
+from .common import RESULTS, environment, median_time, save_figure, write_json
 
 SIZES = {"720x576": (720, 576), "1920x1080": (1920, 1080), "3840x2160": (3840, 2160)}
 
@@ -162,10 +162,7 @@ def plot(results, path):
     ax.set_title("frame correction throughput (parameters change every frame for zoomcorr and cv per-frame maps)")
     ax.legend(fontsize=7, ncol=4)
     fig.tight_layout()
-    tmp = Path(str(path) + ".part.png")
-    fig.savefig(tmp, dpi=90)
-    os.replace(tmp, path)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def main(argv=None):

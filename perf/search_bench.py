@@ -33,7 +33,7 @@ from ..calib.estimate import checkpoint_rmse, estimate
 from ..calib.synth import chessboard, distort_image, render_distorted
 from ..host.imageio import read_image
 from ..host.model import DivisionModel
-from .common import RESULTS, environment, write_json
+from .common import RESULTS, environment, save_figure, write_json
 
 W, H = 640, 480
 IPOL = {  # the IPOL 2014 method's estimates (shared/data/ipol-lens-distortion/README.md)
@@ -215,10 +215,7 @@ def plot(rows, ipol, path):
         ax.set_title("real photos")
         ax.legend(fontsize=7)
     fig.tight_layout()
-    tmp = Path(str(path) + ".part.png")
-    fig.savefig(tmp, dpi=90)
-    os.replace(tmp, path)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def main(argv=None):

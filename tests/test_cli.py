@@ -1,7 +1,6 @@
 """The command line, end to end, as a user runs it (the installed console script)."""
 
 import json
-import os
 import shutil
 import subprocess
 import sys

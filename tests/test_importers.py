@@ -1,6 +1,5 @@
 """Importers: lensfun XML and OpenCV calibrations to the division model."""
 
-import json
 import subprocess
 import sys
 from pathlib import Path

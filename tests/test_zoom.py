@@ -3,7 +3,6 @@
 import json
 import subprocess
 import sys
-import warnings
 from pathlib import Path
 
 import cv2
@@ -15,7 +14,7 @@ from zoomcorr.calib.calibrate import calibrate_templates
 from zoomcorr.calib.synth import chessboard, render_distorted
 from zoomcorr.calib.zoomfit import fit_zoom_law
 from zoomcorr.host.calibration import SCHEMA_VERSION, Calibration
-from zoomcorr.host.video import correct_stream, correct_video, focal_per_frame, read_focal_log
+from zoomcorr.host.video import correct_stream, focal_per_frame, read_focal_log
 from zoomcorr.host.zoomlaw import PAPER_LAW, PAPER_TEMPLATE_FOCALS_MM
 
 EXE = str(Path(sys.executable).parent / "zoomcorr")

@@ -26,7 +26,6 @@ import numpy as np
 from .host.calibration import Calibration
 from .host.corrector import Corrector
 from .host.imageio import atomic_output, read_image, write_image
-from .host.model import DivisionModel
 from .host.zoomlaw import PAPER_LAW, PAPER_TEMPLATE_FOCALS_MM
 
 #: The IPOL 2014 method's estimate for the sample photo (zoomcorr/data/README.md).

@@ -45,31 +45,36 @@ def _poly(f, v, degree, variable, w=None):
 
 
 def _rational(f, v):
-    """a / (f + b)^2 + c: b on a grid (then refined), a and c by linear least squares."""
-    best = None
+    """a / (f + b)^2 + c: b by a grid then a shrinking local search; a and c in closed form."""
+    f = np.asarray(f, dtype=np.float64)
+    v = np.asarray(v, dtype=np.float64)
     lo = -0.9 * f.min()
 
-    def fit_b(b):
-        A = np.column_stack([1.0 / (f + b) ** 2, np.ones_like(f)])
-        coef, *_ = np.linalg.lstsq(A, v, rcond=None)
-        err = float(np.sum((A @ coef - v) ** 2))
-        return err, coef
+    def fit_b(bs):
+        """Least-squares a, c and the squared error for every b of ``bs`` (vectorised 2x2 solves)."""
+        bs = np.atleast_1d(bs)
+        u = 1.0 / (f[None, :] + bs[:, None]) ** 2
+        n = len(f)
+        su, suu = u.sum(1), (u * u).sum(1)
+        sv, suv = v.sum(), (u * v).sum(1)
+        det = n * suu - su * su
+        ok = np.abs(det) > 1e-300
+        a = np.where(ok, (n * suv - su * sv) / np.where(ok, det, 1), 0.0)
+        c = (sv - a * su) / n
+        err = ((a[:, None] * u + c[:, None] - v) ** 2).sum(1)
+        return np.where(ok, err, np.inf), a, c
 
     grid = np.concatenate([np.linspace(lo, 0, 20, endpoint=False), np.geomspace(1e-3, 10 * f.max(), 80)])
-    for b in grid:
-        err, coef = fit_b(b)
-        if best is None or err < best[0]:
-            best = (err, b, coef)
-    _, b, coef = best
+    err, _, _ = fit_b(grid)
+    b = float(grid[int(np.argmin(err))])
     step = max(abs(b) * 0.1, 1e-2)
-    for _ in range(40):  # golden-section-like shrink around the best b
-        cands = [b - step, b, b + step]
-        cands = [c for c in cands if c > lo]
-        errs = [fit_b(c)[0] for c in cands]
-        b = cands[int(np.argmin(errs))]
+    for _ in range(40):  # shrink around the best b
+        cands = np.array([c for c in (b - step, b, b + step) if c > lo])
+        err, _, _ = fit_b(cands)
+        b = float(cands[int(np.argmin(err))])
         step *= 0.6
-    coef = fit_b(b)[1]
-    return Rational(float(coef[0]), float(b), float(coef[1]))
+    _, a, c = fit_b(b)
+    return Rational(float(a[0]), b, float(c[0]))
 
 
 def _paper_k1(f, v):

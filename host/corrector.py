@@ -14,7 +14,7 @@ from .pixels import PIXEL_TYPES, describe, fill_values, frame_layout
 
 #: Work-group size (x, y). Kept fixed for every launch: PoCL compiles a kernel
 #: once per work-group size, so a size that followed the frame would recompile.
-LOCAL_SIZE = (128, 1)
+LOCAL_SIZE = (32, 4)
 #: Output pixels per work-item along x (undistort_run8 in kernels/undistort.cl).
 PIXELS_PER_ITEM = 8
 

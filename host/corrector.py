@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import threading
 
 import numpy as np
@@ -97,6 +98,9 @@ class Corrector:
         self._buffers = {}
         self._lock = threading.Lock()
         self._same = Geometry.same(self.width, self.height)
+        # CPU devices (PoCL) share the host's memory: frames are used in place there
+        dev = self.queue.device
+        self._host_memory = bool(dev.type & cl.device_type.CPU) and os.environ.get("ZOOMCORR_ZERO_COPY", "1") != "0"
 
     # -- helpers -----------------------------------------------------------
     def _buffer(self, key, nbytes, flags):
@@ -187,8 +191,14 @@ class Corrector:
         shape = self.output_shape(geometry)
         with self._lock:
             result = self._output(out, shape, on_device)
+            zero_copy = not on_device and self._host_memory
             if on_device:
                 src, dst = frame.data, result.data
+            elif zero_copy:
+                # a CPU device works in host memory: wrap the arrays instead of copying them
+                mf = cl.mem_flags
+                src = cl.Buffer(self.context, mf.READ_ONLY | mf.USE_HOST_PTR, hostbuf=frame)
+                dst = cl.Buffer(self.context, mf.WRITE_ONLY | mf.USE_HOST_PTR, hostbuf=result)
             else:
                 src = self._src
                 cl.enqueue_copy(self.queue, src, frame, is_blocking=False)
@@ -199,7 +209,14 @@ class Corrector:
                           dst, geometry.width * self.channels, geometry.width, geometry.height,
                           model.k1, model.xc, model.yc,
                           geometry.x0, geometry.y0, geometry.sx, geometry.sy, self._fill4)
-            if not on_device:
+            if zero_copy:
+                # mapping makes the results visible in `result` (the spec's rule for USE_HOST_PTR)
+                mapped, _ = cl.enqueue_map_buffer(self.queue, dst, cl.map_flags.READ, 0, result.shape,
+                                                  result.dtype, is_blocking=True)
+                del mapped
+                src.release()
+                dst.release()
+            elif not on_device:
                 cl.enqueue_copy(self.queue, result, dst, is_blocking=True)
         return result
 

@@ -119,3 +119,16 @@ def test_plan_reused_across_changing_parameters():
         m = model_for(shape, frac)
         assert_close(corr(frame, m), undistort_reference(frame, m), np.uint8, f"frac {frac}")
     assert corr.program is prg
+
+
+def test_read_only_frame_and_copy_path_agree(monkeypatch):
+    """Zero-copy (CPU devices) and copying paths give the same frames; read-only input is fine."""
+    shape = (37, 53, 3)
+    frame = textured(shape, np.uint8)
+    frame.setflags(write=False)
+    m = model_for(shape, -0.5)
+    a = Corrector(shape, np.uint8)(frame, m)
+    monkeypatch.setenv("ZOOMCORR_ZERO_COPY", "0")
+    b = Corrector(shape, np.uint8)(frame, m)
+    np.testing.assert_array_equal(a, b)
+    assert_close(a, undistort_reference(frame, m), np.uint8, "read-only frame")

@@ -94,7 +94,6 @@ class Corrector:
         self._fill4 = np.zeros(4, np.float32)
         self._fill4[:self.channels] = self.fill
         self._frame_elems = self.height * self.width * self.channels
-        self._src = cl.Buffer(context, cl.mem_flags.READ_ONLY, self._frame_elems * self.dtype.itemsize)
         self._buffers = {}
         self._lock = threading.Lock()
         self._same = Geometry.same(self.width, self.height)
@@ -200,7 +199,7 @@ class Corrector:
                 src = cl.Buffer(self.context, mf.READ_ONLY | mf.USE_HOST_PTR, hostbuf=frame)
                 dst = cl.Buffer(self.context, mf.WRITE_ONLY | mf.USE_HOST_PTR, hostbuf=result)
             else:
-                src = self._src
+                src = self._buffer("src", frame.nbytes, cl.mem_flags.READ_ONLY)
                 cl.enqueue_copy(self.queue, src, frame, is_blocking=False)
                 dst = self._buffer("dst", result.nbytes, cl.mem_flags.WRITE_ONLY)
             gsize, lsize = self._global_size(geometry)

@@ -99,13 +99,6 @@ class Geometry:
         """Output ``(height, width)``."""
         return (int(self.height), int(self.width))
 
-    def undistorted_grid(self):
-        """Undistorted (x, y) of every output pixel, shape (H, W, 2), float64."""
-        xs = self.x0 + self.sx * np.arange(self.width)
-        ys = self.y0 + self.sy * np.arange(self.height)
-        gx, gy = np.meshgrid(xs, ys)
-        return np.stack([gx, gy], axis=-1)
-
     # -- constructors --------------------------------------------------------
     @classmethod
     def same(cls, width, height):

@@ -46,7 +46,7 @@ inline float4 undistort_edge(float4 p, real_t k1, real_t xc, real_t yc)
     const real_t den = (real_t)1 + k1 * r2;
     if (!(den > (real_t)0))
         return (float4)(NAN, NAN, NAN, NAN);
-    const real_t g = (real_t)1 / den;
+    const real_t g = forward_scale(k1, r2);
     const real_t h = (real_t)-2 * k1 * g * g;
     const real_t f = h * (dx * p.z + dy * p.w) / (g + h * r2);
     real_t mx = p.z - f * dx, my = p.w - f * dy;

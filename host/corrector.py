@@ -13,11 +13,41 @@ from .geometry import Geometry, resolve_geometry
 from .model import DivisionModel
 from .pixels import PIXEL_TYPES, describe, fill_values, frame_layout
 
-#: Work-group size (x, y). Kept fixed for every launch: PoCL compiles a kernel
-#: once per work-group size, so a size that followed the frame would recompile.
-LOCAL_SIZE = (32, 4)
-#: Output pixels per work-item along x (undistort_run8 in kernels/undistort.cl).
-PIXELS_PER_ITEM = 8
+#: Work-group size (x, y) per device kind. Kept fixed for every launch: PoCL
+#: compiles a kernel once per work-group size, so a size that followed the
+#: frame would recompile.
+LOCAL_SIZE = {"cpu": (16, 8), "other": (32, 4)}
+#: Pixels per run (-D RUN, the vector width) and runs per work-item (-D RUNS)
+#: of kernels/undistort.cl. On a CPU, 16 pixels fill an AVX-512 vector, and
+#: four independent runs per work-item let the core overlap their latencies.
+PIXELS_PER_RUN = {"cpu": 16, "other": 8}
+RUNS_PER_ITEM = {"cpu": 4, "other": 1}
+
+
+def device_kind(device):
+    """``"cpu"`` for CPU devices (PoCL), ``"other"`` for the rest."""
+    import pyopencl as cl
+
+    return "cpu" if device.type & cl.device_type.CPU else "other"
+
+
+def kernel_options(device, dtype):
+    """Build options of ``undistort.cl`` for ``device`` and pixel ``dtype``.
+
+    On CPU devices: runs of 16 pixels, four per work-item, and for uint8
+    frames AVX-512 gathers where the compiler targets them (the kernel
+    checks). ``ZOOMCORR_GATHER=0`` turns the gathers off (plain loads, as on
+    a GPU).
+
+    Returns
+    -------
+    dict
+        ``RUN``, ``RUNS``, ``ZC_GATHER`` and ``PIXEL_UCHAR`` defines.
+    """
+    kind = device_kind(device)
+    gather = kind == "cpu" and os.environ.get("ZOOMCORR_GATHER", "1") != "0"
+    return {"RUN": PIXELS_PER_RUN[kind], "RUNS": RUNS_PER_ITEM[kind], "ZC_GATHER": int(gather),
+            "PIXEL_UCHAR": int(np.dtype(dtype) == np.uint8)}
 
 
 def _round_up(n, m):
@@ -81,6 +111,9 @@ class Corrector:
         self.queue = queue or cl.CommandQueue(context)
         cl_type, is_float, _ = PIXEL_TYPES[self.dtype]
         defines = {"PIXEL_T": cl_type, "CN": self.channels, "PIXEL_FLOAT": int(is_float)}
+        defines.update(kernel_options(self.queue.device, self.dtype))
+        self._item_pixels = defines["RUN"] * defines["RUNS"]
+        self._local_size = LOCAL_SIZE[device_kind(self.queue.device)]
         self.program = build_program(context, "undistort.cl", defines)
         # Kernel objects are kept: each `program.name` lookup makes a new one.
         self._k_frame = cl.Kernel(self.program, "undistort")
@@ -159,10 +192,10 @@ class Corrector:
         return out
 
     def _global_size(self, geometry, n=None):
-        lx, ly = LOCAL_SIZE
-        # each work-item writes PIXELS_PER_ITEM consecutive pixels of a row
-        g = (_round_up(-(-geometry.width // PIXELS_PER_ITEM), lx), _round_up(geometry.height, ly))
-        return (g + (n,), LOCAL_SIZE + (1,)) if n is not None else (g, LOCAL_SIZE)
+        lx, ly = self._local_size
+        # each work-item writes self._item_pixels consecutive pixels of a row
+        g = (_round_up(-(-geometry.width // self._item_pixels), lx), _round_up(geometry.height, ly))
+        return (g + (n,), self._local_size + (1,)) if n is not None else (g, self._local_size)
 
     # -- correction ----------------------------------------------------------
     def __call__(self, frame, model, out=None):

@@ -8,17 +8,30 @@
  *   -D PIXEL_FLOAT=0|1              1 for float pixels, 0 for integer ones,
  *                                   which are rounded to nearest (ties to
  *                                   even) and saturated (default 0)
+ *   -D RUN=8|16                     pixels per run: the vector width (default 8)
+ *   -D RUNS=n                       runs per work-item (default 1)
+ *   -D ZC_GATHER=0|1                1: on x86 CPU devices with AVX-512, read
+ *                                   uchar neighbours with vector gathers
+ *                                   (default 0: plain loads, any device)
  *
  * Per output pixel: output geometry -> undistorted point -> inverse radial
  * map (division.h) -> bilinear sample; a neighbour outside the frame takes
  * the fill value (OpenCV's BORDER_CONSTANT). The bilinear weights are float,
  * from the exact source position (as OpenCV 5's remap with float maps; no
- * 1/32 px quantisation). Each work-item computes 8 pixels of a row with
- * float8 vectors; there are no data-dependent branches but the tail store.
+ * 1/32 px quantisation).
+ *
+ * Each work-item computes a run of RUN consecutive pixels of one row with
+ * RUN-wide vectors, and takes one of three paths, the same for all its lanes:
+ *   - no lane has a source: the run is the fill value;
+ *   - every lane's four neighbours lie inside the frame, above its last row:
+ *     no clamps and no masks (most of a frame);
+ *   - otherwise (the frame's border): clamped addresses, masked neighbours.
+ * All three give what the general path would: the NumPy twin
+ * (zoomcorr.host.reference) has one path only.
  *
  * Argument order: source (pointer, row step, width, height), destination
  * (pointer, row step, width, height), then per-frame scalars. Steps are in
- * elements of PIXEL_T. The NumPy twin is zoomcorr.host.reference.
+ * elements of PIXEL_T.
  */
 #include "division.h"
 
@@ -34,95 +47,338 @@
 #ifndef PIXEL_FLOAT
 #define PIXEL_FLOAT 0
 #endif
-
+#ifndef PIXEL_UCHAR
+#define PIXEL_UCHAR 0
+#endif
+#ifndef RUN
+#define RUN 8
+#endif
+#if RUN != 8 && RUN != 16
+#error "RUN must be 8 or 16"
+#endif
+#ifndef RUNS
+#define RUNS 1
+#endif
+#ifndef ZC_GATHER
+#define ZC_GATHER 0
+#endif
+/* Gathers only where the compiler targets AVX-512 (PoCL on such a CPU). */
+#if ZC_GATHER && PIXEL_UCHAR && RUN == 16 && defined(__AVX512F__) && defined(__AVX512BW__)
+#define USE_GATHER 1
+#else
+#define USE_GATHER 0
+#endif
 
 #define CAT_(a, b) a##b
 #define CAT(a, b) CAT_(a, b)
-#define PIXEL8_T CAT(PIXEL_T, 8)
-#define VSTORE8(v, o, p) vstore8(v, o, p)
-#if PIXEL_FLOAT
-#define TO_PIXEL8(v) (v)
-#else
-#define TO_PIXEL8(v) CAT(CAT(convert_, PIXEL8_T), _sat_rte)(v)
-#endif
-/* Eight scalar loads at element offsets `a` (+ channel c), as a float8. */
-#define GATHER8(p, a, c) ((float8)((float)p[a.s0 + c], (float)p[a.s1 + c], (float)p[a.s2 + c], \
-                                   (float)p[a.s3 + c], (float)p[a.s4 + c], (float)p[a.s5 + c], \
-                                   (float)p[a.s6 + c], (float)p[a.s7 + c]))
+#define VF CAT(float, RUN)
+#define VI CAT(int, RUN)
+#define VU CAT(uint, RUN)
+#define VP CAT(PIXEL_T, RUN)
+#define CVT_F(v) CAT(convert_float, RUN)(v)
+#define CVT_I(v) CAT(convert_int, RUN)(v)
+#define CVT_P(v) CAT(convert_, VP)(v)
+#define AS_I(v) CAT(as_int, RUN)(v)
+#define AS_U(v) CAT(as_uint, RUN)(v)
 
-/* Eight consecutive output pixels of row Y from X0 (a work-item's run), the coordinate maths in
- * float8 vectors: per-row terms once, then the inverse map and the weights
- * for 8 pixels at a time. The neighbour loads are gathers; the stores are
- * one vstore8 per channel plane for gray and per pixel otherwise. */
-__attribute__((always_inline)) inline void undistort_run8(__global const PIXEL_T *src, int src_step, int src_w, int src_h,
+/* Helpers are inlined: PoCL would otherwise call them (and spill every vector). */
+#define INLINE __attribute__((always_inline)) inline
+
+/* Lanes of a comparison result (0 or -1 each) and-ed / or-ed together; in
+ * place of all() and any(), which PoCL calls as functions. */
+INLINE int lanes_and(VI m)
+{
+#if RUN == 16
+    const int8 m8 = m.lo & m.hi;
+#else
+    const int8 m8 = m;
+#endif
+    const int4 m4 = m8.lo & m8.hi;
+    const int2 m2 = m4.lo & m4.hi;
+    return m2.x & m2.y;
+}
+
+INLINE int lanes_or(VI m)
+{
+#if RUN == 16
+    const int8 m8 = m.lo | m.hi;
+#else
+    const int8 m8 = m;
+#endif
+    const int4 m4 = m8.lo | m8.hi;
+    const int2 m2 = m4.lo | m4.hi;
+    return m2.x | m2.y;
+}
+
+/* Unaligned types for stores at any byte offset. */
+typedef VP __attribute__((aligned(1))) vp_unaligned;
+typedef uint __attribute__((aligned(1))) uint_unaligned;
+typedef ushort __attribute__((aligned(1))) ushort_unaligned;
+typedef VU __attribute__((aligned(1))) vu_unaligned;
+
+/* FOR_LANES(M, P, A): M(k, P, A) for every lane k (a swizzle digit), comma-separated. */
+#if RUN == 8
+#define LANE_STEPS (VF)(0.f, 1.f, 2.f, 3.f, 4.f, 5.f, 6.f, 7.f)
+#define FOR_LANES(M, P, A) M(0, P, A), M(1, P, A), M(2, P, A), M(3, P, A), \
+                           M(4, P, A), M(5, P, A), M(6, P, A), M(7, P, A)
+#else
+#define LANE_STEPS (VF)(0.f, 1.f, 2.f, 3.f, 4.f, 5.f, 6.f, 7.f, 8.f, 9.f, 10.f, 11.f, 12.f, 13.f, 14.f, 15.f)
+#define FOR_LANES(M, P, A) M(0, P, A), M(1, P, A), M(2, P, A), M(3, P, A), \
+                           M(4, P, A), M(5, P, A), M(6, P, A), M(7, P, A), \
+                           M(8, P, A), M(9, P, A), M(a, P, A), M(b, P, A), \
+                           M(c, P, A), M(d, P, A), M(e, P, A), M(f, P, A)
+#endif
+/* RUN scalar loads P[A.sk] as one float vector */
+#define LOAD_LANE(k, P, A) (float)(P)[(A).s##k]
+#define LOADF(P, A) ((VF)(FOR_LANES(LOAD_LANE, P, A)))
+/* Correctly rounded square roots. On x86 (PoCL) lane by lane with the
+ * compiler's builtin, which becomes one vector instruction: PoCL's sqrt() is
+ * a function call, and every vector live across it is spilled. */
+#if defined(__clang__) && defined(__x86_64__)
+#define SQRT_LANE(k, V, _) __builtin_sqrtf((V).s##k)
+#define SQRTF(V) ((VF)(FOR_LANES(SQRT_LANE, V, _)))
+#else
+#define SQRTF(V) sqrt(V)
+#endif
+
+/* Integer results: round to nearest, ties to even, for 0 <= v < 2^22 (the
+ * sum is exact there and the float's low mantissa bits hold the integer).
+ * A blend of in-range values and an in-range fill is never out of range,
+ * so no saturation is needed beyond the convert. */
+#if PIXEL_FLOAT
+#define TO_PIXELS(v) (v)
+#else
+#define TO_PIXELS(v) CVT_P(AS_I((v) + (VF)12582912.f) - (VI)0x4B400000)
+#endif
+
+#if CN == 1
+#define FILL_C(c) fill.x
+#else
+#define FILL_C(c) ((c) == 0 ? fill.x : (c) == 1 ? fill.y : (c) == 2 ? fill.z : fill.w)
+#endif
+
+/* Store channel plane c of a run into the interleaved row: `count` (<= RUN) pixels. */
+INLINE void store_plane(__global PIXEL_T *out, int c, VP p, int count)
+{
+#if CN == 1
+    if (count == RUN) {
+        *(__global vp_unaligned *)out = p;
+        return;
+    }
+#endif
+    PIXEL_T lanes[RUN] __attribute__((aligned(64)));
+    *(VP *)lanes = p;
+    for (int k = 0; k < count; ++k)
+        out[k * CN + c] = lanes[k];
+}
+
+#if USE_GATHER
+typedef int zc_v16si __attribute__((vector_size(64)));
+typedef char zc_v64qi __attribute__((vector_size(64)));
+/* 16 little-endian 32-bit words at byte offsets `off` from `base` (no bounds check) */
+#define GATHER32(base, off) AS_U(__builtin_ia32_gathersiv16si((zc_v16si)((int16)0), \
+        (const void *)(size_t)(base), (zc_v16si)(off), (unsigned short)0xffff, 1))
+#define BYTE_F(v, i) CVT_F(((v) >> (uint)(8 * (i))) & (VU)0xff)
+
+/* Interior run of uchar pixels: every neighbour in the frame, rows < h - 1,
+ * so that each 4-byte word read stays inside the frame's buffer. */
+INLINE void interior_uchar(__global const uchar *src, int src_step, __global uchar *out, int count,
+                           VI ix, VI iy, VF w00, VF w01, VF w10, VF w11)
+{
+    const VI a00 = iy * (VI)src_step + ix * (VI)CN;
+#if CN == 1
+    /* both horizontal neighbours from one word */
+    const VU top = GATHER32(src, a00), bot = GATHER32(src, a00 + (VI)src_step);
+    const VF v = w00 * BYTE_F(top, 0) + w01 * BYTE_F(top, 1) + w10 * BYTE_F(bot, 0) + w11 * BYTE_F(bot, 1);
+    store_plane(out, 0, TO_PIXELS(v), count);
+#else
+    const VU p00 = GATHER32(src, a00), p01 = GATHER32(src, a00 + (VI)CN);
+    const VU p10 = GATHER32(src, a00 + (VI)src_step), p11 = GATHER32(src, a00 + (VI)(src_step + CN));
+    VU packed = (VU)0;
+#pragma unroll
+    for (int c = 0; c < CN; ++c) {
+        const VF v = w00 * BYTE_F(p00, c) + w01 * BYTE_F(p01, c) + w10 * BYTE_F(p10, c) + w11 * BYTE_F(p11, c);
+        packed |= AS_U(AS_I(v + (VF)12582912.f) - (VI)0x4B400000) << (uint)(8 * c);
+    }
+    if (count < RUN) {
+        for (int k = 0; k < count; ++k)
+            for (int c = 0; c < CN; ++c)
+                out[k * CN + c] = (uchar)(packed[k] >> (8 * c));
+        return;
+    }
+#if CN == 4
+    *(__global vu_unaligned *)out = packed;
+#elif defined(__AVX512VBMI__)
+    /* drop every 4th byte, then one masked 48-byte store */
+    const zc_v64qi keep = {0, 1, 2, 4, 5, 6, 8, 9, 10, 12, 13, 14, 16, 17, 18, 20, 21, 22, 24, 25, 26,
+                           28, 29, 30, 32, 33, 34, 36, 37, 38, 40, 41, 42, 44, 45, 46, 48, 49, 50,
+                           52, 53, 54, 56, 57, 58, 60, 61, 62, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0};
+    __builtin_ia32_storedquqi512_mask((zc_v64qi *)(size_t)out,
+                                      __builtin_ia32_permvarqi512((zc_v64qi)packed, keep), 0xffffffffffffULL);
+#else
+    /* overlapping 4-byte stores in order, the last pixel in 2 + 1 bytes */
+#pragma unroll
+    for (int k = 0; k < RUN - 1; ++k)
+        *(__global uint_unaligned *)(out + 3 * k) = packed[k];
+    *(__global ushort_unaligned *)(out + 3 * (RUN - 1)) = (ushort)packed[RUN - 1];
+    out[3 * RUN - 1] = (uchar)(packed[RUN - 1] >> 16);
+#endif
+#endif
+}
+#endif
+
+/* Source positions of a run of RUN output pixels of row Y from X0. */
+typedef struct {
+    VF xd, yd;   /* distorted source position (x, y), px */
+    VI valid;    /* has a source and at least one neighbour in the frame */
+} run_source;
+
+INLINE run_source source_of_run(int X0, int Y, int src_w, int src_h,
+                                real_t k1, real_t xc, real_t yc,
+                                real_t x0, real_t y0, real_t sx, real_t sy)
+{
+    /* The coordinate maths in RUN-wide vectors, the per-row terms once.
+     * Plain operators rather than select/min/max/floor builtins: PoCL calls
+     * those as functions, which costs more than the arithmetic here. No
+     * fused multiply-adds: each operation rounds as the twin's does, so the
+     * source positions are the twin's to the bit, whatever the compiler. */
+#pragma OPENCL FP_CONTRACT OFF
+    const VF X = (VF)((float)X0) + LANE_STEPS;
+    const VF xu = (VF)x0 + (VF)sx * X;
+    const float yu = y0 + sy * (float)Y;
+    const float dy = yu - yc;
+    const VF dx = xu - (VF)xc;
+    /* inverse_displacement() of division.h, in vectors */
+    const VF q = (VF)(4.f * k1) * (dx * dx + (VF)(dy * dy));
+    const VF disc = (VF)1.f - q;
+    const VI has_source = disc >= (VF)0.f;
+    const VF root = (VF)1.f + SQRTF(has_source ? disc : (VF)0.f);
+    const VF t = has_source ? q / (root * root) : (VF)-2.f;
+    run_source s;
+    s.xd = xu + t * dx;
+    s.yd = (VF)yu + t * (VF)dy;
+    s.valid = (t > (VF)-1.f) & (s.xd > (VF)-1.f) & (s.yd > (VF)-1.f)
+              & (s.xd < (VF)(float)src_w) & (s.yd < (VF)(float)src_h);
+    return s;
+}
+
+/* Lanes whose four neighbours lie inside the frame, in rows < h - 2:
+ * 0 <= ix <= w - 2 and 0 <= iy <= h - 3 (a word read there stays in the buffer). */
+INLINE VI interior_lanes(run_source s, int src_w, int src_h)
+{
+    return s.valid & (s.xd >= (VF)0.f) & (s.yd >= (VF)0.f)
+           & (s.xd < (VF)(float)(src_w - 1)) & (s.yd < (VF)(float)(src_h - 2));
+}
+
+/* A run whose lanes are all interior: no clamps, no masks. */
+INLINE void sample_interior(run_source s, __global const PIXEL_T *src, int src_step,
+                            __global PIXEL_T *out, int count)
+{
+    /* xd, yd >= 0: floor is truncation */
+    const VI ix = CVT_I(s.xd), iy = CVT_I(s.yd);
+    const VF ax = s.xd - CVT_F(ix), ay = s.yd - CVT_F(iy);
+    const VF w00 = ((VF)1.f - ax) * ((VF)1.f - ay), w01 = ax * ((VF)1.f - ay);
+    const VF w10 = ((VF)1.f - ax) * ay, w11 = ax * ay;
+#if USE_GATHER
+    interior_uchar(src, src_step, out, count, ix, iy, w00, w01, w10, w11);
+#else
+    const VI a00 = iy * (VI)src_step + ix * (VI)CN, a10 = a00 + (VI)src_step;
+#pragma unroll
+    for (int c = 0; c < CN; ++c) {
+        const VF v = w00 * LOADF(src + c, a00) + w01 * LOADF(src + (CN + c), a00)
+                     + w10 * LOADF(src + c, a10) + w11 * LOADF(src + (CN + c), a10);
+        store_plane(out, c, TO_PIXELS(v), count);
+    }
+#endif
+}
+
+/* Sample a run (see the file comment) and store its `count` (<= RUN) pixels at `out`. */
+INLINE void sample_run(run_source s, __global const PIXEL_T *src, int src_step, int src_w, int src_h,
+                       __global PIXEL_T *out, int count, float4 fill)
+{
+    const VI valid = s.valid;
+    if (!lanes_or(valid)) {
+#pragma unroll
+        for (int c = 0; c < CN; ++c)
+            store_plane(out, c, TO_PIXELS((VF)FILL_C(c)), count);
+        return;
+    }
+    if (lanes_and(interior_lanes(s, src_w, src_h))) {
+        sample_interior(s, src, src_step, out, count);
+        return;
+    }
+
+    /* the border: clamped addresses, neighbours outside the frame take the fill */
+    /* xs, ys in (-1, w) x (-1, h): floor(v) = (int)(v + 1) - 1 */
+    const VF xs = valid ? s.xd : (VF)0.f, ys = valid ? s.yd : (VF)0.f;
+    const VI ix = CVT_I(xs + (VF)1.f) - (VI)1, iy = CVT_I(ys + (VF)1.f) - (VI)1;
+    const VF ax = xs - CVT_F(ix), ay = ys - CVT_F(iy);
+    const VF w00 = ((VF)1.f - ax) * ((VF)1.f - ay), w01 = ax * ((VF)1.f - ay);
+    const VF w10 = ((VF)1.f - ax) * ay, w11 = ax * ay;
+    const VI in_x0 = ix >= (VI)0, in_x1 = ix + (VI)1 < (VI)src_w;
+    const VI in_y0 = iy >= (VI)0, in_y1 = iy + (VI)1 < (VI)src_h;
+    const VI cx0 = (in_x0 ? ix : (VI)0) * (VI)CN, cx1 = (in_x1 ? ix + (VI)1 : (VI)(src_w - 1)) * (VI)CN;
+    const VI ry0 = (in_y0 ? iy : (VI)0) * (VI)src_step;
+    const VI ry1 = (in_y1 ? iy + (VI)1 : (VI)(src_h - 1)) * (VI)src_step;
+    const VI a00 = ry0 + cx0, a01 = ry0 + cx1, a10 = ry1 + cx0, a11 = ry1 + cx1;
+    const VI m00 = in_y0 & in_x0, m01 = in_y0 & in_x1, m10 = in_y1 & in_x0, m11 = in_y1 & in_x1;
+#pragma unroll
+    for (int c = 0; c < CN; ++c) {
+        const VF fc = (VF)FILL_C(c);
+        const VF v00 = m00 ? LOADF(src + c, a00) : fc;
+        const VF v01 = m01 ? LOADF(src + c, a01) : fc;
+        const VF v10 = m10 ? LOADF(src + c, a10) : fc;
+        const VF v11 = m11 ? LOADF(src + c, a11) : fc;
+        const VF v = valid ? w00 * v00 + w01 * v01 + w10 * v10 + w11 * v11 : fc;
+        store_plane(out, c, TO_PIXELS(v), count);
+    }
+}
+
+
+/* RUNS runs of one row from X0, their coordinate maths first: the runs are
+ * independent, so the CPU overlaps one's long chain of latencies (square
+ * root, division) with the other's. */
+INLINE void undistort_item(__global const PIXEL_T *src, int src_step, int src_w, int src_h,
                            __global PIXEL_T *dst, int dst_step, int dst_w,
                            int X0, int Y,
                            real_t k1, real_t xc, real_t yc,
                            real_t x0, real_t y0, real_t sx, real_t sy, float4 fill)
 {
-    const float f[4] = {fill.x, fill.y, fill.z, fill.w};
-    /* Plain operators rather than select/min/max/floor builtins: PoCL calls
-     * those as functions, which costs more than the arithmetic here. */
-    const float8 X = (float8)((float)X0) + (float8)(0.f, 1.f, 2.f, 3.f, 4.f, 5.f, 6.f, 7.f);
-    const float8 xu = (float8)x0 + (float8)sx * X;
-    const float yu = y0 + sy * (float)Y;
-    const float dy = yu - yc;
-    const float8 dx = xu - (float8)xc;
-    const float8 q = (float8)(4.f * k1) * (dx * dx + (float8)(dy * dy));
-    const float8 disc = (float8)1.f - q;
-    const int8 has_source = disc >= (float8)0.f;
-    const float8 root = (float8)1.f + native_sqrt(has_source ? disc : (float8)0.f);
-    const float8 t = has_source ? q / (root * root) : (float8)-2.f;
-    const float8 xd = xu + t * dx;
-    const float8 yd = (float8)yu + t * (float8)dy;
-    const int8 valid = (t > (float8)-1.f) & (xd > (float8)-1.f) & (yd > (float8)-1.f)
-                       & (xd < (float8)(float)src_w) & (yd < (float8)(float)src_h);
-    /* xs, ys in (-1, w) x (-1, h): floor(v) = (int)(v + 1) - 1 */
-    const float8 xs = valid ? xd : (float8)0.f, ys = valid ? yd : (float8)0.f;
-    const int8 ix = convert_int8(xs + (float8)1.f) - (int8)1, iy = convert_int8(ys + (float8)1.f) - (int8)1;
-    const float8 ax = xs - convert_float8(ix), ay = ys - convert_float8(iy);
-    const float8 w00 = ((float8)1.f - ax) * ((float8)1.f - ay), w01 = ax * ((float8)1.f - ay);
-    const float8 w10 = ((float8)1.f - ax) * ay, w11 = ax * ay;
-    const int8 in_x0 = ix >= (int8)0, in_x1 = ix + (int8)1 < (int8)src_w;
-    const int8 in_y0 = iy >= (int8)0, in_y1 = iy + (int8)1 < (int8)src_h;
-    const int8 cx0 = (in_x0 ? ix : (int8)0) * CN, cx1 = (in_x1 ? ix + (int8)1 : (int8)(src_w - 1)) * CN;
-    const int8 ry0 = (in_y0 ? iy : (int8)0) * src_step, ry1 = (in_y1 ? iy + (int8)1 : (int8)(src_h - 1)) * src_step;
-    const int8 a00 = ry0 + cx0, a01 = ry0 + cx1, a10 = ry1 + cx0, a11 = ry1 + cx1;
-    const int8 m00 = in_y0 & in_x0, m01 = in_y0 & in_x1, m10 = in_y1 & in_x0, m11 = in_y1 & in_x1;
-    __global PIXEL_T *out = dst + (size_t)Y * dst_step + (size_t)X0 * CN;
-    const bool full = X0 + 8 <= dst_w;
+    run_source s[RUNS];
+    VI inside = (VI)-1;
 #pragma unroll
-    for (int c = 0; c < CN; ++c) {
-        const float8 fc = (float8)f[c];
-        const float8 v00 = m00 ? GATHER8(src, a00, c) : fc;
-        const float8 v01 = m01 ? GATHER8(src, a01, c) : fc;
-        const float8 v10 = m10 ? GATHER8(src, a10, c) : fc;
-        const float8 v11 = m11 ? GATHER8(src, a11, c) : fc;
-        const float8 v = valid ? w00 * v00 + w01 * v01 + w10 * v10 + w11 * v11 : fc;
-        PIXEL8_T p = TO_PIXEL8(v);
-#if CN == 1
-        if (full) {
-            VSTORE8(p, 0, out);
-            continue;
-        }
-#endif
-        PIXEL_T lanes[8];
-        VSTORE8(p, 0, lanes);
-        for (int k = 0; k < 8; ++k)
-            if (X0 + k < dst_w) out[k * CN + c] = lanes[k];
+    for (int r = 0; r < RUNS; ++r) {
+        s[r] = source_of_run(X0 + r * RUN, Y, src_w, src_h, k1, xc, yc, x0, y0, sx, sy);
+        inside &= interior_lanes(s[r], src_w, src_h);
+    }
+    __global PIXEL_T *row = dst + (size_t)Y * dst_step;
+    if (X0 + RUNS * RUN <= dst_w && lanes_and(inside)) {
+        /* the common case, in one block */
+#pragma unroll
+        for (int r = 0; r < RUNS; ++r)
+            sample_interior(s[r], src, src_step, row + (size_t)(X0 + r * RUN) * CN, RUN);
+        return;
+    }
+    /* near the border: run by run (a loop, not unrolled: the code is long and rarely run) */
+#pragma unroll 1
+    for (int r = 0; r < RUNS; ++r) {
+        const int x = X0 + r * RUN;
+        if (x < dst_w)
+            sample_run(s[r], src, src_step, src_w, src_h, row + (size_t)x * CN,
+                       dst_w - x < RUN ? dst_w - x : RUN, fill);
     }
 }
 
-/* One frame; the parameters are scalars. Global size (>= dst_w / 8, >= dst_h). */
+/* One frame; the parameters are scalars. Global size (>= dst_w / RUN, >= dst_h). */
 __kernel void undistort(__global const PIXEL_T *src, int src_step, int src_w, int src_h,
                         __global PIXEL_T *dst, int dst_step, int dst_w, int dst_h,
                         real_t k1, real_t xc, real_t yc,
                         real_t x0, real_t y0, real_t sx, real_t sy, float4 fill)
 {
-    const int X0 = get_global_id(0) * 8, Y = get_global_id(1);
+    const int X0 = get_global_id(0) * (RUN * RUNS), Y = get_global_id(1);
     if (X0 >= dst_w || Y >= dst_h)
         return;
-    undistort_run8(src, src_step, src_w, src_h, dst, dst_step, dst_w, X0, Y,
+    undistort_item(src, src_step, src_w, src_h, dst, dst_step, dst_w, X0, Y,
                    k1, xc, yc, x0, y0, sx, sy, fill);
 }
 
@@ -133,11 +389,11 @@ __kernel void undistort_batch(__global const PIXEL_T *src, int src_step, int src
                               int src_frame_step, int dst_frame_step,
                               __global const real_t *params, float4 fill)
 {
-    const int X0 = get_global_id(0) * 8, Y = get_global_id(1), n = get_global_id(2);
+    const int X0 = get_global_id(0) * (RUN * RUNS), Y = get_global_id(1), n = get_global_id(2);
     if (X0 >= dst_w || Y >= dst_h)
         return;
     __global const real_t *p = params + 8 * n;
-    undistort_run8(src + (size_t)n * src_frame_step, src_step, src_w, src_h,
-                   dst + (size_t)n * dst_frame_step, dst_step, dst_w, X0, Y,
-                   p[0], p[1], p[2], p[3], p[4], p[5], p[6], fill);
+    undistort_item(src + (size_t)n * src_frame_step, src_step, src_w, src_h,
+                  dst + (size_t)n * dst_frame_step, dst_step, dst_w, X0, Y,
+                  p[0], p[1], p[2], p[3], p[4], p[5], p[6], fill);
 }

@@ -132,3 +132,102 @@ def test_read_only_frame_and_copy_path_agree(monkeypatch):
     b = Corrector(shape, np.uint8)(frame, m)
     np.testing.assert_array_equal(a, b)
     assert_close(a, undistort_reference(frame, m), np.uint8, "read-only frame")
+
+
+# -- the kernel's three paths (fill, interior, border) and its two ways of loading ------------
+
+@pytest.fixture(params=["1", "0"], ids=["gather", "plain-loads"])
+def load_mode(request, monkeypatch):
+    """AVX-512 gathers where PoCL targets them (the default on CPU devices), and plain loads."""
+    monkeypatch.setenv("ZOOMCORR_GATHER", request.param)
+    return request.param
+
+
+# Wide enough that a row holds several work-items (64 pixels each on a CPU) and a ragged tail.
+WIDE_SHAPES = [(70, 203, 3), (67, 131), (45, 97, 4), (41, 150, 1)]
+
+
+@pytest.mark.parametrize("dtype", DTYPES)
+@pytest.mark.parametrize("shape", WIDE_SHAPES)
+@pytest.mark.parametrize("fit", ["same", "full"])
+def test_paths_match_twin(load_mode, dtype, shape, fit):
+    """Barrel (all interior but the border), pincushion (runs with no source), and an
+    off-centre model: every path of the kernel agrees with the one path of the twin."""
+    frame = textured(shape, dtype, seed=5)
+    h, w = shape[:2]
+    corr = Corrector(shape, dtype, fit=fit, fill=[9, 8, 7, 6][:shape[2] if len(shape) == 3 else 1])
+    for frac, shift in [(-0.6, (0.3, -0.2)), (0.85, (0.0, 0.0)), (-0.2, (w / 5, -h / 6))]:
+        m = model_for(shape, frac, shift)
+        g = corr.geometry(m)
+        want = undistort_reference(frame, m, g, fill=corr.fill)
+        assert_close(corr(frame, m), want, dtype, f"{load_mode} {fit} {shape} frac {frac}")
+
+
+def test_paths_agree_exactly_between_load_modes(monkeypatch):
+    """Gathers and plain loads read the same bytes: identical frames."""
+    shape = (70, 203, 3)
+    frame = textured(shape, np.uint8, seed=2)
+    m = model_for(shape, -0.5, (3.0, 2.0))
+    a = Corrector(shape, np.uint8)(frame, m)
+    monkeypatch.setenv("ZOOMCORR_GATHER", "0")
+    b = Corrector(shape, np.uint8)(frame, m)
+    np.testing.assert_array_equal(a, b)
+
+
+GUARDED = r'''
+import ctypes, mmap, sys
+import numpy as np
+from zoomcorr import Corrector, DivisionModel
+from zoomcorr.host.reference import undistort_reference
+
+PAGE = mmap.PAGESIZE
+libc = ctypes.CDLL(None)
+keep = []
+
+def guarded(shape, at_end):
+    """An array between two inaccessible pages, touching the one after (or before) it."""
+    n = int(np.prod(shape))
+    pages = -(-n // PAGE)
+    buf = mmap.mmap(-1, (pages + 2) * PAGE)
+    base = ctypes.addressof(ctypes.c_char.from_buffer(buf))
+    for addr in (base, base + (pages + 1) * PAGE):
+        assert libc.mprotect(ctypes.c_void_p(addr), ctypes.c_size_t(PAGE), 0) == 0
+    keep.append(buf)
+    start = PAGE + (pages * PAGE - n if at_end else 0)
+    return np.frombuffer(buf, np.uint8, count=n, offset=start).reshape(shape)
+
+rng = np.random.default_rng(1)
+for shape in [(61, 97, 3), (50, 130), (33, 71, 4), (2, 5, 3), (3, 2)]:
+    h, w = shape[:2]
+    for at_end in (True, False):
+        src = guarded(shape, at_end)
+        src[...] = rng.integers(0, 256, shape, dtype=np.uint8)
+        corr = Corrector(shape, np.uint8, fill=5)
+        for frac, dx, dy in [(0.0, 0, 0), (-0.5, 0.4, 0.3), (0.6, -0.3, 0.2), (-0.05, 0.5, 0.5)]:
+            c = ((w - 1) / 2 + dx, (h - 1) / 2 + dy)
+            m = DivisionModel(frac * DivisionModel(0, *c).k1_limit(w, h), *c)
+            out = guarded(shape, not at_end)
+            corr(src, m, out=out)
+            want = undistort_reference(src, m, fill=5)
+            diff = np.abs(out.astype(int) - want.astype(int)).max()
+            assert diff <= 1, (shape, at_end, frac, diff)
+print("ok")
+'''
+
+
+@pytest.mark.parametrize("gather", ["1", "0"], ids=["gather", "plain-loads"])
+def test_no_access_outside_the_frames(gather, tmp_path):
+    """Frames that end (or start) at an inaccessible page: the kernel reads and writes only
+    inside them (a stray access would kill the process). Zero-copy, so the kernel works
+    on the arrays themselves."""
+    import os
+    import subprocess
+    import sys
+
+    script = tmp_path / "guarded.py"
+    script.write_text(GUARDED)
+    env = dict(os.environ, ZOOMCORR_GATHER=gather)
+    res = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, env=env,
+                         timeout=600)
+    assert res.returncode == 0 and "ok" in res.stdout, \
+        f"exit {res.returncode}: {res.stdout[-500:]} {res.stderr[-2000:]}"

@@ -141,14 +141,16 @@ typedef VU __attribute__((aligned(1))) vu_unaligned;
 #define SQRTF(V) sqrt(V)
 #endif
 
-/* Integer results: round to nearest, ties to even, for 0 <= v < 2^22 (the
- * sum is exact there and the float's low mantissa bits hold the integer).
- * A blend of in-range values and an in-range fill is never out of range,
- * so no saturation is needed beyond the convert. */
+/* Integer results: round to nearest, ties to even. For 0 <= v < 2^22, v +
+ * 1.5 * 2^23 is rounded so, and its low mantissa bits hold the integer; the
+ * convert to uchar / ushort keeps just those bits (modulo, as C). A blend of
+ * in-range values and an in-range fill is never out of range, so nothing
+ * needs saturating. */
+#define ROUND_BITS(v) AS_U((v) + (VF)12582912.f)
 #if PIXEL_FLOAT
 #define TO_PIXELS(v) (v)
 #else
-#define TO_PIXELS(v) CVT_P(AS_I((v) + (VF)12582912.f) - (VI)0x4B400000)
+#define TO_PIXELS(v) CVT_P(ROUND_BITS(v))
 #endif
 
 #if CN == 1
@@ -194,12 +196,26 @@ INLINE void interior_uchar(__global const uchar *src, int src_step, __global uch
 #else
     const VU p00 = GATHER32(src, a00), p01 = GATHER32(src, a00 + (VI)CN);
     const VU p10 = GATHER32(src, a00 + (VI)src_step), p11 = GATHER32(src, a00 + (VI)(src_step + CN));
+    VU bits[CN];   /* per channel: the result in each word's low byte */
+#pragma unroll
+    for (int c = 0; c < CN; ++c)
+        bits[c] = ROUND_BITS(w00 * BYTE_F(p00, c) + w01 * BYTE_F(p01, c) + w10 * BYTE_F(p10, c)
+                             + w11 * BYTE_F(p11, c));
+#if CN == 3 && defined(__AVX512VBMI__)
+    if (count == RUN) {
+        /* interleave the low bytes: (c0, c1) by one byte permute, then c2; one 48-byte store */
+        const zc_v64qi pick01 = {0, 64, 0, 4, 68, 0, 8, 72, 0, 12, 76, 0, 16, 80, 0, 20, 84, 0, 24, 88, 0, 28, 92, 0, 32, 96, 0, 36, 100, 0, 40, 104, 0, 44, 108, 0, 48, 112, 0, 52, 116, 0, 56, 120, 0, 60, 124, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0}, pick2 = {0, 1, 64, 3, 4, 68, 6, 7, 72, 9, 10, 76, 12, 13, 80, 15, 16, 84, 18, 19, 88, 21, 22, 92, 24, 25, 96, 27, 28, 100, 30, 31, 104, 33, 34, 108, 36, 37, 112, 39, 40, 116, 42, 43, 120, 45, 46, 124, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0};
+        const zc_v64qi c01 = __builtin_ia32_vpermi2varqi512((zc_v64qi)bits[0], pick01, (zc_v64qi)bits[1]);
+        __builtin_ia32_storedquqi512_mask((zc_v64qi *)(size_t)out,
+                                          __builtin_ia32_vpermi2varqi512(c01, pick2, (zc_v64qi)bits[2]),
+                                          0xffffffffffffULL);
+        return;
+    }
+#endif
     VU packed = (VU)0;
 #pragma unroll
-    for (int c = 0; c < CN; ++c) {
-        const VF v = w00 * BYTE_F(p00, c) + w01 * BYTE_F(p01, c) + w10 * BYTE_F(p10, c) + w11 * BYTE_F(p11, c);
-        packed |= AS_U(AS_I(v + (VF)12582912.f) - (VI)0x4B400000) << (uint)(8 * c);
-    }
+    for (int c = 0; c < CN; ++c)
+        packed |= (bits[c] & (VU)0xff) << (uint)(8 * c);
     if (count < RUN) {
         for (int k = 0; k < count; ++k)
             for (int c = 0; c < CN; ++c)
@@ -208,13 +224,6 @@ INLINE void interior_uchar(__global const uchar *src, int src_step, __global uch
     }
 #if CN == 4
     *(__global vu_unaligned *)out = packed;
-#elif defined(__AVX512VBMI__)
-    /* drop every 4th byte, then one masked 48-byte store */
-    const zc_v64qi keep = {0, 1, 2, 4, 5, 6, 8, 9, 10, 12, 13, 14, 16, 17, 18, 20, 21, 22, 24, 25, 26,
-                           28, 29, 30, 32, 33, 34, 36, 37, 38, 40, 41, 42, 44, 45, 46, 48, 49, 50,
-                           52, 53, 54, 56, 57, 58, 60, 61, 62, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0};
-    __builtin_ia32_storedquqi512_mask((zc_v64qi *)(size_t)out,
-                                      __builtin_ia32_permvarqi512((zc_v64qi)packed, keep), 0xffffffffffffULL);
 #else
     /* overlapping 4-byte stores in order, the last pixel in 2 + 1 bytes */
 #pragma unroll
@@ -230,10 +239,10 @@ INLINE void interior_uchar(__global const uchar *src, int src_step, __global uch
 /* Source positions of a run of RUN output pixels of row Y from X0. */
 typedef struct {
     VF xd, yd;   /* distorted source position (x, y), px */
-    VI valid;    /* has a source and at least one neighbour in the frame */
+    VI has;      /* has a source (k1 > 0 leaves none beyond a radius) */
 } run_source;
 
-INLINE run_source source_of_run(int X0, int Y, int src_w, int src_h,
+INLINE run_source source_of_run(int X0, int Y,
                                 real_t k1, real_t xc, real_t yc,
                                 real_t x0, real_t y0, real_t sx, real_t sy)
 {
@@ -257,8 +266,7 @@ INLINE run_source source_of_run(int X0, int Y, int src_w, int src_h,
     run_source s;
     s.xd = xu + t * dx;
     s.yd = (VF)yu + t * (VF)dy;
-    s.valid = (t > (VF)-1.f) & (s.xd > (VF)-1.f) & (s.yd > (VF)-1.f)
-              & (s.xd < (VF)(float)src_w) & (s.yd < (VF)(float)src_h);
+    s.has = has_source;
     return s;
 }
 
@@ -266,7 +274,7 @@ INLINE run_source source_of_run(int X0, int Y, int src_w, int src_h,
  * 0 <= ix <= w - 2 and 0 <= iy <= h - 3 (a word read there stays in the buffer). */
 INLINE VI interior_lanes(run_source s, int src_w, int src_h)
 {
-    return s.valid & (s.xd >= (VF)0.f) & (s.yd >= (VF)0.f)
+    return s.has & (s.xd >= (VF)0.f) & (s.yd >= (VF)0.f)
            & (s.xd < (VF)(float)(src_w - 1)) & (s.yd < (VF)(float)(src_h - 2));
 }
 
@@ -296,7 +304,9 @@ INLINE void sample_interior(run_source s, __global const PIXEL_T *src, int src_s
 INLINE void sample_run(run_source s, __global const PIXEL_T *src, int src_step, int src_w, int src_h,
                        __global PIXEL_T *out, int count, float4 fill)
 {
-    const VI valid = s.valid;
+    /* a source and at least one neighbour in the frame */
+    const VI valid = s.has & (s.xd > (VF)-1.f) & (s.yd > (VF)-1.f)
+                     & (s.xd < (VF)(float)src_w) & (s.yd < (VF)(float)src_h);
     if (!lanes_or(valid)) {
 #pragma unroll
         for (int c = 0; c < CN; ++c)
@@ -348,7 +358,7 @@ INLINE void undistort_item(__global const PIXEL_T *src, int src_step, int src_w,
     VI inside = (VI)-1;
 #pragma unroll
     for (int r = 0; r < RUNS; ++r) {
-        s[r] = source_of_run(X0 + r * RUN, Y, src_w, src_h, k1, xc, yc, x0, y0, sx, sy);
+        s[r] = source_of_run(X0 + r * RUN, Y, k1, xc, yc, x0, y0, sx, sy);
         inside &= interior_lanes(s[r], src_w, src_h);
     }
     __global PIXEL_T *row = dst + (size_t)Y * dst_step;

@@ -27,6 +27,43 @@ def median_time(fn, repeats=20, warmup=3, min_seconds=0.0):
     return statistics.median(times)
 
 
+def interleaved_times(fns, rounds=20, warmup=3):
+    """Time several functions in interleaved rounds, so drifts of a shared machine hit all alike.
+
+    Parameters
+    ----------
+    fns : dict
+        name -> ``(fn, frames)``: ``fn()`` processes ``frames`` frames per call.
+    rounds : int
+        Timed calls of each function; each round calls every function once,
+        in an order rotated from round to round.
+    warmup : int
+        Untimed calls of each function first.
+
+    Returns
+    -------
+    dict
+        name -> ``{"ms", "fps", "ms_q25", "ms_q75"}``, per frame (median and
+        quartiles over the rounds).
+    """
+    names = list(fns)
+    for name in names:
+        for _ in range(warmup):
+            fns[name][0]()
+    times = {name: [] for name in names}
+    for r in range(rounds):
+        for name in names[r % len(names):] + names[:r % len(names)]:
+            fn, frames = fns[name]
+            t0 = time.perf_counter()
+            fn()
+            times[name].append((time.perf_counter() - t0) / frames)
+    out = {}
+    for name, ts in times.items():
+        q25, med, q75 = np.percentile(ts, [25, 50, 75])
+        out[name] = {"ms": med * 1e3, "fps": 1.0 / med, "ms_q25": q25 * 1e3, "ms_q75": q75 * 1e3}
+    return out
+
+
 def environment(queue=None):
     """What the figures were measured on: machine, device, driver, versions."""
     import cv2

@@ -15,7 +15,10 @@ uint8), the median time per frame after warm-up of:
   user must do when the zoom changes);
 - ``numpy_twin``: the NumPy reference (720x576 only, it is slow).
 
-OpenCV runs with as many threads as there are cores. Run:
+All of a case's contenders are timed in interleaved rounds (each round calls
+each once), so that a shared machine's drifts hit them alike; the ratios are
+of medians from the same rounds. OpenCV runs with as many threads as there
+are cores. Run:
 ``zoomcorr bench [--quick]``; writes ``perf/results/corrector.json`` and ``.png``.
 """
 
@@ -29,10 +32,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..host.corrector import Corrector
+from ..host.corrector import Corrector, kernel_options
 from ..host.model import DivisionModel
 from ..host.reference import undistort_reference
-from .common import RESULTS, environment, median_time, save_figure, write_json
+from .common import RESULTS, environment, interleaved_times, median_time, save_figure, write_json
 
 SIZES = {"720x576": (720, 576), "1920x1080": (1920, 1080), "3840x2160": (3840, 2160)}
 
@@ -131,16 +134,14 @@ def bench_case(w, h, channels, repeats, with_twin):
         Km, dm = opencv_camera(m, w, h)
         cv2.undistort(f, Km, dm, dst=out)
 
-    res = {}
-    for name, fn, reps in [("zoomcorr", zc, repeats), ("zoomcorr_device", zc_device, repeats),
-                           ("cv_remap_16sc2", cv16, repeats), ("cv_remap_32fc1", cv32, repeats),
-                           ("cv_initmap_remap", cv_init, max(5, repeats // 2)),
-                           ("cv_undistort", cv_und, max(5, repeats // 2))]:
-        res[name] = median_time(fn, repeats=reps)
-    res["zoomcorr_batch"] = median_time(zc_batch, repeats=max(3, repeats // 8)) / len(frames)
+    fns = {"zoomcorr": (zc, 1), "zoomcorr_device": (zc_device, 1), "zoomcorr_batch": (zc_batch, len(frames)),
+           "cv_remap_16sc2": (cv16, 1), "cv_remap_32fc1": (cv32, 1),
+           "cv_initmap_remap": (cv_init, 1), "cv_undistort": (cv_und, 1)}
+    res = interleaved_times(fns, rounds=repeats)
     if with_twin:
-        res["numpy_twin"] = median_time(lambda: undistort_reference(*nxt()), repeats=3, warmup=1)
-    return {k: {"ms": v * 1e3, "fps": 1.0 / v} for k, v in res.items()}
+        t = median_time(lambda: undistort_reference(*nxt()), repeats=3, warmup=1)
+        res["numpy_twin"] = {"ms": t * 1e3, "fps": 1.0 / t}
+    return res
 
 
 def plot(results, path):
@@ -192,10 +193,14 @@ def main(argv=None):
                   f" | device-only {r['zoomcorr_device']['ms']:7.3f} | batch {r['zoomcorr_batch']['ms']:7.3f}",
                   flush=True)
     ratios = {k: {"vs_remap_16sc2": v["cv_remap_16sc2"]["ms"] / v["zoomcorr"]["ms"],
+                  "vs_remap_32fc1": v["cv_remap_32fc1"]["ms"] / v["zoomcorr"]["ms"],
                   "vs_initmap_remap": v["cv_initmap_remap"]["ms"] / v["zoomcorr"]["ms"],
                   "vs_undistort": v["cv_undistort"]["ms"] / v["zoomcorr"]["ms"]} for k, v in results.items()}
     corr = Corrector((8, 8), np.uint8)
-    data = {"environment": environment(corr.queue), "results": results, "ratios": ratios,
+    env = environment(corr.queue)
+    env["kernel_options"] = {"uint8": kernel_options(corr.queue.device, np.uint8),
+                             "local_size": list(corr._local_size)}
+    data = {"environment": env, "results": results, "ratios": ratios,
             "command": "zoomcorr bench" + (" --quick" if args.quick else "")}
     out = write_json(args.output, data)
     plot(results, Path(args.output).with_suffix(".png"))

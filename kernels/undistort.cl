@@ -20,11 +20,14 @@
  * from the exact source position (as OpenCV 5's remap with float maps; no
  * 1/32 px quantisation).
  *
- * Each work-item computes a run of RUN consecutive pixels of one row with
- * RUN-wide vectors, and takes one of three paths, the same for all its lanes:
+ * Each work-item computes RUNS runs of RUN consecutive pixels of one row,
+ * with RUN-wide vectors. When all its runs are whole and interior (below),
+ * they are sampled together, in one block; otherwise run by run, and each
+ * run takes one of three paths, the same for all its lanes:
  *   - no lane has a source: the run is the fill value;
- *   - every lane's four neighbours lie inside the frame, above its last row:
- *     no clamps and no masks (most of a frame);
+ *   - every lane's four neighbours lie inside the frame, above its last row
+ *     (or the lane has no source, and takes the fill): no clamps, no masks
+ *     (most of a frame);
  *   - otherwise (the frame's border): clamped addresses, masked neighbours.
  * All three give what the general path would: the NumPy twin
  * (zoomcorr.host.reference) has one path only.
@@ -185,22 +188,22 @@ typedef char zc_v64qi __attribute__((vector_size(64)));
 /* Interior run of uchar pixels: every neighbour in the frame, rows < h - 1,
  * so that each 4-byte word read stays inside the frame's buffer. */
 INLINE void interior_uchar(__global const uchar *src, int src_step, __global uchar *out, int count,
-                           VI ix, VI iy, VF w00, VF w01, VF w10, VF w11)
+                           VI ix, VI iy, VF w00, VF w01, VF w10, VF w11, VI use, float4 fill)
 {
     const VI a00 = iy * (VI)src_step + ix * (VI)CN;
 #if CN == 1
     /* both horizontal neighbours from one word */
     const VU top = GATHER32(src, a00), bot = GATHER32(src, a00 + (VI)src_step);
     const VF v = w00 * BYTE_F(top, 0) + w01 * BYTE_F(top, 1) + w10 * BYTE_F(bot, 0) + w11 * BYTE_F(bot, 1);
-    store_plane(out, 0, TO_PIXELS(v), count);
+    store_plane(out, 0, TO_PIXELS(use ? v : (VF)fill.x), count);
 #else
     const VU p00 = GATHER32(src, a00), p01 = GATHER32(src, a00 + (VI)CN);
     const VU p10 = GATHER32(src, a00 + (VI)src_step), p11 = GATHER32(src, a00 + (VI)(src_step + CN));
     VU bits[CN];   /* per channel: the result in each word's low byte */
 #pragma unroll
     for (int c = 0; c < CN; ++c)
-        bits[c] = ROUND_BITS(w00 * BYTE_F(p00, c) + w01 * BYTE_F(p01, c) + w10 * BYTE_F(p10, c)
-                             + w11 * BYTE_F(p11, c));
+        bits[c] = ROUND_BITS(use ? w00 * BYTE_F(p00, c) + w01 * BYTE_F(p01, c) + w10 * BYTE_F(p10, c)
+                                   + w11 * BYTE_F(p11, c) : (VF)FILL_C(c));
 #if CN == 3 && defined(__AVX512VBMI__)
     if (count == RUN) {
         /* interleave the low bytes: (c0, c1) by one byte permute, then c2; one 48-byte store */
@@ -278,24 +281,26 @@ INLINE VI interior_lanes(run_source s, int src_w, int src_h)
            & (s.xd < (VF)(float)(src_w - 1)) & (s.yd < (VF)(float)(src_h - 2));
 }
 
-/* A run whose lanes are all interior: no clamps, no masks. */
-INLINE void sample_interior(run_source s, __global const PIXEL_T *src, int src_step,
-                            __global PIXEL_T *out, int count)
+/* A run whose lanes are interior where `use` is set, and take the fill
+ * elsewhere (-1 everywhere: the common case; the selects then fold away). */
+INLINE void sample_interior(run_source s, VI use, __global const PIXEL_T *src, int src_step,
+                            __global PIXEL_T *out, int count, float4 fill)
 {
-    /* xd, yd >= 0: floor is truncation */
-    const VI ix = CVT_I(s.xd), iy = CVT_I(s.yd);
-    const VF ax = s.xd - CVT_F(ix), ay = s.yd - CVT_F(iy);
+    /* xd, yd >= 0: floor is truncation; lanes not used read pixel (0, 0) */
+    const VF xs = use ? s.xd : (VF)0.f, ys = use ? s.yd : (VF)0.f;
+    const VI ix = CVT_I(xs), iy = CVT_I(ys);
+    const VF ax = xs - CVT_F(ix), ay = ys - CVT_F(iy);
     const VF w00 = ((VF)1.f - ax) * ((VF)1.f - ay), w01 = ax * ((VF)1.f - ay);
     const VF w10 = ((VF)1.f - ax) * ay, w11 = ax * ay;
 #if USE_GATHER
-    interior_uchar(src, src_step, out, count, ix, iy, w00, w01, w10, w11);
+    interior_uchar(src, src_step, out, count, ix, iy, w00, w01, w10, w11, use, fill);
 #else
     const VI a00 = iy * (VI)src_step + ix * (VI)CN, a10 = a00 + (VI)src_step;
 #pragma unroll
     for (int c = 0; c < CN; ++c) {
         const VF v = w00 * LOADF(src + c, a00) + w01 * LOADF(src + (CN + c), a00)
                      + w10 * LOADF(src + c, a10) + w11 * LOADF(src + (CN + c), a10);
-        store_plane(out, c, TO_PIXELS(v), count);
+        store_plane(out, c, TO_PIXELS(use ? v : (VF)FILL_C(c)), count);
     }
 #endif
 }
@@ -313,8 +318,10 @@ INLINE void sample_run(run_source s, __global const PIXEL_T *src, int src_step, 
             store_plane(out, c, TO_PIXELS((VF)FILL_C(c)), count);
         return;
     }
-    if (lanes_and(interior_lanes(s, src_w, src_h))) {
-        sample_interior(s, src, src_step, out, count);
+    /* every lane interior, or without a source (as at the edge of a pincushion's canvas) */
+    const VI interior = interior_lanes(s, src_w, src_h);
+    if (lanes_and(interior | ~valid)) {
+        sample_interior(s, interior, src, src_step, out, count, fill);
         return;
     }
 
@@ -366,7 +373,7 @@ INLINE void undistort_item(__global const PIXEL_T *src, int src_step, int src_w,
         /* the common case, in one block */
 #pragma unroll
         for (int r = 0; r < RUNS; ++r)
-            sample_interior(s[r], src, src_step, row + (size_t)(X0 + r * RUN) * CN, RUN);
+            sample_interior(s[r], (VI)-1, src, src_step, row + (size_t)(X0 + r * RUN) * CN, RUN, fill);
         return;
     }
     /* near the border: run by run (a loop, not unrolled: the code is long and rarely run) */

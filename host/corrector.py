@@ -22,6 +22,8 @@ LOCAL_SIZE = {"cpu": (16, 8), "other": (32, 4)}
 #: four independent runs per work-item let the core overlap their latencies.
 PIXELS_PER_RUN = {"cpu": 16, "other": 8}
 RUNS_PER_ITEM = {"cpu": 4, "other": 1}
+#: ... and for uint16 / float32 frames on a CPU (plain loads: long code, built faster)
+RUNS_PER_ITEM_WIDE = 2
 
 
 def device_kind(device):
@@ -34,10 +36,10 @@ def device_kind(device):
 def kernel_options(device, dtype):
     """Build options of ``undistort.cl`` for ``device`` and pixel ``dtype``.
 
-    On CPU devices: runs of 16 pixels, four per work-item, and for uint8
-    frames AVX-512 gathers where the compiler targets them (the kernel
-    checks). ``ZOOMCORR_GATHER=0`` turns the gathers off (plain loads, as on
-    a GPU).
+    On CPU devices: runs of 16 pixels, four per work-item (two for uint16 and
+    float32), and for uint8 frames AVX-512 gathers where the compiler targets
+    them (the kernel checks). ``ZOOMCORR_GATHER=0`` turns the gathers off
+    (plain loads, as on a GPU).
 
     Returns
     -------
@@ -45,9 +47,10 @@ def kernel_options(device, dtype):
         ``RUN``, ``RUNS``, ``ZC_GATHER`` and ``PIXEL_UCHAR`` defines.
     """
     kind = device_kind(device)
-    gather = kind == "cpu" and os.environ.get("ZOOMCORR_GATHER", "1") != "0"
-    return {"RUN": PIXELS_PER_RUN[kind], "RUNS": RUNS_PER_ITEM[kind], "ZC_GATHER": int(gather),
-            "PIXEL_UCHAR": int(np.dtype(dtype) == np.uint8)}
+    uchar = np.dtype(dtype) == np.uint8
+    gather = uchar and kind == "cpu" and os.environ.get("ZOOMCORR_GATHER", "1") != "0"
+    runs = RUNS_PER_ITEM[kind] if uchar or kind != "cpu" else RUNS_PER_ITEM_WIDE
+    return {"RUN": PIXELS_PER_RUN[kind], "RUNS": runs, "ZC_GATHER": int(gather), "PIXEL_UCHAR": int(uchar)}
 
 
 def _round_up(n, m):

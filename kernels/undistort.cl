@@ -273,6 +273,13 @@ INLINE run_source source_of_run(int X0, int Y,
     return s;
 }
 
+/* Lanes with a source and at least one neighbour in the frame (the others take the fill). */
+INLINE VI valid_lanes(run_source s, int src_w, int src_h)
+{
+    return s.has & (s.xd > (VF)-1.f) & (s.yd > (VF)-1.f)
+           & (s.xd < (VF)(float)src_w) & (s.yd < (VF)(float)src_h);
+}
+
 /* Lanes whose four neighbours lie inside the frame, in rows < h - 2:
  * 0 <= ix <= w - 2 and 0 <= iy <= h - 3 (a word read there stays in the buffer). */
 INLINE VI interior_lanes(run_source s, int src_w, int src_h)
@@ -309,9 +316,7 @@ INLINE void sample_interior(run_source s, VI use, __global const PIXEL_T *src, i
 INLINE void sample_run(run_source s, __global const PIXEL_T *src, int src_step, int src_w, int src_h,
                        __global PIXEL_T *out, int count, float4 fill)
 {
-    /* a source and at least one neighbour in the frame */
-    const VI valid = s.has & (s.xd > (VF)-1.f) & (s.yd > (VF)-1.f)
-                     & (s.xd < (VF)(float)src_w) & (s.yd < (VF)(float)src_h);
+    const VI valid = valid_lanes(s, src_w, src_h);
     if (!lanes_or(valid)) {
 #pragma unroll
         for (int c = 0; c < CN; ++c)
@@ -362,19 +367,36 @@ INLINE void undistort_item(__global const PIXEL_T *src, int src_step, int src_w,
                            real_t x0, real_t y0, real_t sx, real_t sy, float4 fill)
 {
     run_source s[RUNS];
+    VI interior[RUNS];
     VI inside = (VI)-1;
 #pragma unroll
     for (int r = 0; r < RUNS; ++r) {
         s[r] = source_of_run(X0 + r * RUN, Y, k1, xc, yc, x0, y0, sx, sy);
-        inside &= interior_lanes(s[r], src_w, src_h);
+        interior[r] = interior_lanes(s[r], src_w, src_h);
+        inside &= interior[r];
     }
     __global PIXEL_T *row = dst + (size_t)Y * dst_step;
-    if (X0 + RUNS * RUN <= dst_w && lanes_and(inside)) {
-        /* the common case, in one block */
+    if (X0 + RUNS * RUN <= dst_w) {
+        if (lanes_and(inside)) {
+            /* the common case, in one block */
+#pragma unroll
+            for (int r = 0; r < RUNS; ++r)
+                sample_interior(s[r], (VI)-1, src, src_step, row + (size_t)(X0 + r * RUN) * CN, RUN, fill);
+            return;
+        }
+#if USE_GATHER
+        /* lanes interior or without a source (a pincushion's canvas edge): together too */
+        VI ok = (VI)-1;
 #pragma unroll
         for (int r = 0; r < RUNS; ++r)
-            sample_interior(s[r], (VI)-1, src, src_step, row + (size_t)(X0 + r * RUN) * CN, RUN, fill);
-        return;
+            ok &= interior[r] | ~valid_lanes(s[r], src_w, src_h);
+        if (lanes_and(ok)) {
+#pragma unroll
+            for (int r = 0; r < RUNS; ++r)
+                sample_interior(s[r], interior[r], src, src_step, row + (size_t)(X0 + r * RUN) * CN, RUN, fill);
+            return;
+        }
+#endif
     }
     /* near the border: run by run (a loop, not unrolled: the code is long and rarely run) */
 #pragma unroll 1

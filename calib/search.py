@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..host.device import build_program, default_context
+from ..host.device import build_program, default_context, device_kind
 from ..host.errors import InputError
 from ..host.model import DivisionModel
 from .edges import Edges
@@ -324,12 +324,13 @@ class VoteEngine:
         if self.n_pts == 0:
             raise InputError("no edge points to vote with")
         self.max_hot = 4096
-        defines = {"WG": self.WG, "TOP_N": config.top_n, "MAX_HOT": self.max_hot, "MAX_PEAKS": 512}
+        defines = {"WG": self.WG, "TOP_N": config.top_n, "MAX_HOT": self.max_hot, "MAX_PEAKS": 512,
+                   "SERIAL_HISTOGRAM": int(device_kind(self.queue.device) == "cpu")}
         self.program = build_program(context, "vote.cl", defines)
         self.kernel = cl.Kernel(self.program, "vote_candidates")
         self.kernel.set_scalar_arg_dtypes(
             [None, np.int32, None, np.int32, np.float32, np.float32, np.float32, np.int32, np.int32,
-             np.int32, np.float32, np.float32] + [None] * 7)
+             np.int32, np.float32, np.float32] + [None] * 8)
         device = self.queue.device
         self.n_groups = max(8, 4 * device.max_compute_units)
         mf = cl.mem_flags
@@ -340,6 +341,8 @@ class VoteEngine:
         self._upts = cl.Buffer(context, mf.READ_WRITE, self.n_groups * self.n_pts * 16)
         self._ubin = cl.Buffer(context, mf.READ_WRITE, self.n_groups * self.n_pts * 16)
         self._hot = cl.Buffer(context, mf.READ_WRITE, self.n_groups * self.max_hot * 4)
+        self._next = cl.Buffer(context, mf.READ_WRITE, 4)   # the kernel's candidate counter
+        self._zero = np.zeros(1, np.int32)
         self._cap = 0
 
     def _outputs(self, n):
@@ -364,12 +367,13 @@ class VoteEngine:
         cl.enqueue_copy(self.queue, self._cands, cands)
         f, cfg = self.frame, self.config
         groups = min(self.n_groups, n)
+        cl.enqueue_copy(self.queue, self._next, self._zero)
         self.kernel(self.queue, (groups * self.WG,), (self.WG,),
                     self._pts, self.n_pts, self._cands, n,
                     f.ox, f.oy, f.rho_max, f.n_rho, cfg.n_beta, cfg.min_line_points,
                     math.radians(cfg.delta_a_deg), cfg.delta_d,
                     self._acc, self._upts, self._ubin, self._hot,
-                    self._votes, self._nlines, self._lines)
+                    self._votes, self._nlines, self._lines, self._next)
         votes = np.empty(n, np.float32)
         cl.enqueue_copy(self.queue, votes, self._votes)
         if not with_lines:

@@ -7,7 +7,7 @@ import threading
 
 import numpy as np
 
-from .device import build_program, default_context
+from .device import build_program, default_context, device_kind
 from .errors import InputError
 from .geometry import Geometry, resolve_geometry
 from .model import DivisionModel
@@ -24,13 +24,6 @@ PIXELS_PER_RUN = {"cpu": 16, "other": 8}
 RUNS_PER_ITEM = {"cpu": 4, "other": 1}
 #: ... and for uint16 / float32 frames on a CPU (plain loads: long code, built faster)
 RUNS_PER_ITEM_WIDE = 2
-
-
-def device_kind(device):
-    """``"cpu"`` for CPU devices (PoCL), ``"other"`` for the rest."""
-    import pyopencl as cl
-
-    return "cpu" if device.type & cl.device_type.CPU else "other"
 
 
 def kernel_options(device, dtype):

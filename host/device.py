@@ -132,6 +132,16 @@ _default_lock = threading.Lock()
 _default = {}
 
 
+def device_kind(device):
+    """``"cpu"`` for CPU devices (PoCL), ``"other"`` for the rest (GPUs).
+
+    The kernels' build options (vector widths, gathers, how the search
+    counts votes) are chosen per kind.
+    """
+    cl = _cl()
+    return "cpu" if device.type & cl.device_type.CPU else "other"
+
+
 def default_context():
     """A context and queue on :func:`choose_device`'s device, made once per process.
 

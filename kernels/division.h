@@ -13,6 +13,14 @@
 #endif
 typedef REAL_T real_t;
 
+/* Correctly rounded square root. On x86 (PoCL) the compiler's builtin,
+ * which is one instruction: PoCL's sqrt() is a function call. */
+#if defined(__clang__) && defined(__x86_64__)
+#define ZC_SQRT(v) __builtin_sqrtf(v)
+#else
+#define ZC_SQRT(v) sqrt(v)
+#endif
+
 /* Forward map (distorted -> undistorted): x_u - c = (x_d - c) * forward_scale. */
 inline real_t forward_scale(real_t k1, real_t rd2)
 {
@@ -30,7 +38,7 @@ inline real_t inverse_displacement(real_t k1, real_t ru2)
 {
     real_t q = (real_t)4 * k1 * ru2;
     real_t disc = (real_t)1 - q;
-    real_t root = (real_t)1 + sqrt(fmax(disc, (real_t)0));
+    real_t root = (real_t)1 + ZC_SQRT(disc > (real_t)0 ? disc : (real_t)0);
     return disc >= (real_t)0 ? q / (root * root) : (real_t)-2;
 }
 
@@ -50,7 +58,7 @@ inline float4 undistort_edge(float4 p, real_t k1, real_t xc, real_t yc)
     const real_t h = (real_t)-2 * k1 * g * g;
     const real_t f = h * (dx * p.z + dy * p.w) / (g + h * r2);
     real_t mx = p.z - f * dx, my = p.w - f * dy;
-    const real_t inv = rsqrt(mx * mx + my * my);
+    const real_t inv = (real_t)1 / ZC_SQRT(mx * mx + my * my);
     return (float4)(xc + dx * g, yc + dy * g, mx * inv, my * inv);
 }
 

@@ -138,7 +138,7 @@ typedef VU __attribute__((aligned(1))) vu_unaligned;
  * compiler's builtin, which becomes one vector instruction: PoCL's sqrt() is
  * a function call, and every vector live across it is spilled. */
 #if defined(__clang__) && defined(__x86_64__)
-#define SQRT_LANE(k, V, _) __builtin_sqrtf((V).s##k)
+#define SQRT_LANE(k, V, _) ZC_SQRT((V).s##k)
 #define SQRTF(V) ((VF)(FOR_LANES(SQRT_LANE, V, _)))
 #else
 #define SQRTF(V) sqrt(V)
@@ -378,6 +378,16 @@ INLINE void undistort_item(__global const PIXEL_T *src, int src_step, int src_w,
     __global PIXEL_T *row = dst + (size_t)Y * dst_step;
     if (X0 + RUNS * RUN <= dst_w) {
         if (lanes_and(inside)) {
+#if USE_GATHER
+            /* a hint for the next item's source lines: right of this item's last lane, both rows */
+            __global const uchar *next = src + (size_t)(int)s[RUNS - 1].yd.sf * src_step
+                                         + (size_t)(int)s[RUNS - 1].xd.sf * CN;
+#pragma unroll
+            for (int k = 1; k <= 3; ++k) {
+                __builtin_prefetch(next + 64 * k, 0, 3);
+                __builtin_prefetch(next + src_step + 64 * k, 0, 3);
+            }
+#endif
             /* the common case, in one block */
 #pragma unroll
             for (int r = 0; r < RUNS; ++r)

@@ -5,8 +5,8 @@
  * line's direction and DELTA_D of the line.
  *
  * One launch evaluates a whole level of the search: one work-group per
- * candidate at a time (groups loop over candidates), its work-items sharing
- * the edge points. The NumPy twin is zoomcorr.calib.search.vote_candidates_reference.
+ * candidate at a time (groups take candidates from a shared counter), its
+ * work-items sharing the edge points. The NumPy twin is zoomcorr.calib.search.vote_candidates_reference.
  *
  * Build options (all have defaults):
  *   -D WG=64          work-group size (the local arrays are sized by it)
@@ -14,6 +14,11 @@
  *   -D MAX_HOT=4096   bins per candidate that may reach MIN_VOTES
  *   -D MAX_PEAKS=512  local maxima kept per candidate
  *   -D MAX_BETA=360   largest n_beta
+ *   -D SERIAL_HISTOGRAM=0|1
+ *                     1: one work-item counts the Hough votes with plain
+ *                     increments (CPU devices, where a locked increment
+ *                     stalls on each cache miss); 0: every work-item counts
+ *                     its points' votes with atomics (GPUs)
  *
  * Hough space: normal angle beta in [0, pi) in n_beta bins, signed distance
  * rho in [-rho_max, rho_max) in n_rho bins, both measured from the origin
@@ -38,11 +43,27 @@
 #ifndef MAX_BETA
 #define MAX_BETA 360
 #endif
+#ifndef SERIAL_HISTOGRAM
+#define SERIAL_HISTOGRAM 0
+#endif
 /* The box of Hough bins around a line whose points vote for it. */
 #define MARK_DB 1
 #define MARK_DR 2
 
 #define PI_F 3.14159265358979f
+
+/* PoCL compiles the OpenCL builtins used below (fabs, fmin, fmax, floor,
+ * min, isfinite, atomic_inc) as calls, which cost more than the arithmetic
+ * of the hot loops: those loops use plain operators instead, and on x86
+ * (PoCL) the compiler's own atomic builtin, which is inlined. */
+#define ABS_F(v) ((v) < 0.f ? -(v) : (v))
+#define MIN_(a, b) ((a) < (b) ? (a) : (b))
+#define MAX_(a, b) ((a) > (b) ? (a) : (b))
+#if defined(__clang__) && defined(__x86_64__)
+#define ATOMIC_INC(p) __atomic_fetch_add((p), 1, __ATOMIC_RELAXED)
+#else
+#define ATOMIC_INC(p) atomic_inc(p)
+#endif
 
 /* Neighbour (b + db, r + dr) of a Hough bin with the beta axis wrapped;
  * returns -1 outside the rho range. */
@@ -62,8 +83,8 @@ inline int hough_neighbour(int b, int r, int db, int dr, int n_beta, int n_rho)
  * The twin is zoomcorr.calib.search.fast_atan2. */
 inline float fast_atan2(float y, float x)
 {
-    const float ax = fabs(x), ay = fabs(y);
-    const float z = fmin(ax, ay) / fmax(fmax(ax, ay), 1e-30f);
+    const float ax = ABS_F(x), ay = ABS_F(y);
+    const float z = MIN_(ax, ay) / MAX_(MAX_(ax, ay), 1e-30f);
     const float z2 = z * z;
     float a = z * (0.9998660f + z2 * (-0.3302995f + z2 * (0.1801410f + z2 * (-0.0851330f + z2 * 0.0208351f))));
     if (ay > ax) a = 0.5f * PI_F - a;
@@ -91,7 +112,7 @@ void vote_candidates(__global const float4 *pts, int n_pts,
                      __global int *acc_all, __global float4 *upts_all,
                      __global int4 *ubin_all, __global int *hot_all,
                      __global float *votes, __global int *n_lines_out,
-                     __global float2 *lines_out)
+                     __global float2 *lines_out, __global int *next_cand)
 {
     const int lid = get_local_id(0);
     const int grp = get_group_id(0);
@@ -114,7 +135,14 @@ void vote_candidates(__global const float4 *pts, int n_pts,
         bin_sin[b] = sin(((float)b + 0.5f) * beta_step);
     }
 
-    for (int c = grp; c < n_cands; c += get_num_groups(0)) {
+    /* Groups take the next candidate from a shared counter (zero at launch):
+     * candidates differ in cost, and a fixed share per group would leave
+     * cores idle at the end of a level. */
+    __local int next_c;
+    if (lid == 0) next_c = atomic_inc(next_cand);
+    barrier(CLK_LOCAL_MEM_FENCE);
+    int c = next_c;
+    while (c < n_cands) {
         const float4 cand = cands[c];
         if (lid == 0) { n_hot = 0; n_peaks = 0; }
         barrier(CLK_LOCAL_MEM_FENCE);
@@ -128,7 +156,7 @@ void vote_candidates(__global const float4 *pts, int n_pts,
             int vb[3] = {-1, -1, -1};
             float beta = 0.f, valid = 0.f;
             const float x = u.x - ox, y = u.y - oy;
-            if (isfinite(u.x)) {
+            if (u.x == u.x) {   /* not NaN (beyond the pole) */
                 /* 1 + k1 r_d^2: converts distances at this point back to
                  * distorted pixels (see step 4) */
                 const float ddx = pts[i].x - cand.y, ddy = pts[i].y - cand.z;
@@ -136,19 +164,23 @@ void vote_candidates(__global const float4 *pts, int n_pts,
                 beta = fast_atan2(u.w, u.z);
                 if (beta < 0.f) beta += PI_F;
                 if (beta >= PI_F) beta -= PI_F;
-                const int bb = min((int)(beta / beta_step), n_beta - 1);
+                const int bb = MIN_((int)(beta / beta_step), n_beta - 1);
                 for (int o = 0; o < 3; ++o) {
                     int b = o == 0 ? bb : (o == 1 ? bb - 1 : bb + 1);
                     b = b < 0 ? b + n_beta : (b >= n_beta ? b - n_beta : b);
                     const float rho = x * bin_cos[b] + y * bin_sin[b];
-                    const int br = (int)floor((rho + rho_max) / rho_step);
-                    if (br >= 0 && br < n_rho) {
+                    /* floor((rho + rho_max) / rho_step), in range: truncation where >= 0 */
+                    const float fr = (rho + rho_max) / rho_step;
+                    const int br = (int)fr;
+                    if (fr >= 0.f && br < n_rho) {
                         const int bin = b * n_rho + br;
                         vb[o] = bin;
-                        if (atomic_inc(&acc[bin]) == hot_votes - 1) {
-                            const int k = atomic_inc(&n_hot);
+#if !SERIAL_HISTOGRAM
+                        if (ATOMIC_INC(&acc[bin]) == hot_votes - 1) {
+                            const int k = ATOMIC_INC(&n_hot);
                             if (k < MAX_HOT) hot[k] = bin;
                         }
+#endif
                     }
                 }
             }
@@ -156,6 +188,27 @@ void vote_candidates(__global const float4 *pts, int n_pts,
             ubin[i] = (int4)(vb[0], vb[1], vb[2], -1);
         }
         barrier(CLK_GLOBAL_MEM_FENCE | CLK_LOCAL_MEM_FENCE);
+#if SERIAL_HISTOGRAM
+        /* the votes counted by one work-item, in point order: plain
+         * increments, no atomics (see SERIAL_HISTOGRAM above) */
+        if (lid == 0) {
+            int nh_ = 0;
+            for (int i = 0; i < n_pts; ++i) {
+                const int4 bins = ubin[i];
+                const int bs[3] = {bins.x, bins.y, bins.z};
+                for (int o = 0; o < 3; ++o) {
+                    const int bin = bs[o];
+                    if (bin < 0) continue;
+                    if (acc[bin]++ == hot_votes - 1) {
+                        if (nh_ < MAX_HOT) hot[nh_] = bin;
+                        ++nh_;
+                    }
+                }
+            }
+            n_hot = nh_;
+        }
+        barrier(CLK_GLOBAL_MEM_FENCE | CLK_LOCAL_MEM_FENCE);
+#endif
 
         /* 2. Peaks: local maxima of the 3x3 box sums, among the bins that
          * reached max(3, min_votes / 2) (the hot list); a peak needs a box sum of
@@ -252,11 +305,12 @@ void vote_candidates(__global const float4 *pts, int n_pts,
             else if (bins.y >= 0 && acc[bins.y] < 0) q = -acc[bins.y] - 1;
             else if (bins.z >= 0 && acc[bins.z] < 0) q = -acc[bins.z] - 1;
             if (q < 0) continue;
-            float da = fabs(u.z - line_b[q]);
-            da = fmin(da, PI_F - da);
+            float da = ABS_F(u.z - line_b[q]);
+            da = MIN_(da, PI_F - da);
             /* the distance in distorted pixels: a candidate that shrinks the
              * image (pincushion correction) must not gain votes by it */
-            const float d = fabs(u.x * line_c[q] + u.y * line_s[q] - line_r[q]) * u.w;
+            const float e = u.x * line_c[q] + u.y * line_s[q] - line_r[q];
+            const float d = ABS_F(e) * u.w;
             if (da < delta_a && d < delta_d) sum += 1.f / (1.f + d);
         }
         partial[lid] = sum;
@@ -283,6 +337,11 @@ void vote_candidates(__global const float4 *pts, int n_pts,
             if (lid < s) partial[lid] += partial[lid + s];
         }
         barrier(CLK_GLOBAL_MEM_FENCE | CLK_LOCAL_MEM_FENCE);
-        if (lid == 0) votes[c] = partial[0];
+        if (lid == 0) {
+            votes[c] = partial[0];
+            next_c = atomic_inc(next_cand);
+        }
+        barrier(CLK_LOCAL_MEM_FENCE);
+        c = next_c;
     }
 }

@@ -141,6 +141,24 @@ class Corrector:
             self._buffers[key] = buf
         return buf
 
+    def _wrap(self, frames, result):
+        """Device buffers over the host arrays themselves (CPU devices share host memory)."""
+        import pyopencl as cl
+
+        mf = cl.mem_flags
+        return (cl.Buffer(self.context, mf.READ_ONLY | mf.USE_HOST_PTR, hostbuf=frames),
+                cl.Buffer(self.context, mf.WRITE_ONLY | mf.USE_HOST_PTR, hostbuf=result))
+
+    def _unwrap(self, src, dst, result):
+        """Wait for the kernel; the map makes its writes visible in ``result`` (the rule for USE_HOST_PTR)."""
+        import pyopencl as cl
+
+        mapped, _ = cl.enqueue_map_buffer(self.queue, dst, cl.map_flags.READ, 0, result.shape,
+                                          result.dtype, is_blocking=True)
+        del mapped
+        src.release()
+        dst.release()
+
     def geometry(self, models):
         """The output :class:`Geometry` for one model or a batch of them."""
         if self.fit == "same":
@@ -223,10 +241,7 @@ class Corrector:
             if on_device:
                 src, dst = frame.data, result.data
             elif zero_copy:
-                # a CPU device works in host memory: wrap the arrays instead of copying them
-                mf = cl.mem_flags
-                src = cl.Buffer(self.context, mf.READ_ONLY | mf.USE_HOST_PTR, hostbuf=frame)
-                dst = cl.Buffer(self.context, mf.WRITE_ONLY | mf.USE_HOST_PTR, hostbuf=result)
+                src, dst = self._wrap(frame, result)
             else:
                 src = self._buffer("src", frame.nbytes, cl.mem_flags.READ_ONLY)
                 cl.enqueue_copy(self.queue, src, frame, is_blocking=False)
@@ -238,12 +253,7 @@ class Corrector:
                           model.k1, model.xc, model.yc,
                           geometry.x0, geometry.y0, geometry.sx, geometry.sy, self._fill4)
             if zero_copy:
-                # mapping makes the results visible in `result` (the spec's rule for USE_HOST_PTR)
-                mapped, _ = cl.enqueue_map_buffer(self.queue, dst, cl.map_flags.READ, 0, result.shape,
-                                                  result.dtype, is_blocking=True)
-                del mapped
-                src.release()
-                dst.release()
+                self._unwrap(src, dst, result)
             elif not on_device:
                 cl.enqueue_copy(self.queue, result, dst, is_blocking=True)
         return result
@@ -281,8 +291,11 @@ class Corrector:
             result = self._output(out, shape, on_device)
             pbuf = self._buffer("params", params.nbytes, cl.mem_flags.READ_ONLY)
             cl.enqueue_copy(self.queue, pbuf, params, is_blocking=False)
+            zero_copy = not on_device and self._host_memory
             if on_device:
                 src, dst = frames.data, result.data
+            elif zero_copy:
+                src, dst = self._wrap(frames, result)
             else:
                 src = self._buffer("src_batch", frames.nbytes, cl.mem_flags.READ_ONLY)
                 cl.enqueue_copy(self.queue, src, frames, is_blocking=False)
@@ -293,7 +306,9 @@ class Corrector:
                           src, self.width * self.channels, self.width, self.height,
                           dst, geometry.width * self.channels, geometry.width, geometry.height,
                           self._frame_elems, out_elems, pbuf, self._fill4)
-            if not on_device:
+            if zero_copy:
+                self._unwrap(src, dst, result)
+            elif not on_device:
                 cl.enqueue_copy(self.queue, result, dst, is_blocking=True)
             else:
                 # params is a host array copied without blocking: finish first.

@@ -127,10 +127,17 @@ def test_read_only_frame_and_copy_path_agree(monkeypatch):
     frame = textured(shape, np.uint8)
     frame.setflags(write=False)
     m = model_for(shape, -0.5)
+    stack = np.stack([frame, frame[::-1].copy()])
+    stack.setflags(write=False)
+    models = [m, model_for(shape, 0.4)]
     a = Corrector(shape, np.uint8)(frame, m)
+    a_batch = Corrector(shape, np.uint8).correct_batch(stack, models)
     monkeypatch.setenv("ZOOMCORR_ZERO_COPY", "0")
     b = Corrector(shape, np.uint8)(frame, m)
+    b_batch = Corrector(shape, np.uint8).correct_batch(stack, models)
     np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(a_batch, b_batch)
+    np.testing.assert_array_equal(a_batch[0], a)
     assert_close(a, undistort_reference(frame, m), np.uint8, "read-only frame")
 
 

@@ -61,7 +61,16 @@ def small_case():
     return true, subsample(detect_edges(img), 1200)
 
 
-def test_vote_kernel_matches_twin(small_case):
+@pytest.fixture(params=["cpu", "other"], ids=["serial-histogram", "atomic-histogram"])
+def histogram_mode(request, monkeypatch):
+    """Votes counted by one work-item (CPU devices) and with atomics (the GPU build), both on PoCL."""
+    import zoomcorr.calib.search as search_mod
+
+    monkeypatch.setattr(search_mod, "device_kind", lambda device: request.param)
+    return request.param
+
+
+def test_vote_kernel_matches_twin(small_case, histogram_mode):
     true, edges = small_case
     cfg = SearchConfig(top_n=16)
     cands = np.array([(k, x, y) for k in np.linspace(-1.2e-5, 4e-6, 9) for x in (96.0, 102.0) for y in (70.0, 73.0)]

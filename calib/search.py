@@ -467,7 +467,7 @@ def search(edges: Edges, config: SearchConfig = SearchConfig(), centre="search",
         ks, xs, ys = _grid(*kr, config.n1), _grid(*xr, n2), _grid(*yr, n3)
         cand = np.array([(k, x, y) for k in ks for x in xs for y in ys])
         # keep candidates inside the model's domain for their own centre
-        ok = np.array([abs(k) < DivisionModel(0, x, y).k1_limit(w, h) for k, x, y in cand])
+        ok = np.abs(cand[:, 0]) < DivisionModel.k1_limits(cand[:, 1], cand[:, 2], w, h)
         cand = cand[ok]
         votes = evaluate(cand)
         total += len(cand)

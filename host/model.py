@@ -87,6 +87,29 @@ class DivisionModel:
         r = self.r_max(width, height)
         return math.inf if r == 0 else 1.0 / (r * r)
 
+    @staticmethod
+    def k1_limits(xc, yc, width, height):
+        """:meth:`k1_limit` for many centres at once.
+
+        Parameters
+        ----------
+        xc, yc : array_like of float
+            Centres (px), broadcast together.
+        width, height : int
+            Frame size (px).
+
+        Returns
+        -------
+        ndarray of float64
+            ``1 / r_max^2`` per centre (inf where r_max is 0).
+        """
+        xc, yc = np.asarray(xc, np.float64), np.asarray(yc, np.float64)
+        dx = np.maximum(np.abs(xc), np.abs(width - 1 - xc))
+        dy = np.maximum(np.abs(yc), np.abs(height - 1 - yc))
+        r2 = dx * dx + dy * dy
+        with np.errstate(divide="ignore"):
+            return np.where(r2 == 0, np.inf, 1.0 / r2)
+
     def check_domain(self, width, height):
         """Raise :class:`DomainError` unless the model is valid over a ``width x height`` frame.
 

@@ -10,8 +10,9 @@ Protocol (after the paper's section 3.1), 640x480 frames:
 - metric: RMSE of checkpoints every 16 px between the true and the estimated
   undistortion (eq. 13 as corrected in NOTES.md);
 - the real photos of the IPOL 2014 article, with that method's estimates;
-- speed: the full (k1, xc, yc) search on 1 and 2 cores (POCL_MAX_PTHREAD_COUNT,
-  in subprocesses) and one search level against the NumPy twin.
+- speed: edge detection plus the full (k1, xc, yc) search, and the search alone,
+  on 1 and 2 cores (POCL_MAX_PTHREAD_COUNT, in alternating subprocesses, medians
+  of 3), and one search level against the NumPy twin.
 
 Run: ``python -m zoomcorr.perf.search_bench [--quick]``; writes
 ``perf/results/search.json`` and ``search.png``.
@@ -132,17 +133,22 @@ def time_search_here(repeats=3):
 
     img = render_distorted(SOURCES["chess40"], DivisionModel(-1e-6, 330, 232), W, H, noise=1.0)
     estimate(img)  # warm-up: program builds
-    t_search, t_total = [], []
+    t_search, t_only, t_total = [], [], []
     for _ in range(repeats):
         t0 = time.perf_counter()
         edges = detect_edges(img)
         sub = subsample(edges, SearchConfig().max_points)
-        search(sub, SearchConfig(), engine=VoteEngine(sub, SearchConfig()))
-        t_search.append(time.perf_counter() - t0)
+        engine = VoteEngine(sub, SearchConfig())
+        t1 = time.perf_counter()
+        search(sub, SearchConfig(), engine=engine)
+        t2 = time.perf_counter()
+        t_search.append(t2 - t0)
+        t_only.append(t2 - t1)
         t0 = time.perf_counter()
         estimate(img)
         t_total.append(time.perf_counter() - t0)
-    return {"search_s": float(np.median(t_search)), "estimate_s": float(np.median(t_total))}
+    return {"search_s": float(np.median(t_search)), "search_only_s": float(np.median(t_only)),
+            "estimate_s": float(np.median(t_total))}
 
 
 def twin_ratio():
@@ -235,12 +241,20 @@ def main(argv=None):
     ipol = [] if args.quick else run_ipol(args.shared)
     speed = {"this_process": time_search_here()}
     if not args.quick:
-        for threads in (1, 2):
-            env = dict(os.environ, POCL_MAX_PTHREAD_COUNT=str(threads))
-            r = subprocess.run([sys.executable, "-m", "zoomcorr.perf.search_bench", "--time-only"],
-                               capture_output=True, text=True, env=env, check=True)
-            speed[f"pocl_threads_{threads}"] = json.loads(r.stdout.strip().splitlines()[-1])
-        speed["scaling_2_over_1"] = speed["pocl_threads_1"]["search_s"] / speed["pocl_threads_2"]["search_s"]
+        # 1 and 2 PoCL threads in alternating subprocesses (the machine drifts); medians of 3 each
+        runs = {1: [], 2: []}
+        for _ in range(3):
+            for threads in (1, 2):
+                env = dict(os.environ, POCL_MAX_PTHREAD_COUNT=str(threads))
+                r = subprocess.run([sys.executable, "-m", "zoomcorr.perf.search_bench", "--time-only"],
+                                   capture_output=True, text=True, env=env, check=True)
+                runs[threads].append(json.loads(r.stdout.strip().splitlines()[-1]))
+        for threads, rs in runs.items():
+            speed[f"pocl_threads_{threads}"] = {k: float(np.median([r[k] for r in rs])) for k in rs[0]}
+        one, two = speed["pocl_threads_1"], speed["pocl_threads_2"]
+        # edges + search (what an estimate waits for), and the search alone (the kernel's part)
+        speed["scaling_2_over_1"] = one["search_s"] / two["search_s"]
+        speed["scaling_2_over_1_search_only"] = one["search_only_s"] / two["search_only_s"]
     twin = twin_ratio()
     from ..host.device import default_context
     data = {"environment": environment(default_context()[1]), "summary": summarise(rows),

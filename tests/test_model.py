@@ -97,3 +97,12 @@ def test_bad_points():
     m = DivisionModel(0, 1, 1)
     with pytest.raises(InputError, match=r"shape \(N, 2\)"):
         m.undistort_points(np.zeros((4, 3)))
+
+
+def test_k1_limits_vectorised_matches_scalar():
+    rng = np.random.default_rng(3)
+    xs, ys = rng.uniform(0, W - 1, 50), rng.uniform(0, H - 1, 50)
+    got = DivisionModel.k1_limits(xs, ys, W, H)
+    want = [DivisionModel(0, x, y).k1_limit(W, H) for x, y in zip(xs, ys)]
+    np.testing.assert_allclose(got, want, rtol=1e-12)
+    assert DivisionModel.k1_limits(0.0, 0.0, 1, 1) == np.inf

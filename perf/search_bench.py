@@ -11,8 +11,8 @@ Protocol (after the paper's section 3.1), 640x480 frames:
   undistortion (eq. 13 as corrected in NOTES.md);
 - the real photos of the IPOL 2014 article, with that method's estimates;
 - speed: edge detection plus the full (k1, xc, yc) search, and the search alone,
-  on 1 and 2 cores (POCL_MAX_PTHREAD_COUNT, in alternating subprocesses, medians
-  of 3), and one search level against the NumPy twin.
+  on 1 and 2 cores (POCL_MAX_PTHREAD_COUNT, three alternating subprocesses each,
+  medians of their 15 repeats), and one search level against the NumPy twin.
 
 Run: ``python -m zoomcorr.perf.search_bench [--quick]``; writes
 ``perf/results/search.json`` and ``search.png``.
@@ -126,7 +126,7 @@ def run_ipol(shared):
     return rows
 
 
-def time_search_here(repeats=3):
+def time_search_here(repeats=5):
     """Median time of the full (k1, xc, yc) search (and of the whole estimate) on a 640x480 image."""
     from ..calib.edges import detect_edges
     from ..calib.search import SearchConfig, VoteEngine, search, subsample
@@ -148,7 +148,8 @@ def time_search_here(repeats=3):
         estimate(img)
         t_total.append(time.perf_counter() - t0)
     return {"search_s": float(np.median(t_search)), "search_only_s": float(np.median(t_only)),
-            "estimate_s": float(np.median(t_total))}
+            "estimate_s": float(np.median(t_total)),
+            "samples": {"search_s": t_search, "search_only_s": t_only, "estimate_s": t_total}}
 
 
 def twin_ratio():
@@ -241,7 +242,8 @@ def main(argv=None):
     ipol = [] if args.quick else run_ipol(args.shared)
     speed = {"this_process": time_search_here()}
     if not args.quick:
-        # 1 and 2 PoCL threads in alternating subprocesses (the machine drifts); medians of 3 each
+        # 1 and 2 PoCL threads in alternating subprocesses (the machine drifts): 3 each, medians
+        # over all their repeats
         runs = {1: [], 2: []}
         for _ in range(3):
             for threads in (1, 2):
@@ -250,7 +252,9 @@ def main(argv=None):
                                    capture_output=True, text=True, env=env, check=True)
                 runs[threads].append(json.loads(r.stdout.strip().splitlines()[-1]))
         for threads, rs in runs.items():
-            speed[f"pocl_threads_{threads}"] = {k: float(np.median([r[k] for r in rs])) for k in rs[0]}
+            speed[f"pocl_threads_{threads}"] = {
+                k: float(np.median(np.concatenate([r["samples"][k] for r in rs]))) for k in rs[0]["samples"]}
+            speed[f"pocl_threads_{threads}"]["samples"] = sum(len(r["samples"]["search_s"]) for r in rs)
         one, two = speed["pocl_threads_1"], speed["pocl_threads_2"]
         # edges + search (what an estimate waits for), and the search alone (the kernel's part)
         speed["scaling_2_over_1"] = one["search_s"] / two["search_s"]

@@ -46,6 +46,30 @@ def kernel_options(device, dtype):
     return {"RUN": PIXELS_PER_RUN[kind], "RUNS": runs, "ZC_GATHER": int(gather), "PIXEL_UCHAR": int(uchar)}
 
 
+def gathers_in_use(context=None):
+    """Whether uint8 correctors on ``context``'s device read with AVX-512 gathers.
+
+    True on CPU devices whose compiler targets AVX-512 (the kernel's test,
+    made by building a probe), unless ``ZOOMCORR_GATHER=0``.
+    """
+    import pyopencl as cl
+
+    if context is None:
+        context, _ = default_context()
+    device = context.devices[0]
+    if not kernel_options(device, np.uint8)["ZC_GATHER"]:
+        return False
+    src = ("__kernel void probe(__global int *out) {\n#if defined(__AVX512F__) && defined(__AVX512BW__)\n"
+           "out[0] = 1;\n#else\nout[0] = 0;\n#endif\n}\n")
+    prg = cl.Program(context, src).build()
+    queue = cl.CommandQueue(context)
+    res = np.zeros(1, np.int32)
+    buf = cl.Buffer(context, cl.mem_flags.WRITE_ONLY, 4)
+    cl.Kernel(prg, "probe")(queue, (1,), None, buf)
+    cl.enqueue_copy(queue, res, buf)
+    return bool(res[0])
+
+
 def _round_up(n, m):
     return (n + m - 1) // m * m
 

@@ -34,6 +34,14 @@ def test_info_lists_devices():
     r = run("info")
     assert r.returncode == 0, r.stderr
     assert "platform 0:" in r.stdout and "chosen:" in r.stdout
+    assert "corrector on it (uint8): runs of" in r.stdout and "AVX-512 gathers" in r.stdout
+
+
+def test_gathers_switch(monkeypatch):
+    from zoomcorr.host.corrector import gathers_in_use
+
+    monkeypatch.setenv("ZOOMCORR_GATHER", "0")
+    assert gathers_in_use() is False
 
 
 @pytest.mark.parametrize("suffix", [".png", ".tif", ".jpg"])

@@ -119,6 +119,9 @@ class Corrector:
         import pyopencl as cl
 
         self.height, self.width, self.channels, self.dtype = frame_layout(shape, dtype)
+        if self.height * self.width * self.channels >= 2**31:
+            raise InputError(f"frame {tuple(shape)} has {self.height * self.width * self.channels} values; "
+                             "the kernel addresses a frame with 32-bit offsets, so at most 2**31 - 1")
         self.shape = tuple(int(s) for s in shape)
         if not (fit in ("same", "full", "crop") or isinstance(fit, Geometry)):
             raise InputError(f"fit must be 'same', 'full', 'crop' or a Geometry, got {fit!r}")

@@ -53,6 +53,7 @@ def test_model_type(corr):
     ((24, 32, 5), np.uint8, r"got uint8 \(24, 32, 5\)"),
     ((0, 32), np.uint8, "at least 2x2"),
     ((24,), np.uint8, r"got uint8 \(24,\)"),
+    ((40000, 30000, 3), np.uint8, r"32-bit offsets, so at most 2\*\*31 - 1"),
 ])
 def test_bad_plan(shape, dtype, match):
     with pytest.raises(InputError, match=match):

@@ -24,6 +24,8 @@ PIXELS_PER_RUN = {"cpu": 16, "other": 8}
 RUNS_PER_ITEM = {"cpu": 4, "other": 1}
 #: ... and for uint16 / float32 frames on a CPU (plain loads: long code, built faster)
 RUNS_PER_ITEM_WIDE = 2
+#: -D ZC_PORTABLE: standard OpenCL C only (no x86 compiler builtins)
+PORTABLE = {"cpu": 0, "other": 1}
 
 
 def kernel_options(device, dtype):
@@ -37,13 +39,14 @@ def kernel_options(device, dtype):
     Returns
     -------
     dict
-        ``RUN``, ``RUNS``, ``ZC_GATHER`` and ``PIXEL_UCHAR`` defines.
+        ``RUN``, ``RUNS``, ``ZC_GATHER``, ``PIXEL_UCHAR`` and ``ZC_PORTABLE`` defines.
     """
     kind = device_kind(device)
     uchar = np.dtype(dtype) == np.uint8
     gather = uchar and kind == "cpu" and os.environ.get("ZOOMCORR_GATHER", "1") != "0"
     runs = RUNS_PER_ITEM[kind] if uchar or kind != "cpu" else RUNS_PER_ITEM_WIDE
-    return {"RUN": PIXELS_PER_RUN[kind], "RUNS": runs, "ZC_GATHER": int(gather), "PIXEL_UCHAR": int(uchar)}
+    return {"RUN": PIXELS_PER_RUN[kind], "RUNS": runs, "ZC_GATHER": int(gather), "PIXEL_UCHAR": int(uchar),
+            "ZC_PORTABLE": PORTABLE[kind]}
 
 
 def gathers_in_use(context=None):

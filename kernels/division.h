@@ -13,9 +13,21 @@
 #endif
 typedef REAL_T real_t;
 
+/* Compiler builtins in place of OpenCL ones where PoCL would call a
+ * function (x86 CPU devices); -D ZC_PORTABLE=1 (the build for GPUs) keeps
+ * to standard OpenCL C everywhere. */
+#ifndef ZC_PORTABLE
+#define ZC_PORTABLE 0
+#endif
+#if defined(__clang__) && defined(__x86_64__) && !ZC_PORTABLE
+#define ZC_X86_BUILTINS 1
+#else
+#define ZC_X86_BUILTINS 0
+#endif
+
 /* Correctly rounded square root. On x86 (PoCL) the compiler's builtin,
  * which is one instruction: PoCL's sqrt() is a function call. */
-#if defined(__clang__) && defined(__x86_64__)
+#if ZC_X86_BUILTINS
 #define ZC_SQRT(v) __builtin_sqrtf(v)
 #else
 #define ZC_SQRT(v) sqrt(v)

@@ -13,6 +13,8 @@
  *   -D ZC_GATHER=0|1                1: on x86 CPU devices with AVX-512, read
  *                                   uchar neighbours with vector gathers
  *                                   (default 0: plain loads, any device)
+ *   -D ZC_PORTABLE=0|1              1: standard OpenCL C only, no compiler
+ *                                   builtins (the build for GPUs; division.h)
  *
  * Per output pixel: output geometry -> undistorted point -> inverse radial
  * map (division.h) -> bilinear sample; a neighbour outside the frame takes
@@ -66,7 +68,7 @@
 #define ZC_GATHER 0
 #endif
 /* Gathers only where the compiler targets AVX-512 (PoCL on such a CPU). */
-#if ZC_GATHER && PIXEL_UCHAR && RUN == 16 && defined(__AVX512F__) && defined(__AVX512BW__)
+#if ZC_GATHER && ZC_X86_BUILTINS && PIXEL_UCHAR && RUN == 16 && defined(__AVX512F__) && defined(__AVX512BW__)
 #define USE_GATHER 1
 #else
 #define USE_GATHER 0
@@ -113,11 +115,18 @@ INLINE int lanes_or(VI m)
     return m2.x | m2.y;
 }
 
-/* Unaligned types for stores at any byte offset. */
+/* A run's pixels stored at any element offset. On x86 (PoCL) through an
+ * unaligned vector type (one instruction; PoCL's vstore is a call);
+ * elsewhere the standard vstore. */
+#if ZC_X86_BUILTINS
 typedef VP __attribute__((aligned(1))) vp_unaligned;
 typedef uint __attribute__((aligned(1))) uint_unaligned;
 typedef ushort __attribute__((aligned(1))) ushort_unaligned;
 typedef VU __attribute__((aligned(1))) vu_unaligned;
+#define STORE_RUN(p, ptr) (*(__global vp_unaligned *)(ptr) = (p))
+#else
+#define STORE_RUN(p, ptr) CAT(vstore, RUN)((p), 0, (ptr))
+#endif
 
 /* FOR_LANES(M, P, A): M(k, P, A) for every lane k (a swizzle digit), comma-separated. */
 #if RUN == 8
@@ -137,7 +146,7 @@ typedef VU __attribute__((aligned(1))) vu_unaligned;
 /* Correctly rounded square roots. On x86 (PoCL) lane by lane with the
  * compiler's builtin, which becomes one vector instruction: PoCL's sqrt() is
  * a function call, and every vector live across it is spilled. */
-#if defined(__clang__) && defined(__x86_64__)
+#if ZC_X86_BUILTINS
 #define SQRT_LANE(k, V, _) ZC_SQRT((V).s##k)
 #define SQRTF(V) ((VF)(FOR_LANES(SQRT_LANE, V, _)))
 #else
@@ -167,7 +176,7 @@ INLINE void store_plane(__global PIXEL_T *out, int c, VP p, int count)
 {
 #if CN == 1
     if (count == RUN) {
-        *(__global vp_unaligned *)out = p;
+        STORE_RUN(p, out);
         return;
     }
 #endif

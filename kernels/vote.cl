@@ -59,7 +59,7 @@
 #define ABS_F(v) ((v) < 0.f ? -(v) : (v))
 #define MIN_(a, b) ((a) < (b) ? (a) : (b))
 #define MAX_(a, b) ((a) > (b) ? (a) : (b))
-#if defined(__clang__) && defined(__x86_64__)
+#if ZC_X86_BUILTINS
 #define ATOMIC_INC(p) __atomic_fetch_add((p), 1, __ATOMIC_RELAXED)
 #else
 #define ATOMIC_INC(p) atomic_inc(p)

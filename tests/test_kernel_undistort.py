@@ -173,14 +173,15 @@ def test_paths_match_twin(load_mode, dtype, shape, fit):
 @pytest.mark.parametrize("dtype", DTYPES)
 @pytest.mark.parametrize("shape", [(70, 203, 3), (41, 150, 1), (45, 97, 4)])
 def test_gpu_build_matches_twin(monkeypatch, dtype, shape):
-    """The build a GPU gets (runs of 8, one per work-item, plain loads, work-groups of 32x4),
-    compiled and run on PoCL."""
+    """The build a GPU gets (runs of 8, one per work-item, plain loads, work-groups of 32x4,
+    standard OpenCL C only), compiled and run on PoCL."""
     import zoomcorr.host.corrector as corrector_mod
 
     monkeypatch.setitem(corrector_mod.PIXELS_PER_RUN, "cpu", corrector_mod.PIXELS_PER_RUN["other"])
     monkeypatch.setitem(corrector_mod.RUNS_PER_ITEM, "cpu", corrector_mod.RUNS_PER_ITEM["other"])
     monkeypatch.setattr(corrector_mod, "RUNS_PER_ITEM_WIDE", corrector_mod.RUNS_PER_ITEM["other"])
     monkeypatch.setitem(corrector_mod.LOCAL_SIZE, "cpu", corrector_mod.LOCAL_SIZE["other"])
+    monkeypatch.setitem(corrector_mod.PORTABLE, "cpu", corrector_mod.PORTABLE["other"])
     monkeypatch.setenv("ZOOMCORR_GATHER", "0")
     frame = textured(shape, dtype, seed=4)
     corr = Corrector(shape, dtype, fill=2)

@@ -324,9 +324,9 @@ class VoteEngine:
         if self.n_pts == 0:
             raise InputError("no edge points to vote with")
         self.max_hot = 4096
+        cpu = device_kind(self.queue.device) == "cpu"
         defines = {"WG": self.WG, "TOP_N": config.top_n, "MAX_HOT": self.max_hot, "MAX_PEAKS": 512,
-                   "SERIAL_HISTOGRAM": int(device_kind(self.queue.device) == "cpu"),
-                   "ZC_PORTABLE": int(device_kind(self.queue.device) != "cpu")}
+                   "SERIAL_HISTOGRAM": int(cpu), "ZC_PORTABLE": int(not cpu)}
         self.program = build_program(context, "vote.cl", defines)
         self.kernel = cl.Kernel(self.program, "vote_candidates")
         self.kernel.set_scalar_arg_dtypes(

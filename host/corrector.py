@@ -52,25 +52,12 @@ def kernel_options(device, dtype):
 def gathers_in_use(context=None):
     """Whether uint8 correctors on ``context``'s device read with AVX-512 gathers.
 
-    True on CPU devices whose compiler targets AVX-512 (the kernel's test,
-    made by building a probe), unless ``ZOOMCORR_GATHER=0``.
+    Asked of the corrector's own program (:meth:`Corrector.build_info`), so
+    it is the kernel's preprocessor test that answers.
     """
-    import pyopencl as cl
-
     if context is None:
         context, _ = default_context()
-    device = context.devices[0]
-    if not kernel_options(device, np.uint8)["ZC_GATHER"]:
-        return False
-    src = ("__kernel void probe(__global int *out) {\n#if defined(__AVX512F__) && defined(__AVX512BW__)\n"
-           "out[0] = 1;\n#else\nout[0] = 0;\n#endif\n}\n")
-    prg = cl.Program(context, src).build()
-    queue = cl.CommandQueue(context)
-    res = np.zeros(1, np.int32)
-    buf = cl.Buffer(context, cl.mem_flags.WRITE_ONLY, 4)
-    cl.Kernel(prg, "probe")(queue, (1,), None, buf)
-    cl.enqueue_copy(queue, res, buf)
-    return bool(res[0])
+    return Corrector((16, 16), np.uint8, context=context).build_info()["gathers"]
 
 
 def _round_up(n, m):
@@ -140,6 +127,7 @@ class Corrector:
         defines.update(kernel_options(self.queue.device, self.dtype))
         self._item_pixels = defines["RUN"] * defines["RUNS"]
         self._local_size = LOCAL_SIZE[device_kind(self.queue.device)]
+        self._build_info = None
         self.program = build_program(context, "undistort.cl", defines)
         # Kernel objects are kept: each `program.name` lookup makes a new one.
         self._k_frame = cl.Kernel(self.program, "undistort")
@@ -170,6 +158,25 @@ class Corrector:
             buf = cl.Buffer(self.context, flags, max(int(nbytes), 1))
             self._buffers[key] = buf
         return buf
+
+    def build_info(self):
+        """How the plan's program was built, as its preprocessor saw it.
+
+        Returns
+        -------
+        dict
+            ``gathers`` (bool: AVX-512 gathers in use), ``run`` (pixels per
+            run) and ``runs`` (runs per work-item).
+        """
+        import pyopencl as cl
+
+        if self._build_info is None:
+            res = np.zeros(3, np.int32)
+            buf = cl.Buffer(self.context, cl.mem_flags.WRITE_ONLY, res.nbytes)
+            cl.Kernel(self.program, "build_info")(self.queue, (1,), None, buf)
+            cl.enqueue_copy(self.queue, res, buf)
+            self._build_info = {"gathers": bool(res[0]), "run": int(res[1]), "runs": int(res[2])}
+        return self._build_info
 
     def _wrap(self, frames, result):
         """Device buffers over the host arrays themselves (CPU devices share host memory)."""

@@ -84,8 +84,7 @@ class DivisionModel:
 
     def k1_limit(self, width, height):
         """``K_max = 1 / r_max^2``: the model is valid for ``|k1| < K_max`` (eq. 9 and the pole)."""
-        r = self.r_max(width, height)
-        return math.inf if r == 0 else 1.0 / (r * r)
+        return float(self.k1_limits(self.xc, self.yc, width, height))
 
     @staticmethod
     def k1_limits(xc, yc, width, height):

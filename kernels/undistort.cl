@@ -31,8 +31,8 @@
  *     (or the lane has no source, and takes the fill): no clamps, no masks
  *     (most of a frame);
  *   - otherwise (the frame's border): clamped addresses, masked neighbours.
- * All three give what the general path would: the NumPy twin
- * (zoomcorr.host.reference) has one path only.
+ * Each path computes what the NumPy twin (zoomcorr.host.reference), which has
+ * one path only, computes for its lanes.
  *
  * Argument order: source (pointer, row step, width, height), destination
  * (pointer, row step, width, height), then per-frame scalars. Steps are in
@@ -83,7 +83,6 @@
 #define CVT_F(v) CAT(convert_float, RUN)(v)
 #define CVT_I(v) CAT(convert_int, RUN)(v)
 #define CVT_P(v) CAT(convert_, VP)(v)
-#define AS_I(v) CAT(as_int, RUN)(v)
 #define AS_U(v) CAT(as_uint, RUN)(v)
 
 /* Helpers are inlined: PoCL would otherwise call them (and spill every vector). */
@@ -261,8 +260,8 @@ INLINE run_source source_of_run(int X0, int Y,
     /* The coordinate maths in RUN-wide vectors, the per-row terms once.
      * Plain operators rather than select/min/max/floor builtins: PoCL calls
      * those as functions, which costs more than the arithmetic here. No
-     * fused multiply-adds: each operation rounds as the twin's does, so the
-     * source positions are the twin's to the bit, whatever the compiler. */
+     * fused multiply-adds: each operation rounds as the twin's does, whatever
+     * the compiler would contract. */
 #pragma OPENCL FP_CONTRACT OFF
     const VF X = (VF)((float)X0) + LANE_STEPS;
     const VF xu = (VF)x0 + (VF)sx * X;
@@ -454,4 +453,13 @@ __kernel void undistort_batch(__global const PIXEL_T *src, int src_step, int src
     undistort_item(src + (size_t)n * src_frame_step, src_step, src_w, src_h,
                   dst + (size_t)n * dst_frame_step, dst_step, dst_w, X0, Y,
                   p[0], p[1], p[2], p[3], p[4], p[5], p[6], fill);
+}
+
+/* How this program was built, as the preprocessor saw it (for `zoomcorr info`
+ * and the benchmark record): out = {USE_GATHER, RUN, RUNS}. */
+__kernel void build_info(__global int *out)
+{
+    out[0] = USE_GATHER;
+    out[1] = RUN;
+    out[2] = RUNS;
 }

@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..host.corrector import Corrector, gathers_in_use, kernel_options
+from ..host.corrector import Corrector, kernel_options
 from ..host.model import DivisionModel
 from ..host.reference import undistort_reference
 from .common import RESULTS, environment, interleaved_times, median_time, save_figure, write_json
@@ -200,7 +200,7 @@ def main(argv=None):
     env = environment(corr.queue)
     env["kernel_options"] = {"uint8": kernel_options(corr.queue.device, np.uint8),
                              "local_size": list(corr._local_size),
-                             "avx512_gathers": gathers_in_use(corr.context)}
+                             "avx512_gathers": corr.build_info()["gathers"]}
     data = {"environment": env, "results": results, "ratios": ratios,
             "command": "zoomcorr bench" + (" --quick" if args.quick else "")}
     out = write_json(args.output, data)

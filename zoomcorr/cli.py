@@ -56,13 +56,13 @@ def cmd_info(args):
               f"{d.global_mem_size // 2**20} MiB, driver {d.driver_version.strip()}")
     chosen = choose_device()
     print(f"chosen: {chosen.name.strip()} (set ZOOMCORR_DEVICE to override)")
-    from .host.corrector import LOCAL_SIZE, gathers_in_use, kernel_options
-    from .host.device import default_context, device_kind
+    from .host.corrector import Corrector
 
-    opts = kernel_options(chosen, np.uint8)
-    print(f"corrector on it (uint8): runs of {opts['RUN']} pixels, {opts['RUNS']} per work-item, "
-          f"work-groups {LOCAL_SIZE[device_kind(chosen)]}, AVX-512 gathers "
-          f"{'in use' if gathers_in_use(default_context()[0]) else 'not in use'} (ZOOMCORR_GATHER=0 turns them off)")
+    corr = Corrector((16, 16), np.uint8)
+    info = corr.build_info()
+    print(f"corrector on it (uint8): runs of {info['run']} pixels, {info['runs']} per work-item, "
+          f"work-groups {corr._local_size}, AVX-512 gathers "
+          f"{'in use' if info['gathers'] else 'not in use'} (ZOOMCORR_GATHER=0 turns them off)")
     return 0
 
 

@@ -7,47 +7,12 @@ import threading
 
 import numpy as np
 
-from .device import build_program, default_context, device_kind
+from .device import build_program, default_context
 from .errors import InputError
 from .geometry import Geometry, resolve_geometry
-from .model import DivisionModel
-from .pixels import PIXEL_TYPES, describe, fill_values, frame_layout
-
-#: Work-group size (x, y) per device kind. Kept fixed for every launch: PoCL
-#: compiles a kernel once per work-group size, so a size that followed the
-#: frame would recompile.
-LOCAL_SIZE = {"cpu": (16, 8), "other": (32, 4)}
-#: Pixels per run (-D RUN, the vector width) and runs per work-item (-D RUNS)
-#: of kernels/undistort.cl. On a CPU, 16 pixels fill an AVX-512 vector, and
-#: four independent runs per work-item let the core overlap their latencies.
-PIXELS_PER_RUN = {"cpu": 16, "other": 8}
-RUNS_PER_ITEM = {"cpu": 4, "other": 1}
-#: ... and for uint16 / float32 frames on a CPU (plain loads: long code, built faster)
-RUNS_PER_ITEM_WIDE = 2
-#: -D ZC_PORTABLE: standard OpenCL C only (no x86 compiler builtins)
-PORTABLE = {"cpu": 0, "other": 1}
-
-
-def kernel_options(device, dtype):
-    """Build options of ``undistort.cl`` for ``device`` and pixel ``dtype``.
-
-    On CPU devices: runs of 16 pixels, four per work-item (two for uint16 and
-    float32), and for uint8 frames AVX-512 gathers where the compiler targets
-    them (the kernel checks). ``ZOOMCORR_GATHER=0`` turns the gathers off
-    (plain loads, as on a GPU).
-
-    Returns
-    -------
-    dict
-        ``RUN``, ``RUNS``, ``ZC_GATHER``, ``PIXEL_UCHAR`` and ``ZC_PORTABLE`` defines.
-    """
-    kind = device_kind(device)
-    uchar = np.dtype(dtype) == np.uint8
-    gather = uchar and kind == "cpu" and os.environ.get("ZOOMCORR_GATHER", "1") != "0"
-    runs = RUNS_PER_ITEM[kind] if uchar or kind != "cpu" else RUNS_PER_ITEM_WIDE
-    return {"RUN": PIXELS_PER_RUN[kind], "RUNS": runs, "ZC_GATHER": int(gather), "PIXEL_UCHAR": int(uchar),
-            "ZC_PORTABLE": PORTABLE[kind]}
-
+from .kernelconfig import FRAME_PARAMS, KernelConfig
+from .model import RADIAL_N, DivisionModel
+from .pixels import describe, fill_values, frame_layout
 
 def gathers_in_use(context=None):
     """Whether uint8 correctors on ``context``'s device read with AVX-512 gathers.
@@ -90,6 +55,9 @@ class Corrector:
     context, queue : pyopencl.Context, pyopencl.CommandQueue, optional
         Where to run; by default the device :func:`~zoomcorr.host.device.choose_device`
         picks (a GPU if present, else PoCL; ``ZOOMCORR_DEVICE`` overrides).
+    config : KernelConfig, optional
+        How to build and launch the kernel; by default
+        ``KernelConfig.for_device(queue.device, dtype)``.
 
     Notes
     -----
@@ -105,7 +73,7 @@ class Corrector:
     >>> out = corr(frame, DivisionModel(-2.4e-7, 336.9, 316.5))      # doctest: +SKIP
     """
 
-    def __init__(self, shape, dtype=np.uint8, fit="same", *, fill=0, context=None, queue=None):
+    def __init__(self, shape, dtype=np.uint8, fit="same", *, fill=0, context=None, queue=None, config=None):
         import pyopencl as cl
 
         self.height, self.width, self.channels, self.dtype = frame_layout(shape, dtype)
@@ -122,22 +90,21 @@ class Corrector:
             queue = queue or default_queue
         self.context = context
         self.queue = queue or cl.CommandQueue(context)
-        cl_type, is_float, _ = PIXEL_TYPES[self.dtype]
-        defines = {"PIXEL_T": cl_type, "CN": self.channels, "PIXEL_FLOAT": int(is_float)}
-        defines.update(kernel_options(self.queue.device, self.dtype))
-        self._item_pixels = defines["RUN"] * defines["RUNS"]
-        self._local_size = LOCAL_SIZE[device_kind(self.queue.device)]
+        self.config = config or KernelConfig.for_device(self.queue.device, self.dtype)
+        if not isinstance(self.config, KernelConfig):
+            raise InputError(f"config must be a KernelConfig, got {type(self.config).__name__}")
         self._build_info = None
-        self.program = build_program(context, "undistort.cl", defines)
+        self.program = build_program(context, self.config.source, self.config.defines(self.dtype, self.channels))
         # Kernel objects are kept: each `program.name` lookup makes a new one.
+        image_args = [None, np.int32, np.int32, np.int32, None, np.int32, np.int32, np.int32]
         self._k_frame = cl.Kernel(self.program, "undistort")
-        self._k_frame.set_scalar_arg_dtypes(
-            [None, np.int32, np.int32, np.int32, None, np.int32, np.int32, np.int32]
-            + [np.float32] * 7 + [None])
+        self._k_frame.set_scalar_arg_dtypes(image_args + [None] + [np.float32] * len(FRAME_PARAMS) + [None])
         self._k_batch = cl.Kernel(self.program, "undistort_batch")
-        self._k_batch.set_scalar_arg_dtypes(
-            [None, np.int32, np.int32, np.int32, None, np.int32, np.int32, np.int32,
-             np.int32, np.int32, None, None])
+        self._k_batch.set_scalar_arg_dtypes(image_args + [np.int32, np.int32, None, None, None])
+        # the radial table of a k2 = 0 frame is never read
+        self._no_table = cl.Buffer(context, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR,
+                                   hostbuf=np.zeros(RADIAL_N, np.float32))
+        self._table_cache = (None, None)
         self._fill4 = np.zeros(4, np.float32)
         self._fill4[:self.channels] = self.fill
         self._frame_elems = self.height * self.width * self.channels
@@ -177,24 +144,6 @@ class Corrector:
             cl.enqueue_copy(self.queue, res, buf)
             self._build_info = {"gathers": bool(res[0]), "run": int(res[1]), "runs": int(res[2])}
         return self._build_info
-
-    def _wrap(self, frames, result):
-        """Device buffers over the host arrays themselves (CPU devices share host memory)."""
-        import pyopencl as cl
-
-        mf = cl.mem_flags
-        return (cl.Buffer(self.context, mf.READ_ONLY | mf.USE_HOST_PTR, hostbuf=frames),
-                cl.Buffer(self.context, mf.WRITE_ONLY | mf.USE_HOST_PTR, hostbuf=result))
-
-    def _unwrap(self, src, dst, result):
-        """Wait for the kernel; the map makes its writes visible in ``result`` (the rule for USE_HOST_PTR)."""
-        import pyopencl as cl
-
-        mapped, _ = cl.enqueue_map_buffer(self.queue, dst, cl.map_flags.READ, 0, result.shape,
-                                          result.dtype, is_blocking=True)
-        del mapped
-        src.release()
-        dst.release()
 
     def geometry(self, models):
         """The output :class:`Geometry` for one model or a batch of them."""
@@ -243,10 +192,72 @@ class Corrector:
         return out
 
     def _global_size(self, geometry, n=None):
-        lx, ly = self._local_size
-        # each work-item writes self._item_pixels consecutive pixels of a row
-        g = (_round_up(-(-geometry.width // self._item_pixels), lx), _round_up(geometry.height, ly))
-        return (g + (n,), self._local_size + (1,)) if n is not None else (g, self._local_size)
+        lx, ly = self.config.local_size
+        # each work-item writes config.item_pixels consecutive pixels of a row
+        g = (_round_up(-(-geometry.width // self.config.item_pixels), lx), _round_up(geometry.height, ly))
+        return (g + (n,), (lx, ly, 1)) if n is not None else (g, (lx, ly))
+
+    def radial_table(self, model):
+        """``model.radial_table`` for this plan's frame size (the last one is kept)."""
+        if self._table_cache[0] != model:
+            self._table_cache = (model, model.radial_table(self.width, self.height))
+        return self._table_cache[1]
+
+    def _frame_params(self, model, geometry):
+        """One frame's kernel scalars, in the order of FRAME_PARAMS, and its radial table (or None)."""
+        table, scale = self.radial_table(model) if model.k2 != 0 else (None, 0.0)
+        values = {"k1": model.k1, "k2": model.k2, "ru2_scale": scale, "xc": model.xc, "yc": model.yc,
+                  "x0": geometry.x0, "y0": geometry.y0, "sx": geometry.sx, "sy": geometry.sy}
+        return [values[name] for name in FRAME_PARAMS], table
+
+    def _small_buffer(self, key, array):
+        """A reused device buffer holding ``array`` (copied, blocking: it is small)."""
+        import pyopencl as cl
+
+        buf = self._buffer(key, array.nbytes, cl.mem_flags.READ_ONLY)
+        cl.enqueue_copy(self.queue, buf, array, is_blocking=True)
+        return buf
+
+    def _launch(self, frames, result, on_device, geometry, scalars, n=None):
+        """Run one launch, a frame (``n`` None) or a batch of ``n``, and bring the result back.
+
+        ``scalars`` are the kernel's arguments after the images: for a frame
+        the radial table buffer and the frame's parameters, for a batch the
+        tables, the parameter rows and the fill. On CPU devices host arrays
+        are used in place (zero copy); elsewhere they are copied to reused
+        device buffers and back.
+        """
+        import pyopencl as cl
+
+        mf = cl.mem_flags
+        zero_copy = not on_device and self._host_memory
+        if on_device:
+            src, dst = frames.data, result.data
+        elif zero_copy:
+            src = cl.Buffer(self.context, mf.READ_ONLY | mf.USE_HOST_PTR, hostbuf=frames)
+            dst = cl.Buffer(self.context, mf.WRITE_ONLY | mf.USE_HOST_PTR, hostbuf=result)
+        else:
+            src = self._buffer("src", frames.nbytes, mf.READ_ONLY)
+            cl.enqueue_copy(self.queue, src, frames, is_blocking=False)
+            dst = self._buffer("dst", result.nbytes, mf.WRITE_ONLY)
+        gsize, lsize = self._global_size(geometry, n)
+        images = (src, self.width * self.channels, self.width, self.height,
+                  dst, geometry.width * self.channels, geometry.width, geometry.height)
+        if n is None:
+            self._k_frame(self.queue, gsize, lsize, *images, *scalars)
+        else:
+            out_elems = geometry.width * geometry.height * self.channels
+            self._k_batch(self.queue, gsize, lsize, *images, self._frame_elems, out_elems, *scalars)
+        if zero_copy:
+            # wait for the kernel; the map makes its writes visible in `result` (the rule for USE_HOST_PTR)
+            mapped, _ = cl.enqueue_map_buffer(self.queue, dst, cl.map_flags.READ, 0, result.shape,
+                                              result.dtype, is_blocking=True)
+            del mapped
+            src.release()
+            dst.release()
+        elif not on_device:
+            cl.enqueue_copy(self.queue, result, dst, is_blocking=True)
+        return result
 
     # -- correction ----------------------------------------------------------
     def __call__(self, frame, model, out=None):
@@ -266,41 +277,22 @@ class Corrector:
         -------
         ndarray or pyopencl.array.Array, shape ``(H_out, W_out[, C])``
         """
-        import pyopencl as cl
-
         on_device = self._check_frames(frame)
         model = self._check_model(model)
         geometry = self.geometry(model)
         shape = self.output_shape(geometry)
         with self._lock:
             result = self._output(out, shape, on_device)
-            zero_copy = not on_device and self._host_memory
-            if on_device:
-                src, dst = frame.data, result.data
-            elif zero_copy:
-                src, dst = self._wrap(frame, result)
-            else:
-                src = self._buffer("src", frame.nbytes, cl.mem_flags.READ_ONLY)
-                cl.enqueue_copy(self.queue, src, frame, is_blocking=False)
-                dst = self._buffer("dst", result.nbytes, cl.mem_flags.WRITE_ONLY)
-            gsize, lsize = self._global_size(geometry)
-            self._k_frame(self.queue, gsize, lsize,
-                          src, self.width * self.channels, self.width, self.height,
-                          dst, geometry.width * self.channels, geometry.width, geometry.height,
-                          model.k1, model.xc, model.yc,
-                          geometry.x0, geometry.y0, geometry.sx, geometry.sy, self._fill4)
-            if zero_copy:
-                self._unwrap(src, dst, result)
-            elif not on_device:
-                cl.enqueue_copy(self.queue, result, dst, is_blocking=True)
-        return result
+            params, table = self._frame_params(model, geometry)
+            radial = self._no_table if table is None else self._small_buffer("radial", table)
+            return self._launch(frame, result, on_device, geometry, [radial, *params, self._fill4])
 
     def correct_batch(self, frames, models, out=None):
         """Undistort a stack of frames in one launch, each with its own parameters.
 
         Parameters
         ----------
-        frames : ndarray or pyopencl.array.Array, shape (N, H, W[, C])
+        frames : ndarray or pyopencl.array.Array, shape (N, H, W[, C]), or a sequence of N frames
         models : sequence of N DivisionModel
         out : array, optional
             Where to write the result, shape (N, H_out, W_out[, C]).
@@ -311,46 +303,32 @@ class Corrector:
             One geometry serves the whole batch: with ``fit="full"`` the union
             of the frames' canvases, with ``"crop"`` the intersection.
         """
-        import pyopencl as cl
-
         models = list(models)
         n = len(models)
         if n == 0:
             raise InputError("correct_batch needs at least one frame and one model")
+        if isinstance(frames, (list, tuple)):
+            if len(frames) != n:
+                raise InputError(f"correct_batch got {len(frames)} frames and {n} models; expected as many of each")
+            if any(self._check_frames(f) for f in frames):
+                raise InputError("a list of frames must hold NumPy arrays; pass device frames as one "
+                                 "pyopencl array of shape (N, H, W[, C])")
+            frames = np.stack(frames)
         on_device = self._check_frames(frames, lead=(n,))
         models = [self._check_model(m) for m in models]
         geometry = self.geometry(models)
         shape = (n,) + self.output_shape(geometry)
-        params = np.zeros((n, 8), np.float32)
-        params[:, :3] = [(m.k1, m.xc, m.yc) for m in models]
-        params[:, 3:7] = (geometry.x0, geometry.y0, geometry.sx, geometry.sy)
+        params = np.zeros((n, len(FRAME_PARAMS)), np.float32)
+        tables = np.zeros((n, RADIAL_N), np.float32)
+        for i, m in enumerate(models):
+            row, table = self._frame_params(m, geometry)
+            params[i] = row
+            if table is not None:
+                tables[i] = table
         with self._lock:
             result = self._output(out, shape, on_device)
-            pbuf = self._buffer("params", params.nbytes, cl.mem_flags.READ_ONLY)
-            cl.enqueue_copy(self.queue, pbuf, params, is_blocking=False)
-            zero_copy = not on_device and self._host_memory
-            if on_device:
-                src, dst = frames.data, result.data
-            elif zero_copy:
-                src, dst = self._wrap(frames, result)
-            else:
-                src = self._buffer("src_batch", frames.nbytes, cl.mem_flags.READ_ONLY)
-                cl.enqueue_copy(self.queue, src, frames, is_blocking=False)
-                dst = self._buffer("dst_batch", result.nbytes, cl.mem_flags.WRITE_ONLY)
-            gsize, lsize = self._global_size(geometry, n)
-            out_elems = geometry.width * geometry.height * self.channels
-            self._k_batch(self.queue, gsize, lsize,
-                          src, self.width * self.channels, self.width, self.height,
-                          dst, geometry.width * self.channels, geometry.width, geometry.height,
-                          self._frame_elems, out_elems, pbuf, self._fill4)
-            if zero_copy:
-                self._unwrap(src, dst, result)
-            elif not on_device:
-                cl.enqueue_copy(self.queue, result, dst, is_blocking=True)
-            else:
-                # params is a host array copied without blocking: finish first.
-                self.queue.finish()
-        return result
+            scalars = [self._small_buffer("tables", tables), self._small_buffer("params", params), self._fill4]
+            return self._launch(frames, result, on_device, geometry, scalars, n)
 
     def __repr__(self):
         return (f"Corrector(shape={self.shape}, dtype={self.dtype}, fit={self.fit!r}, "

@@ -17,6 +17,45 @@ from .model import DivisionModel
 from .pixels import PIXEL_TYPES, fill_values
 
 
+def displacement(model: DivisionModel, ru2, table=None, dtype=np.float32):
+    """The inverse map's displacement ``t`` (``r_d = r_u (1 + t)``), as the kernels compute it.
+
+    ``inverse_displacement()`` of ``kernels/division.h``: with ``k2 = 0`` the
+    closed-form root; otherwise the radial table read linearly and one Newton
+    step. ``t = -2`` where the point has no source.
+
+    Parameters
+    ----------
+    model : DivisionModel
+    ru2 : ndarray of ``dtype``
+        Squared undistorted radii (px^2).
+    table : (ndarray, float), optional
+        ``model.radial_table(...)``; needed when ``k2 != 0``.
+    """
+    t_ = np.dtype(dtype).type
+    one = t_(1)
+    if model.k2 == 0:
+        q = t_(4) * t_(model.k1) * ru2
+        disc = one - q
+        root = one + np.sqrt(np.maximum(disc, t_(0)))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.where(disc >= 0, q / (root * root), t_(-2))
+    radial, scale = table
+    radial = radial.astype(dtype)
+    pos = ru2 * t_(scale)
+    has = pos <= t_(len(radial) - 1)
+    i = np.minimum(np.where(has, pos, t_(0)).astype(np.int32), len(radial) - 2)
+    fr = pos - i.astype(dtype)
+    t0 = radial[i] + fr * (radial[i + 1] - radial[i])
+    a = t_(model.k1) * ru2
+    b = t_(model.k2) * ru2 * ru2
+    s = one + t0
+    s2 = s * s
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        t = t0 - (t0 - a * s2 - b * (s2 * s2)) / (one - t_(2) * a * s - t_(4) * b * (s2 * s))
+    return np.where(has, t, t_(-2))
+
+
 def source_positions(model: DivisionModel, geometry: Geometry, width, height, dtype=np.float32):
     """Distorted source position of every output pixel, as the kernel computes it.
 
@@ -34,11 +73,8 @@ def source_positions(model: DivisionModel, geometry: Geometry, width, height, dt
     xu = t_(geometry.x0) + t_(geometry.sx) * X
     yu = t_(geometry.y0) + t_(geometry.sy) * Y
     dx, dy = xu - t_(model.xc), yu - t_(model.yc)
-    # inverse_displacement() in kernels/division.h: r_d = r_u (1 + t).
-    q = t_(4) * t_(model.k1) * (dx * dx + dy * dy)
-    disc = t_(1) - q
-    root = t_(1) + np.sqrt(np.maximum(disc, t_(0)))
-    t = np.where(disc >= 0, q / (root * root), t_(-2))
+    table = model.radial_table(width, height) if model.k2 != 0 else None
+    t = displacement(model, dx * dx + dy * dy, table, dtype)
     xd, yd = xu + t * dx, yu + t * dy
     valid = (t > -1) & (xd > -1) & (yd > -1) & (xd < width) & (yd < height)
     return xd, yd, valid

@@ -7,11 +7,9 @@
 #ifndef ZOOMCORR_DIVISION_H
 #define ZOOMCORR_DIVISION_H
 
-/* The compute type of the coordinate maths. */
-#ifndef REAL_T
-#define REAL_T float
-#endif
-typedef REAL_T real_t;
+/* The compute type of the coordinate maths: float (the kernels' vectors and
+ * the host's argument types are float; the NumPy twin computes in float32). */
+typedef float real_t;
 
 /* Compiler builtins in place of OpenCL ones where PoCL would call a
  * function (x86 CPU devices); -D ZC_PORTABLE=1 (the build for GPUs) keeps
@@ -39,20 +37,59 @@ inline real_t forward_scale(real_t k1, real_t rd2)
     return (real_t)1 / ((real_t)1 + k1 * rd2);
 }
 
-/* Inverse map (undistorted -> distorted), eqs. (4)-(8) with the root that is
- * positive for every sign of k1 (the paper's eq. 7 takes the wrong one):
- *     r_d = r_u * (1 + t),   t = 4 k1 r_u^2 / (1 + sqrt(1 - 4 k1 r_u^2))^2,
- * the same number as 2 r_u / (1 + sqrt(1 - 4 k1 r_u^2)), written as a
- * displacement so that x_d = x_u + t (x_u - c) keeps the exactness of x_u.
- * Returns a negative number when the point has no source (k1 > 0 and
- * r_u^2 > 1 / (4 k1)); t itself is always > -1. */
-inline real_t inverse_displacement(real_t k1, real_t ru2)
+/* The inverse map (undistorted -> distorted) as a displacement t, with
+ * r_d = r_u (1 + t), so that x_d = x_u + t (x_u - c) keeps the exactness of
+ * x_u. The formulas are macros over the float type, so that the portable
+ * kernel (scalars) and the CPU-tuned one (floatN vectors) compute the same
+ * operations in the same order, as the NumPy twin (zoomcorr.host.reference)
+ * does; the kernels choose between the two cases per frame (k2 == 0 or not).
+ *
+ * k2 = 0, eqs. (4)-(8) with the root that is positive for every sign of k1
+ * (the paper's eq. 7 takes the wrong one):
+ *     t = q / (1 + sqrt(1 - q))^2,   q = 4 k1 r_u^2,
+ * the same number as 2 r_u / (1 + sqrt(1 - 4 k1 r_u^2)) / r_u - 1. No source
+ * where 1 - q < 0 (k1 > 0 and r_u^2 > 1 / (4 k1)).
+ *     ZC_CLOSED_T(q, root): t from q and root = 1 + sqrt(max(1 - q, 0)). */
+#define ZC_CLOSED_T(q, root) ((q) / ((root) * (root)))
+
+/* k2 != 0: a per-frame radial table (zoomcorr.host.model.DivisionModel.
+ * radial_table: t at RADIAL_N squared radii r_u^2 = i / ru2_scale) read at
+ * pos = r_u^2 ru2_scale, linearly, then one Newton step on
+ *     F(t) = t - a (1+t)^2 - b (1+t)^4,   a = k1 r_u^2, b = k2 r_u^4,
+ * the displacement form of r_d = r_u (1 + k1 r_d^2 + k2 r_d^4). No source
+ * beyond the table's end (such a source lies outside the frame).
+ *     ZC_TABLE_T(t0, t1, fr): the table between entries t0, t1 at fraction fr;
+ *     ZC_NEWTON_T(t, a, b): t after one Newton step. */
+#define ZC_TABLE_T(t0, t1, fr) ((t0) + (fr) * ((t1) - (t0)))
+#define ZC_NEWTON_S2(t) (((real_t)1 + (t)) * ((real_t)1 + (t)))
+#define ZC_NEWTON_T(t, a, b) ((t) - ((t) - (a) * ZC_NEWTON_S2(t) - (b) * (ZC_NEWTON_S2(t) * ZC_NEWTON_S2(t))) \
+    / ((real_t)1 - (real_t)2 * (a) * ((real_t)1 + (t)) - (real_t)4 * (b) * (ZC_NEWTON_S2(t) * ((real_t)1 + (t)))))
+
+/* The displacement t of one pixel (the portable kernel's form; the tuned
+ * kernel writes the same in vectors). Returns -2 (t < -1) where the point has
+ * no source. Defined where the includer sets RADIAL_N (the correctors). */
+#ifdef RADIAL_N
+inline real_t inverse_displacement(real_t k1, real_t k2, __global const float *radial, real_t ru2_scale,
+                                   real_t ru2)
 {
-    real_t q = (real_t)4 * k1 * ru2;
-    real_t disc = (real_t)1 - q;
-    real_t root = (real_t)1 + ZC_SQRT(disc > (real_t)0 ? disc : (real_t)0);
-    return disc >= (real_t)0 ? q / (root * root) : (real_t)-2;
+#pragma OPENCL FP_CONTRACT OFF
+    if (k2 == (real_t)0) {
+        const real_t q = (real_t)4 * k1 * ru2;
+        const real_t disc = (real_t)1 - q;
+        const real_t root = (real_t)1 + ZC_SQRT(disc > (real_t)0 ? disc : (real_t)0);
+        return disc >= (real_t)0 ? ZC_CLOSED_T(q, root) : (real_t)-2;
+    }
+    const real_t pos = ru2 * ru2_scale;
+    if (!(pos <= (real_t)(RADIAL_N - 1)))
+        return (real_t)-2;
+    int i = (int)pos;
+    i = i < RADIAL_N - 2 ? i : RADIAL_N - 2;
+    const real_t fr = pos - (real_t)i;
+    const real_t t = ZC_TABLE_T((real_t)radial[i], (real_t)radial[i + 1], fr);
+    const real_t a = k1 * ru2, b = k2 * ru2 * ru2;
+    return ZC_NEWTON_T(t, a, b);
 }
+#endif
 
 /* An edge point (x, y) with unit normal (nx, ny), distorted -> undistorted.
  * The point by eq. (3); the normal by the inverse transpose of the map's

@@ -1,26 +1,27 @@
-/* Undistort frames: per output pixel, output geometry -> undistorted point ->
- * inverse radial map -> bilinear sample of the source. No map buffer, so the
- * parameters may change on every frame.
+/* Undistort frames, tuned for CPU devices (PoCL): per output pixel, output
+ * geometry -> undistorted point -> inverse radial map -> bilinear sample of
+ * the source. No map buffer, so the parameters may change on every frame.
+ * The readable reference of the same computation, and the build for GPUs, is
+ * undistort_portable.cl; both compute what the NumPy twin
+ * (zoomcorr.host.reference) computes, with the maths of division.h.
  *
- * Build options:
+ * Build options (zoomcorr.host.kernelconfig.KernelConfig sets them):
  *   -D PIXEL_T=uchar|ushort|float   pixel type (required)
  *   -D CN=1|3|4                     channels per pixel (required)
+ *   -D RADIAL_N=n                   entries of the radial table (required)
  *   -D PIXEL_FLOAT=0|1              1 for float pixels, 0 for integer ones,
  *                                   which are rounded to nearest (ties to
  *                                   even) and saturated (default 0)
+ *   -D PIXEL_UCHAR=0|1              1 for uchar pixels (default 0)
  *   -D RUN=8|16                     pixels per run: the vector width (default 8)
  *   -D RUNS=n                       runs per work-item (default 1)
  *   -D ZC_GATHER=0|1                1: on x86 CPU devices with AVX-512, read
  *                                   uchar neighbours with vector gathers
- *                                   (default 0: plain loads, any device)
- *   -D ZC_PORTABLE=0|1              1: standard OpenCL C only, no compiler
- *                                   builtins (the build for GPUs; division.h)
+ *                                   (default 0: plain loads)
  *
- * Per output pixel: output geometry -> undistorted point -> inverse radial
- * map (division.h) -> bilinear sample; a neighbour outside the frame takes
- * the fill value (OpenCV's BORDER_CONSTANT). The bilinear weights are float,
- * from the exact source position (as OpenCV 5's remap with float maps; no
- * 1/32 px quantisation).
+ * A neighbour outside the frame takes the fill value (OpenCV's
+ * BORDER_CONSTANT). The bilinear weights are float, from the exact source
+ * position (as OpenCV 5's remap with float maps; no 1/32 px quantisation).
  *
  * Each work-item computes RUNS runs of RUN consecutive pixels of one row,
  * with RUN-wide vectors. When all its runs are whole and interior (below),
@@ -31,14 +32,18 @@
  *     (or the lane has no source, and takes the fill): no clamps, no masks
  *     (most of a frame);
  *   - otherwise (the frame's border): clamped addresses, masked neighbours.
- * Each path computes what the NumPy twin (zoomcorr.host.reference), which has
- * one path only, computes for its lanes.
+ * Each path computes what the twin, which has one path only, computes for
+ * its lanes.
  *
  * Argument order: source (pointer, row step, width, height), destination
- * (pointer, row step, width, height), then per-frame scalars. Steps are in
- * elements of PIXEL_T.
+ * (pointer, row step, width, height), the radial table, then per-frame
+ * scalars. Steps are in elements of PIXEL_T.
  */
+#ifndef RADIAL_N
+#error "RADIAL_N (entries of the radial table, zoomcorr.host.model.RADIAL_N) must be defined"
+#endif
 #include "division.h"
+#include "frame.h"
 
 #ifndef PIXEL_T
 #error "PIXEL_T (the pixel type: uchar, ushort or float) must be defined"
@@ -253,8 +258,8 @@ typedef struct {
     VI has;      /* has a source (k1 > 0 leaves none beyond a radius) */
 } run_source;
 
-INLINE run_source source_of_run(int X0, int Y,
-                                real_t k1, real_t xc, real_t yc,
+INLINE run_source source_of_run(int X0, int Y, __global const float *radial,
+                                real_t k1, real_t k2, real_t ru2_scale, real_t xc, real_t yc,
                                 real_t x0, real_t y0, real_t sx, real_t sy)
 {
     /* The coordinate maths in RUN-wide vectors, the per-row terms once.
@@ -268,12 +273,26 @@ INLINE run_source source_of_run(int X0, int Y,
     const float yu = y0 + sy * (float)Y;
     const float dy = yu - yc;
     const VF dx = xu - (VF)xc;
+    const VF ru2 = dx * dx + (VF)(dy * dy);
     /* inverse_displacement() of division.h, in vectors */
-    const VF q = (VF)(4.f * k1) * (dx * dx + (VF)(dy * dy));
-    const VF disc = (VF)1.f - q;
-    const VI has_source = disc >= (VF)0.f;
-    const VF root = (VF)1.f + SQRTF(has_source ? disc : (VF)0.f);
-    const VF t = has_source ? q / (root * root) : (VF)-2.f;
+    VF t;
+    VI has_source;
+    if (k2 == 0.f) {
+        const VF q = (VF)(4.f * k1) * ru2;
+        const VF disc = (VF)1.f - q;
+        has_source = disc >= (VF)0.f;
+        const VF root = (VF)1.f + SQRTF(has_source ? disc : (VF)0.f);
+        t = has_source ? ZC_CLOSED_T(q, root) : (VF)-2.f;
+    } else {
+        const VF pos = ru2 * (VF)ru2_scale;
+        has_source = pos <= (VF)(float)(RADIAL_N - 1);
+        VI i = CVT_I(has_source ? pos : (VF)0.f);
+        i = i < (VI)(RADIAL_N - 2) ? i : (VI)(RADIAL_N - 2);
+        const VF fr = pos - CVT_F(i);
+        const VF t0 = ZC_TABLE_T(LOADF(radial, i), LOADF(radial + 1, i), fr);
+        const VF a = (VF)k1 * ru2, b = (VF)k2 * ru2 * ru2;
+        t = has_source ? ZC_NEWTON_T(t0, a, b) : (VF)-2.f;
+    }
     run_source s;
     s.xd = xu + t * dx;
     s.yd = (VF)yu + t * (VF)dy;
@@ -370,8 +389,8 @@ INLINE void sample_run(run_source s, __global const PIXEL_T *src, int src_step, 
  * root, division) with the other's. */
 INLINE void undistort_item(__global const PIXEL_T *src, int src_step, int src_w, int src_h,
                            __global PIXEL_T *dst, int dst_step, int dst_w,
-                           int X0, int Y,
-                           real_t k1, real_t xc, real_t yc,
+                           int X0, int Y, __global const float *radial,
+                           real_t k1, real_t k2, real_t ru2_scale, real_t xc, real_t yc,
                            real_t x0, real_t y0, real_t sx, real_t sy, float4 fill)
 {
     run_source s[RUNS];
@@ -379,7 +398,7 @@ INLINE void undistort_item(__global const PIXEL_T *src, int src_step, int src_w,
     VI inside = (VI)-1;
 #pragma unroll
     for (int r = 0; r < RUNS; ++r) {
-        s[r] = source_of_run(X0 + r * RUN, Y, k1, xc, yc, x0, y0, sx, sy);
+        s[r] = source_of_run(X0 + r * RUN, Y, radial, k1, k2, ru2_scale, xc, yc, x0, y0, sx, sy);
         interior[r] = interior_lanes(s[r], src_w, src_h);
         inside &= interior[r];
     }
@@ -426,33 +445,35 @@ INLINE void undistort_item(__global const PIXEL_T *src, int src_step, int src_w,
     }
 }
 
-/* One frame; the parameters are scalars. Global size (>= dst_w / RUN, >= dst_h). */
+/* One frame; the parameters are scalars (the radial table is read only
+ * where k2 != 0). Global size (>= dst_w / (RUN * RUNS), >= dst_h). */
 __kernel void undistort(__global const PIXEL_T *src, int src_step, int src_w, int src_h,
                         __global PIXEL_T *dst, int dst_step, int dst_w, int dst_h,
-                        real_t k1, real_t xc, real_t yc,
+                        __global const float *radial,
+                        real_t k1, real_t k2, real_t ru2_scale, real_t xc, real_t yc,
                         real_t x0, real_t y0, real_t sx, real_t sy, float4 fill)
 {
     const int X0 = get_global_id(0) * (RUN * RUNS), Y = get_global_id(1);
     if (X0 >= dst_w || Y >= dst_h)
         return;
-    undistort_item(src, src_step, src_w, src_h, dst, dst_step, dst_w, X0, Y,
-                   k1, xc, yc, x0, y0, sx, sy, fill);
+    undistort_item(src, src_step, src_w, src_h, dst, dst_step, dst_w, X0, Y, radial,
+                   k1, k2, ru2_scale, xc, yc, x0, y0, sx, sy, fill);
 }
 
 /* A batch of frames, one per index of dimension 2, each with its own
- * parameters: params[8 n + (0..6)] = k1, xc, yc, x0, y0, sx, sy. */
+ * parameters (ZC_PARAM_* of the host's layout) and radial table. */
 __kernel void undistort_batch(__global const PIXEL_T *src, int src_step, int src_w, int src_h,
                               __global PIXEL_T *dst, int dst_step, int dst_w, int dst_h,
                               int src_frame_step, int dst_frame_step,
-                              __global const real_t *params, float4 fill)
+                              __global const float *radial, __global const real_t *params, float4 fill)
 {
     const int X0 = get_global_id(0) * (RUN * RUNS), Y = get_global_id(1), n = get_global_id(2);
     if (X0 >= dst_w || Y >= dst_h)
         return;
-    __global const real_t *p = params + 8 * n;
+    __global const real_t *p = params + ZC_NPARAMS * n;
     undistort_item(src + (size_t)n * src_frame_step, src_step, src_w, src_h,
-                  dst + (size_t)n * dst_frame_step, dst_step, dst_w, X0, Y,
-                  p[0], p[1], p[2], p[3], p[4], p[5], p[6], fill);
+                   dst + (size_t)n * dst_frame_step, dst_step, dst_w, X0, Y, radial + RADIAL_N * n,
+                   ZC_FRAME_PARAMS(p), fill);
 }
 
 /* How this program was built, as the preprocessor saw it (for `zoomcorr info`

@@ -5,6 +5,10 @@ uint8), the median time per frame after warm-up of:
 
 - ``zoomcorr``: the public API as a drop-in user calls it, NumPy frame in and
   NumPy frame out, the parameters changing on every frame;
+- ``zoomcorr_k2``: the same with a second coefficient (k2 != 0, the radial
+  table and its Newton step), the same sweep of k1;
+- ``zoomcorr_nogather``: the same as ``zoomcorr`` with the tuned kernel's
+  AVX-512 gathers off (plain loads), so the record shows what they bring;
 - ``zoomcorr_batch``: the same through ``correct_batch`` (8 frames a call);
 - ``zoomcorr_device``: frames already on the device, result left there
   (no host<->device transfers);
@@ -32,7 +36,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..host.corrector import Corrector, kernel_options
+import dataclasses
+
+from ..host.corrector import Corrector
 from ..host.model import DivisionModel
 from ..host.reference import undistort_reference
 from .common import RESULTS, environment, interleaved_times, median_time, save_figure, write_json
@@ -67,6 +73,13 @@ def zoom_models(w, h, n):
             for i, f in enumerate(np.linspace(-0.5, 0.3, n))]
 
 
+def zoom_models_k2(w, h, n):
+    """The same sweep with a second coefficient, its sign alternating frame by frame."""
+    r = DivisionModel(0, (w - 1) / 2, (h - 1) / 2).r_max(w, h)
+    return [DivisionModel(m.k1, m.xc, m.yc, k2=0.12 * (-1) ** i / r ** 4)
+            for i, m in enumerate(zoom_models(w, h, n))]
+
+
 def opencv_camera(model, w, h):
     """A Brown-model camera of similar strength, for OpenCV's per-frame map (cost, not accuracy)."""
     f = float(max(w, h))
@@ -94,6 +107,18 @@ def bench_case(w, h, channels, repeats, with_twin):
     def zc():
         f, m = nxt()
         corr(f, m, out=out)
+
+    models_k2 = zoom_models_k2(w, h, 64)
+
+    def zc_k2():
+        f, _ = nxt()
+        corr(f, models_k2[it["i"] % len(models_k2)], out=out)
+
+    plain = Corrector(shape, np.uint8, config=dataclasses.replace(corr.config, gather=False))
+
+    def zc_nogather():
+        f, m = nxt()
+        plain(f, m, out=out)
 
     stack = np.stack(frames)
     bout = np.empty_like(stack)
@@ -134,7 +159,8 @@ def bench_case(w, h, channels, repeats, with_twin):
         Km, dm = opencv_camera(m, w, h)
         cv2.undistort(f, Km, dm, dst=out)
 
-    fns = {"zoomcorr": (zc, 1), "zoomcorr_device": (zc_device, 1), "zoomcorr_batch": (zc_batch, len(frames)),
+    fns = {"zoomcorr": (zc, 1), "zoomcorr_k2": (zc_k2, 1), "zoomcorr_nogather": (zc_nogather, 1),
+           "zoomcorr_device": (zc_device, 1), "zoomcorr_batch": (zc_batch, len(frames)),
            "cv_remap_16sc2": (cv16, 1), "cv_remap_32fc1": (cv32, 1),
            "cv_initmap_remap": (cv_init, 1), "cv_undistort": (cv_und, 1)}
     res = interleaved_times(fns, rounds=repeats)
@@ -149,7 +175,7 @@ def plot(results, path):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    keys = ["zoomcorr", "zoomcorr_batch", "zoomcorr_device", "cv_remap_16sc2", "cv_remap_32fc1",
+    keys = ["zoomcorr", "zoomcorr_k2", "zoomcorr_nogather", "zoomcorr_batch", "zoomcorr_device", "cv_remap_16sc2", "cv_remap_32fc1",
             "cv_initmap_remap", "cv_undistort"]
     cases = list(results)
     fig, ax = plt.subplots(figsize=(11, 4.5))
@@ -190,17 +216,19 @@ def main(argv=None):
             r = results[key]
             print(f"{key:16s} zoomcorr {r['zoomcorr']['ms']:7.3f} ms ({r['zoomcorr']['fps']:7.1f} fps) | "
                   f"remap16 {r['cv_remap_16sc2']['ms']:7.3f} | initmap+remap {r['cv_initmap_remap']['ms']:7.3f}"
-                  f" | device-only {r['zoomcorr_device']['ms']:7.3f} | batch {r['zoomcorr_batch']['ms']:7.3f}",
+                  f" | device-only {r['zoomcorr_device']['ms']:7.3f} | batch {r['zoomcorr_batch']['ms']:7.3f}"
+                  f" | k2 {r['zoomcorr_k2']['ms']:7.3f} | no gathers {r['zoomcorr_nogather']['ms']:7.3f}",
                   flush=True)
     ratios = {k: {"vs_remap_16sc2": v["cv_remap_16sc2"]["ms"] / v["zoomcorr"]["ms"],
                   "vs_remap_32fc1": v["cv_remap_32fc1"]["ms"] / v["zoomcorr"]["ms"],
                   "vs_initmap_remap": v["cv_initmap_remap"]["ms"] / v["zoomcorr"]["ms"],
-                  "vs_undistort": v["cv_undistort"]["ms"] / v["zoomcorr"]["ms"]} for k, v in results.items()}
+                  "vs_undistort": v["cv_undistort"]["ms"] / v["zoomcorr"]["ms"],
+                  "k2_cost": v["zoomcorr_k2"]["ms"] / v["zoomcorr"]["ms"],
+                  "k2_vs_remap_16sc2": v["cv_remap_16sc2"]["ms"] / v["zoomcorr_k2"]["ms"],
+                  "gathers_gain": v["zoomcorr_nogather"]["ms"] / v["zoomcorr"]["ms"]} for k, v in results.items()}
     corr = Corrector((8, 8), np.uint8)
     env = environment(corr.queue)
-    env["kernel_options"] = {"uint8": kernel_options(corr.queue.device, np.uint8),
-                             "local_size": list(corr._local_size),
-                             "avx512_gathers": corr.build_info()["gathers"]}
+    env["kernel_config"] = {"uint8": corr.config.to_dict(), "avx512_gathers": corr.build_info()["gathers"]}
     data = {"environment": env, "results": results, "ratios": ratios,
             "command": "zoomcorr bench" + (" --quick" if args.quick else "")}
     out = write_json(args.output, data)

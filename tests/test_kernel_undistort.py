@@ -6,6 +6,8 @@ import pyopencl.array as cla
 
 from conftest import assert_close, textured
 from zoomcorr import Corrector, DivisionModel, Geometry
+from zoomcorr.host.device import default_context
+from zoomcorr.host.kernelconfig import KernelConfig
 from zoomcorr.host.reference import undistort_reference
 
 DTYPES = [np.uint8, np.uint16, np.float32]
@@ -18,6 +20,83 @@ def model_for(shape, frac, centre_shift=(0.0, 0.0)):
     c = ((w - 1) / 2 + centre_shift[0], (h - 1) / 2 + centre_shift[1])
     kmax = DivisionModel(0, *c).k1_limit(w, h)
     return DivisionModel(frac * kmax, *c)
+
+
+def model_k1k2(shape, a, b, centre_shift=(0.0, 0.0)):
+    """k1 = a / R^2, k2 = b / R^4 with R the frame's largest radius (checked against the domain)."""
+    h, w = shape[:2]
+    c = ((w - 1) / 2 + centre_shift[0], (h - 1) / 2 + centre_shift[1])
+    r = DivisionModel(0, *c).r_max(w, h)
+    return DivisionModel(a / r ** 2, *c, k2=b / r ** 4).check_domain(w, h)
+
+
+STRATEGIES = ["tuned", "portable"]
+
+
+@pytest.mark.parametrize("strategy", STRATEGIES)
+@pytest.mark.parametrize("dtype", DTYPES)
+@pytest.mark.parametrize("shape", SHAPES)
+@pytest.mark.parametrize("ab", [(-0.5, 0.2), (-0.3, -0.2), (0.4, -0.3), (0.1, 0.15)],
+                         ids=["barrel+k2", "barrel-k2", "pin-k2", "pin+k2"])
+def test_kernel_matches_twin_k2(strategy, dtype, shape, ab):
+    """k2 != 0: the radial table and its Newton step, both kernels against the twin."""
+    frame = textured(shape, dtype, seed=7)
+    m = model_k1k2(shape, *ab, (0.7, -0.4))
+    _, queue = default_context()
+    corr = Corrector(shape, dtype, fill=3, config=KernelConfig.for_device(queue.device, dtype, strategy))
+    assert_close(corr(frame, m), undistort_reference(frame, m, fill=3), dtype, f"{strategy} {dtype.__name__} {shape} {m}")
+
+
+@pytest.mark.parametrize("fit", ["full", "crop"])
+@pytest.mark.parametrize("ab", [(-0.4, -0.2), (0.3, -0.2)])
+def test_kernel_matches_twin_k2_full_crop(fit, ab):
+    shape = (45, 67, 3)
+    frame = textured(shape, np.uint16, seed=3)
+    m = model_k1k2(shape, *ab, (2.0, 1.5))
+    got = Corrector(shape, np.uint16, fit=fit, fill=[1, 2, 3])(frame, m)
+    g = Geometry.full(m, 67, 45) if fit == "full" else Geometry.crop(m, 67, 45)
+    assert got.shape[:2] == g.shape
+    assert_close(got, undistort_reference(frame, m, g, fill=[1, 2, 3]), np.uint16, f"{fit} k2")
+
+
+def test_batch_mixes_k2_and_k1_only_frames():
+    shape = (40, 90, 3)
+    frames = [textured(shape, np.uint8, seed=s) for s in range(4)]
+    models = [model_k1k2(shape, -0.4, 0.0), model_k1k2(shape, -0.4, 0.2), model_k1k2(shape, 0.2, -0.2),
+              model_k1k2(shape, 0.0, 0.1, (2, 1))]
+    corr = Corrector(shape, np.uint8)
+    batch = corr.correct_batch(frames, models)   # a list of frames is taken too
+    for i, m in enumerate(models):
+        np.testing.assert_array_equal(batch[i], corr(frames[i], m))
+        assert_close(batch[i], undistort_reference(frames[i], m), np.uint8, f"batch {m}")
+
+
+@pytest.mark.parametrize("size", [(720, 576), (1920, 1080), (3840, 2160)])
+def test_kernel_inverse_accuracy(size):
+    """The kernels' inverse with k2 (the twin's float32 table + Newton step, which the kernels
+    match) against the float64 inverse, at the same float32 undistorted radius: <= 1e-3 px
+    over the parameters of real lenses (|k1 R^2|, |k2 R^4| <= 0.6, the map's magnification
+    <= 2 and radial stretch >= 0.5 over the frame) from the centre to the frame's corner."""
+    from zoomcorr.host.reference import displacement
+
+    w, h = size
+    rng = np.random.default_rng(3)
+    worst, n = 0.0, 0
+    while n < 150:
+        a, b = rng.uniform(-0.6, 0.6, 2)
+        c = ((w - 1) / 2 + rng.uniform(-0.05, 0.05) * w, (h - 1) / 2 + rng.uniform(-0.05, 0.05) * h)
+        r = DivisionModel(0, *c).r_max(w, h)
+        m = DivisionModel(a / r ** 2, *c, k2=b / r ** 4)
+        rd = np.linspace(0, r, 3000)
+        if m.denominator(rd * rd).min() < 0.5 or m.radial_stretch(rd * rd).min() < 0.5:
+            continue  # a magnification over 2 or a stretch under 0.5: no real lens
+        n += 1
+        ru = (rd / m.denominator(rd * rd)).astype(np.float32)
+        t = displacement(m, ru * ru, m.radial_table(w, h))
+        rd_kernel = ru.astype(np.float64) * (1 + t.astype(np.float64))
+        rd_exact = ru.astype(np.float64) * m.inverse_scale(ru.astype(np.float64) ** 2)
+        worst = max(worst, float(np.abs(rd_kernel - rd_exact).max()))
+    assert worst <= 1e-3, f"worst inverse error {worst:.3g} px at {w}x{h}"
 
 
 @pytest.mark.parametrize("dtype", DTYPES)
@@ -171,24 +250,18 @@ def test_paths_match_twin(load_mode, dtype, shape, fit):
 
 
 @pytest.mark.parametrize("dtype", DTYPES)
-@pytest.mark.parametrize("shape", [(70, 203, 3), (41, 150, 1), (45, 97, 4)])
-def test_gpu_build_matches_twin(monkeypatch, dtype, shape):
-    """The build a GPU gets (runs of 8, one per work-item, plain loads, work-groups of 32x4,
-    standard OpenCL C only), compiled and run on PoCL."""
-    import zoomcorr.host.corrector as corrector_mod
-
-    monkeypatch.setitem(corrector_mod.PIXELS_PER_RUN, "cpu", corrector_mod.PIXELS_PER_RUN["other"])
-    monkeypatch.setitem(corrector_mod.RUNS_PER_ITEM, "cpu", corrector_mod.RUNS_PER_ITEM["other"])
-    monkeypatch.setattr(corrector_mod, "RUNS_PER_ITEM_WIDE", corrector_mod.RUNS_PER_ITEM["other"])
-    monkeypatch.setitem(corrector_mod.LOCAL_SIZE, "cpu", corrector_mod.LOCAL_SIZE["other"])
-    monkeypatch.setitem(corrector_mod.PORTABLE, "cpu", corrector_mod.PORTABLE["other"])
-    monkeypatch.setenv("ZOOMCORR_GATHER", "0")
+@pytest.mark.parametrize("shape", [(70, 203, 3), (41, 150, 1), (45, 97, 4), (5, 3)])
+def test_portable_kernel_matches_twin(dtype, shape):
+    """The portable kernel (the GPU build: standard OpenCL C, one pixel per work-item),
+    compiled and run on PoCL, k2 = 0 and k2 of both signs."""
     frame = textured(shape, dtype, seed=4)
-    corr = Corrector(shape, dtype, fill=2)
-    assert corr._item_pixels == 8 and corr._local_size == (32, 4)
-    for frac in (-0.6, 0.7):
-        m = model_for(shape, frac, (1.5, -2.0))
-        assert_close(corr(frame, m), undistort_reference(frame, m, fill=2), dtype, f"gpu build {frac}")
+    ctx, queue = default_context()
+    config = KernelConfig.for_device(queue.device, dtype, "portable")
+    corr = Corrector(shape, dtype, fill=2, config=config)
+    assert corr.config.source == "undistort_portable.cl" and corr.config.item_pixels == 1
+    for a, b in [(-0.6, 0.0), (0.7, 0.0), (-0.5, 0.2), (0.3, -0.25)]:
+        m = model_k1k2(shape, a, b, (0.3, -0.2))
+        assert_close(corr(frame, m), undistort_reference(frame, m, fill=2), dtype, f"portable {m}")
 
 
 def test_paths_agree_exactly_between_load_modes(monkeypatch):

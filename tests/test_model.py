@@ -106,3 +106,84 @@ def test_k1_limits_vectorised_matches_scalar():
     want = [DivisionModel(0, x, y).k1_limit(W, H) for x, y in zip(xs, ys)]
     np.testing.assert_allclose(got, want, rtol=1e-12)
     assert DivisionModel.k1_limits(0.0, 0.0, 1, 1) == np.inf
+
+
+# -- the second coefficient ---------------------------------------------------------------
+
+def k1k2_model(a, b, centre=(359.5, 287.5), w=W, h=H):
+    """k1 = a / R^2, k2 = b / R^4, R the frame's largest radius."""
+    r = DivisionModel(0, *centre).r_max(w, h)
+    return DivisionModel(a / r ** 2, *centre, k2=b / r ** 4)
+
+
+@pytest.mark.parametrize("ab", [(-0.6, 0.2), (-0.2, -0.3), (0.3, -0.4), (0.2, 0.15), (0.0, -0.5), (-0.9, 0.5)])
+@pytest.mark.parametrize("centre", [(359.5, 287.5), (300.0, 250.0)])
+def test_round_trip_k2(ab, centre):
+    """distort_points inverts undistort_points to 1e-6 px over the frame (safeguarded Newton)."""
+    m = k1k2_model(*ab, centre).check_domain(W, H)
+    pd = frame_points()
+    back = m.distort_points(m.undistort_points(pd))
+    assert np.abs(back - pd).max() < 1e-6
+
+
+def test_k2_zero_is_the_one_parameter_model_bit_for_bit():
+    pts = frame_points()
+    for k1 in (-2e-6, 3e-7):
+        a, b = DivisionModel(k1, 350.2, 280.7), DivisionModel(k1, 350.2, 280.7, k2=0.0)
+        u = a.undistort_points(pts)
+        assert np.array_equal(u, b.undistort_points(pts))
+        assert np.array_equal(a.distort_points(u), b.distort_points(u))
+        assert np.array_equal(a.undistort_normals(pts, np.tile([0.6, 0.8], (len(pts), 1))),
+                              b.undistort_normals(pts, np.tile([0.6, 0.8], (len(pts), 1))))
+
+
+def test_k2_domain():
+    # a pole inside the frame (k2 < 0 pulls the denominator to zero)
+    with pytest.raises(DomainError, match=r"denominator .* reaches 0 at r = .* expected beyond"):
+        k1k2_model(-0.8, -0.5).check_domain(W, H)
+    # the corrected radius folds back (strong pincushion)
+    with pytest.raises(DomainError, match=r"stops growing at r = "):
+        k1k2_model(0.4, 0.4).check_domain(W, H)
+    # k2 can carry a model past the one-parameter limit: |a| > 1 with the fold or pole beyond r_max
+    k1k2_model(-1.2, 0.5).check_domain(W, H)
+    with pytest.raises(DomainError):
+        k1k2_model(-1.2, 0.0).check_domain(W, H)
+
+
+def test_k2_radial_limit_matches_a_scan():
+    for ab in [(-0.6, 0.2), (0.3, -0.4), (0.2, 0.3), (-0.3, -0.3)]:
+        m = k1k2_model(*ab)
+        r = np.linspace(0, 5 * m.r_max(W, H), 400001)
+        d = m.denominator(r * r)
+        g = np.where(d > 0, r / np.where(d > 0, d, 1), np.inf)
+        with np.errstate(invalid="ignore"):
+            bad = np.flatnonzero((np.diff(g) <= 0) | ~np.isfinite(g[1:]))
+        assert bad.size
+        assert abs(r[bad[0]] - m.radial_limit()) <= 2 * (r[1] - r[0])
+
+
+def test_k2_no_source_beyond_the_fold():
+    m = k1k2_model(0.2, 0.25).check_domain(W, H)
+    r_lim = m.radial_limit()
+    top = r_lim / m.denominator(r_lim ** 2)
+    c = m.centre
+    out = m.distort_points([c + [top * 1.01, 0], c + [top * 0.99, 0]], invalid="nan")
+    assert np.isnan(out[0]).all() and np.isfinite(out[1]).all()
+    with pytest.raises(DomainError, match="no source"):
+        m.distort_points([c + [top * 1.01, 0]])
+
+
+def test_k2_normals_follow_the_jacobian():
+    """undistort_normals: the normal of a short segment's image, by finite differences."""
+    m = k1k2_model(-0.5, 0.3, (340.0, 300.0))
+    rng = np.random.default_rng(2)
+    p = rng.random((50, 2)) * [W - 1, H - 1]
+    ang = rng.random(50) * np.pi
+    tangent = np.column_stack([np.cos(ang), np.sin(ang)])
+    normal = np.column_stack([-tangent[:, 1], tangent[:, 0]])
+    h = 1e-4
+    tu = m.undistort_points(p + h * tangent) - m.undistort_points(p - h * tangent)
+    want = np.column_stack([-tu[:, 1], tu[:, 0]])
+    want /= np.linalg.norm(want, axis=1, keepdims=True)
+    got = m.undistort_normals(p, normal)
+    assert np.abs(np.abs(np.sum(got * want, axis=1)) - 1).max() < 1e-9

@@ -60,9 +60,9 @@ def cmd_info(args):
 
     corr = Corrector((16, 16), np.uint8)
     info = corr.build_info()
-    print(f"corrector on it (uint8): runs of {info['run']} pixels, {info['runs']} per work-item, "
-          f"work-groups {corr._local_size}, AVX-512 gathers "
-          f"{'in use' if info['gathers'] else 'not in use'} (ZOOMCORR_GATHER=0 turns them off)")
+    print(f"corrector on it (uint8): {corr.config.describe()}; AVX-512 gathers "
+          f"{'in use' if info['gathers'] else 'not in use'} (ZOOMCORR_GATHER=0 turns them off, "
+          f"ZOOMCORR_KERNEL=portable|tuned picks the kernel)")
     return 0
 
 

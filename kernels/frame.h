@@ -1,0 +1,20 @@
+/* What the two corrector kernels (undistort.cl, undistort_portable.cl) share
+ * besides the maths of division.h: the per-frame parameters of a batch.
+ *
+ * A batch row holds one frame's scalars in the order of the single-frame
+ * kernel's scalar arguments: k1, k2, ru2_scale, xc, yc, x0, y0, sx, sy. The
+ * host writes rows in the order of zoomcorr.host.kernelconfig.FRAME_PARAMS and
+ * passes its length as -D ZC_NPARAMS, so that the two cannot drift apart.
+ */
+#ifndef ZOOMCORR_FRAME_H
+#define ZOOMCORR_FRAME_H
+
+#ifndef ZC_NPARAMS
+#error "ZC_NPARAMS (the length of zoomcorr.host.kernelconfig.FRAME_PARAMS) must be defined"
+#endif
+#if ZC_NPARAMS != 9
+#error "ZC_NPARAMS must be 9: k1, k2, ru2_scale, xc, yc, x0, y0, sx, sy"
+#endif
+#define ZC_FRAME_PARAMS(p) (p)[0], (p)[1], (p)[2], (p)[3], (p)[4], (p)[5], (p)[6], (p)[7], (p)[8]
+
+#endif

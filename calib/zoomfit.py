@@ -1,6 +1,7 @@
 """Fitting zoom laws to per-focal-length samples (paper section 3.2, and beyond).
 
-Kinds of curve, per parameter:
+Kinds of curve, per parameter (k2, the second coefficient, takes the same
+kinds as k1; a law whose samples all have k2 = 0 keeps k2 = 0):
 
 ``table``
     The paper's lookup table: linear between neighbouring focal lengths.
@@ -28,7 +29,7 @@ import math
 import numpy as np
 
 from ..host.errors import InputError
-from ..host.zoomlaw import Piecewise, Polynomial, Rational, Table, ZoomLaw
+from ..host.zoomlaw import ZERO, Piecewise, Polynomial, Rational, Table, ZoomLaw
 
 KINDS = ("table", "paper", "inverse", "rational", "auto")
 
@@ -103,16 +104,21 @@ def _paper_k1(f, v):
     return best[1]
 
 
+#: The distortion coefficients (the centre's curves are the others).
+COEFFICIENTS = ("k1", "k2")
+
+
 def _candidates(n, name, with_table):
     """(label, fitter) pairs for 'auto', as the sample count allows; fitters take (f, v, w)."""
     out = []
+    coefficient = name in COEFFICIENTS
     for variable, degree in itertools.product(("f", "1/f"), (0, 1, 2, 3)):
-        if n >= degree + 2 and not (degree == 0 and name == "k1") and not (degree == 0 and variable == "1/f"):
+        if n >= degree + 2 and not (degree == 0 and coefficient) and not (degree == 0 and variable == "1/f"):
             out.append((f"poly{degree}({variable})",
                         lambda f, v, w=None, d=degree, var=variable: _poly(f, v, d, var, w)))
-    if name == "k1" and n >= 4:
+    if coefficient and n >= 4:
         out.append(("rational", lambda f, v, w=None: _rational(f, v)))
-    if name == "k1" and n >= 7:  # leave-one-out still leaves 3 samples each side
+    if coefficient and n >= 7:  # leave-one-out still leaves 3 samples each side
         out.append(("paper", lambda f, v, w=None: _paper_k1(f, v)))
     if with_table:
         out.append(("table", lambda f, v, w=None: Table(tuple(map(float, f)), tuple(map(float, v)))))
@@ -148,15 +154,18 @@ def leave_one_out(f, v, fitter, w=None, ends=False):
 
 
 def _fit_one(name, f, v, kind, with_table, w=None):
+    coefficient = name in COEFFICIENTS
+    if name == "k2" and not np.any(v):
+        return ZERO, "zero"
     if kind == "table":
         return Table(tuple(map(float, f)), tuple(map(float, v))), "table"
     if kind == "paper":
-        return (_paper_k1(f, v), "paper") if name == "k1" else (_poly(f, v, 1, "f", w), "paper (line)")
+        return (_paper_k1(f, v), "paper") if coefficient else (_poly(f, v, 1, "f", w), "paper (line)")
     if kind == "inverse":
-        deg = 2 if name == "k1" else 1
+        deg = 2 if coefficient else 1
         return _poly(f, v, min(deg, len(f) - 1), "1/f", w), f"poly{deg}(1/f)"
     if kind == "rational":
-        return (_rational(f, v), "rational") if name == "k1" else (_poly(f, v, 1, "f", w), "line")
+        return (_rational(f, v), "rational") if coefficient else (_poly(f, v, 1, "f", w), "line")
     # auto: smallest RMS leave-one-out error
     scores = []
     for label, fitter in _candidates(len(f), name, with_table):
@@ -167,8 +176,8 @@ def _fit_one(name, f, v, kind, with_table, w=None):
     # order of K1_PREFERENCE (forms in 1/f first: real zoom lenses follow
     # them, and leave-one-out on a handful of samples is itself noisy).
     best = min(sc[0] for sc in scores)
-    ok = [sc for sc in scores if sc[0] <= (K1_TOLERANCE if name == "k1" else 1.1) * best]
-    if name == "k1":
+    ok = [sc for sc in scores if sc[0] <= (K1_TOLERANCE if coefficient else 1.1) * best]
+    if coefficient:
         rank = {lab: i for i, lab in enumerate(K1_PREFERENCE)}
         _, label, fitter = min(ok, key=lambda sc: (rank.get(sc[1], len(rank)), sc[0]))
     else:
@@ -176,7 +185,7 @@ def _fit_one(name, f, v, kind, with_table, w=None):
     return fitter(f, v, w), label
 
 
-def fit_zoom_law(focal_mm, k1, xc, yc, kind="auto", focal_range_mm=None, centre_std_px=None):
+def fit_zoom_law(focal_mm, k1, xc, yc, kind="auto", focal_range_mm=None, centre_std_px=None, k2=None):
     """Fit a :class:`~zoomcorr.host.zoomlaw.ZoomLaw` to per-focal-length samples.
 
     Parameters
@@ -195,23 +204,27 @@ def fit_zoom_law(focal_mm, k1, xc, yc, kind="auto", focal_range_mm=None, centre_
         Uncertainty of each sample's centre (px): the centre's curves are
         fitted with weights 1/std. Where the distortion is weak the centre
         is barely observable, and such samples should not bend the law.
+    k2 : array_like, shape (N,), optional
+        The samples' second coefficient (px^-4); zero by default. Fitted with
+        the same kinds and the same auto selection as k1.
 
     Returns
     -------
     ZoomLaw
         With ``.choices`` naming the form chosen for each parameter.
     """
-    arrays = [np.asarray(a, dtype=np.float64).ravel() for a in (focal_mm, k1, xc, yc)]
+    k2 = np.zeros(np.size(focal_mm)) if k2 is None else k2
+    arrays = [np.asarray(a, dtype=np.float64).ravel() for a in (focal_mm, k1, xc, yc, k2)]
     f = arrays[0]
     if len({len(a) for a in arrays}) != 1:
-        raise InputError(f"focal_mm, k1, xc and yc must have equal lengths, got {[len(a) for a in arrays]}")
+        raise InputError(f"focal_mm, k1, xc, yc and k2 must have equal lengths, got {[len(a) for a in arrays]}")
     if len(f) < 3:
         raise InputError(f"a zoom law needs at least 3 samples, got {len(f)}")
     if not all(np.all(np.isfinite(a)) for a in arrays) or np.any(f <= 0):
         raise InputError("samples must be finite, with focal lengths > 0 mm")
     if len(np.unique(f)) != len(f):
         raise InputError(f"focal lengths must be distinct, got {sorted(f.tolist())}")
-    kinds = kind if isinstance(kind, dict) else {n: kind for n in ("k1", "xc", "yc")}
+    kinds = kind if isinstance(kind, dict) else {n: kind for n in ZoomLaw.PARAMETERS}
     for n, k in kinds.items():
         if k not in KINDS:
             raise InputError(f"law kind for {n} must be one of {', '.join(KINDS)}, got {k!r}")
@@ -230,7 +243,8 @@ def fit_zoom_law(focal_mm, k1, xc, yc, kind="auto", focal_range_mm=None, centre_
                       if np.any(np.isfinite(sd)) else 1.0)
         w_c = 1.0 / np.maximum(sd, 1e-3)
     curves, choices = {}, {}
-    for name, v in zip(("k1", "xc", "yc"), vals):
-        curves[name], choices[name] = _fit_one(name, f, v, kinds.get(name, "auto"), with_table,
-                                               None if name == "k1" else w_c)
+    for name, v in zip(("k1", "xc", "yc", "k2"), vals):
+        curves[name], choices[name] = _fit_one(name, f, v, kinds.get(name, kinds.get("k1", "auto"))
+                                               if name == "k2" else kinds.get(name, "auto"), with_table,
+                                               None if name in COEFFICIENTS else w_c)
     return ZoomLaw(focal_range_mm=(lo, hi), choices=choices, **curves)

@@ -1,17 +1,19 @@
 """The calibration file: a lens's samples and zoom law, as versioned JSON.
 
-Schema (version 1)::
+Schema (version 2)::
 
     {
-      "schema": "zoomcorr.calibration", "schema_version": 1,
+      "schema": "zoomcorr.calibration", "schema_version": 2,
       "frame_size": [width, height],
-      "law": {... ZoomLaw.to_dict() ...},
-      "samples": [{"focal_mm": f, "k1": k, "xc": x, "yc": y,
+      "law": {... ZoomLaw.to_dict(): curves k1, k2, xc, yc, focal_range_mm ...},
+      "samples": [{"focal_mm": f, "k1": k, "k2": k2, "xc": x, "yc": y,
                    "confident": true, "source": "templates/f4.1.png", ...}, ...],
       "provenance": {"created": ISO time, "tool": "zoomcorr 0.1.0", ...}
     }
 
-A file from a newer schema version is refused, not misread.
+Version 2 added k2 (px^-4) to the samples and the law. A version-1 file
+still loads, as the one-parameter model (k2 = 0 everywhere); a file from a
+newer schema version is refused, not misread.
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ from .errors import InputError
 from .zoomlaw import PAPER_FRAME_SIZE, PAPER_LAW, ZoomLaw
 
 SCHEMA = "zoomcorr.calibration"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 
 
 @dataclass
@@ -83,6 +85,7 @@ class Calibration:
         samples = d.get("samples", [])
         if not isinstance(samples, list) or not all(isinstance(s, dict) for s in samples):
             raise InputError(f"{where}.samples must be a list of objects")
+        samples = [dict(s, k2=s.get("k2", 0.0)) for s in samples]   # version 1: k2 = 0
         prov = d.get("provenance", {})
         if not isinstance(prov, dict):
             raise InputError(f"{where}.provenance must be an object")

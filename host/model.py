@@ -364,10 +364,10 @@ class DivisionModel:
         ru2 = np.linspace(0.0, ru_top * ru_top, n)
         # r_d at the nodes: the forward map sampled densely and inverted by
         # interpolation (it grows with r_d up to r_top), then Newton steps
-        rd_grid = np.linspace(0.0, r_top, 8 * n)
+        rd_grid = np.linspace(0.0, r_top, 2 * n)
         rd = np.interp(np.sqrt(ru2), rd_grid / self.denominator(rd_grid * rd_grid), rd_grid)
         ru = np.sqrt(ru2)
-        for _ in range(6):
+        for _ in range(3):
             r2 = rd * rd
             rd = np.clip(rd - (rd / self.denominator(r2) - ru) / self.radial_stretch(r2), 0.0, r_top)
         s = np.ones(n)

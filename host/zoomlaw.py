@@ -1,6 +1,6 @@
 """Zoom laws: distortion parameters as functions of the focal length.
 
-A :class:`ZoomLaw` holds one curve per parameter (k1, xc, yc) and the
+A :class:`ZoomLaw` holds one curve per parameter (k1, k2, xc, yc) and the
 calibrated focal range; :meth:`ZoomLaw.at` evaluates them for a frame. This is
 the per-frame, in-flight half; fitting laws to samples is
 :mod:`zoomcorr.calib`'s job. Focal lengths are in millimetres.
@@ -88,6 +88,10 @@ class Piecewise:
                 "below": self.below.to_dict(), "above": self.above.to_dict()}
 
 
+#: The k2 curve of a one-parameter law.
+ZERO = Polynomial((0.0,))
+
+
 def curve_from_dict(d, where="curve"):
     """Rebuild a curve from :meth:`to_dict`'s output, with clear errors."""
     if not isinstance(d, dict) or "kind" not in d:
@@ -130,6 +134,9 @@ class ZoomLaw:
         The calibrated range; outside it :meth:`at` holds the nearest end.
     choices : dict, optional
         How each curve was chosen (set by the fit; informative only).
+    k2 : callable, optional
+        The second coefficient's curve (px^-4); zero everywhere by default
+        (the one-parameter model).
     """
 
     k1: object
@@ -137,6 +144,9 @@ class ZoomLaw:
     yc: object
     focal_range_mm: tuple
     choices: dict = field(default=None, compare=False)
+    k2: object = ZERO
+
+    PARAMETERS = ("k1", "k2", "xc", "yc")
 
     def at(self, focal_mm, strict=False):
         """The :class:`DivisionModel` at focal length ``focal_mm``.
@@ -153,11 +163,11 @@ class ZoomLaw:
                 raise InputError(msg)
             warnings.warn(msg + "; using the nearest end", FocalRangeWarning, stacklevel=2)
             f = min(max(f, lo), hi)
-        return DivisionModel(float(self.k1(f)), float(self.xc(f)), float(self.yc(f)))
+        return DivisionModel(float(self.k1(f)), float(self.xc(f)), float(self.yc(f)), float(self.k2(f)))
 
     def to_dict(self):
-        d = {"k1": self.k1.to_dict(), "xc": self.xc.to_dict(), "yc": self.yc.to_dict(),
-             "focal_range_mm": list(self.focal_range_mm)}
+        d = {name: getattr(self, name).to_dict() for name in self.PARAMETERS}
+        d["focal_range_mm"] = list(self.focal_range_mm)
         if self.choices:
             d["choices"] = dict(self.choices)
         return d
@@ -173,7 +183,9 @@ class ZoomLaw:
         if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo < hi):
             raise InputError(f"{where}.focal_range_mm must be 0 < low < high, got [{lo}, {hi}]")
         curves = {}
-        for name in ("k1", "xc", "yc"):
+        for name in cls.PARAMETERS:
+            if name == "k2" and name not in d:   # a schema-1 file: the one-parameter model
+                continue
             if name not in d:
                 raise InputError(f"{where} misses the curve {name!r}")
             curves[name] = curve_from_dict(d[name], f"{where}.{name}")

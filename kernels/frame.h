@@ -16,5 +16,6 @@
 #error "ZC_NPARAMS must be 9: k1, k2, ru2_scale, xc, yc, x0, y0, sx, sy"
 #endif
 #define ZC_FRAME_PARAMS(p) (p)[0], (p)[1], (p)[2], (p)[3], (p)[4], (p)[5], (p)[6], (p)[7], (p)[8]
+#define ZC_K2_OF(p) (p)[1]
 
 #endif

@@ -258,7 +258,20 @@ typedef struct {
     VI has;      /* has a source (k1 > 0 leaves none beyond a radius) */
 } run_source;
 
-INLINE run_source source_of_run(int X0, int Y, __global const float *radial,
+/* The radial table at RUN indices: one AVX-512 gather where the compiler
+ * targets it (every index lies in the table), else lane by lane. */
+#if ZC_X86_BUILTINS && RUN == 16 && defined(__AVX512F__)
+typedef int zc_v16i __attribute__((vector_size(64)));
+/* 32-bit words gathered, read as floats */
+#define TABLE_AT(radial, i) CAT(as_float, RUN)(AS_U(__builtin_ia32_gathersiv16si((zc_v16i)((int16)0), \
+        (const void *)(size_t)(radial), (zc_v16i)(i), (unsigned short)0xffff, 4)))
+#else
+#define TABLE_AT(radial, i) LOADF(radial, i)
+#endif
+
+/* with_k2 is a constant at each call (the kernels branch once per frame), so
+ * each case compiles to its own straight code. */
+INLINE run_source source_of_run(int X0, int Y, __global const float *radial, const int with_k2,
                                 real_t k1, real_t k2, real_t ru2_scale, real_t xc, real_t yc,
                                 real_t x0, real_t y0, real_t sx, real_t sy)
 {
@@ -277,7 +290,7 @@ INLINE run_source source_of_run(int X0, int Y, __global const float *radial,
     /* inverse_displacement() of division.h, in vectors */
     VF t;
     VI has_source;
-    if (k2 == 0.f) {
+    if (!with_k2) {
         const VF q = (VF)(4.f * k1) * ru2;
         const VF disc = (VF)1.f - q;
         has_source = disc >= (VF)0.f;
@@ -289,7 +302,7 @@ INLINE run_source source_of_run(int X0, int Y, __global const float *radial,
         VI i = CVT_I(has_source ? pos : (VF)0.f);
         i = i < (VI)(RADIAL_N - 2) ? i : (VI)(RADIAL_N - 2);
         const VF fr = pos - CVT_F(i);
-        const VF t0 = ZC_TABLE_T(LOADF(radial, i), LOADF(radial + 1, i), fr);
+        const VF t0 = ZC_TABLE_T(TABLE_AT(radial, i), TABLE_AT(radial + 1, i), fr);
         const VF a = (VF)k1 * ru2, b = (VF)k2 * ru2 * ru2;
         t = has_source ? ZC_NEWTON_T(t0, a, b) : (VF)-2.f;
     }
@@ -389,7 +402,7 @@ INLINE void sample_run(run_source s, __global const PIXEL_T *src, int src_step, 
  * root, division) with the other's. */
 INLINE void undistort_item(__global const PIXEL_T *src, int src_step, int src_w, int src_h,
                            __global PIXEL_T *dst, int dst_step, int dst_w,
-                           int X0, int Y, __global const float *radial,
+                           int X0, int Y, __global const float *radial, const int with_k2,
                            real_t k1, real_t k2, real_t ru2_scale, real_t xc, real_t yc,
                            real_t x0, real_t y0, real_t sx, real_t sy, float4 fill)
 {
@@ -398,7 +411,7 @@ INLINE void undistort_item(__global const PIXEL_T *src, int src_step, int src_w,
     VI inside = (VI)-1;
 #pragma unroll
     for (int r = 0; r < RUNS; ++r) {
-        s[r] = source_of_run(X0 + r * RUN, Y, radial, k1, k2, ru2_scale, xc, yc, x0, y0, sx, sy);
+        s[r] = source_of_run(X0 + r * RUN, Y, radial, with_k2, k1, k2, ru2_scale, xc, yc, x0, y0, sx, sy);
         interior[r] = interior_lanes(s[r], src_w, src_h);
         inside &= interior[r];
     }
@@ -456,8 +469,12 @@ __kernel void undistort(__global const PIXEL_T *src, int src_step, int src_w, in
     const int X0 = get_global_id(0) * (RUN * RUNS), Y = get_global_id(1);
     if (X0 >= dst_w || Y >= dst_h)
         return;
-    undistort_item(src, src_step, src_w, src_h, dst, dst_step, dst_w, X0, Y, radial,
-                   k1, k2, ru2_scale, xc, yc, x0, y0, sx, sy, fill);
+    if (k2 == 0.f)
+        undistort_item(src, src_step, src_w, src_h, dst, dst_step, dst_w, X0, Y, radial, 0,
+                       k1, k2, ru2_scale, xc, yc, x0, y0, sx, sy, fill);
+    else
+        undistort_item(src, src_step, src_w, src_h, dst, dst_step, dst_w, X0, Y, radial, 1,
+                       k1, k2, ru2_scale, xc, yc, x0, y0, sx, sy, fill);
 }
 
 /* A batch of frames, one per index of dimension 2, each with its own
@@ -471,9 +488,14 @@ __kernel void undistort_batch(__global const PIXEL_T *src, int src_step, int src
     if (X0 >= dst_w || Y >= dst_h)
         return;
     __global const real_t *p = params + ZC_NPARAMS * n;
-    undistort_item(src + (size_t)n * src_frame_step, src_step, src_w, src_h,
-                   dst + (size_t)n * dst_frame_step, dst_step, dst_w, X0, Y, radial + RADIAL_N * n,
-                   ZC_FRAME_PARAMS(p), fill);
+    __global const PIXEL_T *s = src + (size_t)n * src_frame_step;
+    __global PIXEL_T *d = dst + (size_t)n * dst_frame_step;
+    if (ZC_K2_OF(p) == 0.f)
+        undistort_item(s, src_step, src_w, src_h, d, dst_step, dst_w, X0, Y, radial + RADIAL_N * n, 0,
+                       ZC_FRAME_PARAMS(p), fill);
+    else
+        undistort_item(s, src_step, src_w, src_h, d, dst_step, dst_w, X0, Y, radial + RADIAL_N * n, 1,
+                       ZC_FRAME_PARAMS(p), fill);
 }
 
 /* How this program was built, as the preprocessor saw it (for `zoomcorr info`

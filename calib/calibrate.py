@@ -51,7 +51,8 @@ def calibrate_templates(templates, kind="auto", focal_range_mm=None, progress=Tr
         elif size != (w, h):
             raise InputError(f"template {name} is {w}x{h}, the others {size[0]}x{size[1]}")
         est = estimate(image)
-        s = {"focal_mm": float(focal), "k1": est.k1, "xc": est.xc, "yc": est.yc,
+        s = {"focal_mm": float(focal), "k1": est.k1, "k2": est.k2, "model": est.model_kind,
+             "xc": est.xc, "yc": est.yc,
              "centre_std_px": float(max(est.xc_std, est.yc_std)),
              "confident": bool(est.confident), "source": str(name), "lines": est.lines,
              "residual_px": est.residual_rms, "border_std_px": est.border_std, "seconds": est.seconds}
@@ -60,7 +61,8 @@ def calibrate_templates(templates, kind="auto", focal_range_mm=None, progress=Tr
         samples.append(s)
         if progress:
             state = "ok" if est.confident else "REFUSED: " + "; ".join(est.reasons)
-            print(f"[{i + 1}/{n}] {name} @ {focal:g} mm: k1={est.k1:.4g} centre=({est.xc:.1f}, {est.yc:.1f}) "
+            print(f"[{i + 1}/{n}] {name} @ {focal:g} mm: k1={est.k1:.4g} k2={est.k2:.4g} "
+                  f"centre=({est.xc:.1f}, {est.yc:.1f}) "
                   f"{est.seconds:.2f} s {state}", file=log, flush=True)
     good = [s for s in samples if s["confident"]]
     if len(good) < MIN_SAMPLES:
@@ -69,7 +71,7 @@ def calibrate_templates(templates, kind="auto", focal_range_mm=None, progress=Tr
     f = [s["focal_mm"] for s in good]
     law = fit_zoom_law(f, [s["k1"] for s in good], [s["xc"] for s in good], [s["yc"] for s in good],
                        kind=kind, focal_range_mm=focal_range_mm,
-                       centre_std_px=[s["centre_std_px"] for s in good])
+                       centre_std_px=[s["centre_std_px"] for s in good], k2=[s["k2"] for s in good])
     from .. import __version__
     return Calibration(size, law, samples, {"tool": f"zoomcorr {__version__}", "law_kind": kind,
                                             "templates": n, "used": len(good)})

@@ -1,4 +1,4 @@
-"""Single-image estimation of (k1, xc, yc): edges, search, refinement, confidence."""
+"""Single-image estimation of (k1[, k2], xc, yc): edges, search, refinement, confidence."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import numpy as np
 
 from ..host.model import DivisionModel
 from .edges import detect_edges
-from .refine import refine
+from .refine import refine, robust_cost
 from .search import SearchConfig, VoteEngine, search, subsample
 
 #: Confidence rules (see :func:`estimate`).
@@ -32,6 +32,12 @@ class Estimate:
     ----------
     k1, xc, yc : float
         The model (px^-2, px).
+    k2 : float
+        The second coefficient (px^-4); 0 where the one-parameter model was kept.
+    model_kind : str
+        ``"k1"`` or ``"k1k2"``: the second coefficient is kept where it lowers
+        the edges' residual by more than the Bayesian information criterion
+        says one more parameter would by chance.
     votes : float
         Linearity votes (eq. 12) of the estimate.
     votes_k1_zero : float
@@ -83,13 +89,18 @@ class Estimate:
     candidates: int = 0
     width: int = 0
     height: int = 0
+    k2: float = 0.0
+    k2_std: float = math.inf
+    model_kind: str = "k1"
+    bic_gain: float = 0.0
 
     @property
     def model(self):
-        return DivisionModel(self.k1, self.xc, self.yc)
+        return DivisionModel(self.k1, self.xc, self.yc, self.k2)
 
     def to_dict(self):
         d = asdict(self)
+        d["model"] = d.pop("model_kind")
         for k, v in d.items():
             if isinstance(v, float) and not math.isfinite(v):
                 d[k] = None
@@ -183,6 +194,19 @@ def estimate(image, centre="search", config: SearchConfig = SearchConfig(), engi
         return fit_centre and (abs(mm.xc - (w - 1) / 2) > win * w - 1 or abs(mm.yc - (h - 1) / 2) > win * h - 1)
 
     ref = max(refs, key=lambda r: (not at_edge(r.model), r.inliers, -r.residual_rms))
+    # The second coefficient, from the one-parameter answer; kept where it lowers the
+    # (robust) residual by more than the Bayesian information criterion allows for
+    # one more parameter, both models fitted to the same points.
+    ref2 = refine(edges, ref.model, config, fit_centre=fit_centre, fit_k2=True)
+    bic_gain = 0.0
+    if ref2.lines >= 2 and not at_edge(ref2.model):
+        same = refine(edges, ref.model, config, fit_centre=fit_centre, groups=ref2.groups)
+        c1, n = robust_cost(edges, ref2.groups, same.model)
+        c2, _ = robust_cost(edges, ref2.groups, ref2.model)
+        if c2 > 0 and c1 > c2:
+            bic_gain = n * math.log(c1 / c2) - math.log(n)
+        if bic_gain > 0:
+            ref = ref2
     m = ref.model
     final_votes = votes_of(np.array([[m.k1, m.xc, m.yc]]))
     v0 = float(votes_of(np.array([[0.0, m.xc, m.yc]]))[0])
@@ -212,7 +236,9 @@ def estimate(image, centre="search", config: SearchConfig = SearchConfig(), engi
         confident=not reasons, reasons=reasons, k1_std=ref.param_std[0], xc_std=ref.param_std[1],
         yc_std=ref.param_std[2], seconds=time.perf_counter() - t0,
         search_seconds=t_search, search_k1=res.model.k1, search_centre=(res.model.xc, res.model.yc),
-        levels=res.levels, candidates=res.candidates, width=w, height=h)
+        levels=res.levels, candidates=res.candidates, width=w, height=h, k2=m.k2,
+        k2_std=ref.param_std[3] if len(ref.param_std) > 3 else (math.inf if m.k2 else 0.0),
+        model_kind=m.parameters, bic_gain=bic_gain)
 
 
 def checkpoint_rmse(true: DivisionModel, est: DivisionModel, width, height, step=16):

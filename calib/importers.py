@@ -1,16 +1,24 @@
 """Importers: lensfun's database and OpenCV calibrations, converted to the division model.
 
 lensfun describes distortion per focal length as a map from undistorted to
-distorted radius, in units where 1 is half the shorter image side:
+distorted radius, in units where 1 is half the shorter side of the sensor
+the profile was made on (taken here as a 4:3 frame whose corner is the
+frame's corner):
 
 - ``poly3``:  r_d = r_u (1 - k1 + k1 r_u^2)
 - ``poly5``:  r_d = r_u (1 + k1 r_u^2 + k2 r_u^4)
 - ``ptlens``: r_d = r_u (a r_u^3 + b r_u^2 + c r_u + 1 - a - b - c)
 
-Each is converted to the division model (centre at the image centre) by least
-squares over the frame: the k1 whose corrected radius r_d / (1 + k1 r_d^2) best
-matches, up to a uniform scale, the true undistorted radius at the frame's
-pixels.
+OpenCV's (Brown's) model maps undistorted to distorted too, in units of the
+focal length: r_d = r_u (1 + k1 s^2 + k2 s^4 + k3 s^6), s = r_u / f (the
+tangential terms are left out: the division model is radial).
+
+Each is converted to the division model by least squares over the frame
+(:func:`fit_division`): the k1 (and k2) whose corrected radius
+r_d / (1 + k1 r_d^2 + k2 r_d^4) best matches the true undistorted radius at
+the frame's pixels, up to a uniform scale of the corrected image (which
+changes no line's straightness). Every imported sample records the fit's
+residual: the largest error in corrected radius over the frame, px.
 """
 
 from __future__ import annotations
@@ -25,9 +33,14 @@ import numpy as np
 
 from ..host.calibration import Calibration
 from ..host.errors import InputError
+from ..host.model import DivisionModel
 from .zoomfit import fit_zoom_law
 
 LENSFUN_DIRS = ("/usr/share/lensfun/version_1", "/usr/share/lensfun", "/usr/local/share/lensfun/version_1")
+#: The model choices of the importers: one or two coefficients, or the better (the default).
+MODEL_CHOICES = ("k1", "k1k2", "best")
+#: "best" keeps k2 when it lowers the conversion residual below this fraction of k1's alone.
+K2_GAIN = 0.9
 
 
 def lensfun_forward(model, params, ru):
@@ -44,61 +57,151 @@ def lensfun_forward(model, params, ru):
     raise InputError(f"unknown lensfun distortion model {model!r}; expected poly3, poly5 or ptlens")
 
 
-def frame_radii(width, height, step=8):
-    """Distances (px) of a grid of the frame's pixels from its centre."""
-    xs, ys = np.meshgrid(np.arange(0, width, step) - (width - 1) / 2, np.arange(0, height, step) - (height - 1) / 2)
-    return np.hypot(xs, ys).ravel()
+def lensfun_unit(width, height, aspect=4 / 3):
+    """lensfun's unit radius (px) on a ``width x height`` frame: half the shorter side of the
+    ``aspect`` frame with the same diagonal (the profile's sensor, corner to corner)."""
+    return math.hypot(width, height) / 2 / math.hypot(aspect, 1.0)
 
 
-def division_k1_for(model, params, width, height, scale_free=True):
-    """The division model's k1 (px^-2, centre at the image centre) closest to a lensfun model.
+def frame_radii(width, height, step=8, centre=None):
+    """Distances (px) of a grid of the frame's pixels from ``centre`` (the image centre by default)."""
+    cx, cy = centre if centre is not None else ((width - 1) / 2, (height - 1) / 2)
+    xs, ys = np.meshgrid(np.arange(0, width, step) - cx, np.arange(0, height, step) - cy)
+    r = np.hypot(xs, ys).ravel()
+    far = math.hypot(max(cx, width - 1 - cx), max(cy, height - 1 - cy))
+    return np.concatenate([r, np.linspace(0, far, 64)])  # out to the farthest corner
 
-    lensfun's models keep radius 1 (half the shorter side) fixed and may
-    magnify the centre, the division model keeps the centre's scale: they are
-    compared up to a uniform scale of the corrected image (which changes no
-    line's straightness). k1 minimises the corrected radius error over the
-    frame's pixels (golden-section search, the scale solved in closed form).
-    With ``scale_free=False`` the radii are matched as they are (no scale):
-    the division model then also absorbs lensfun's central magnification.
+
+def invert_radial(forward, rd, hi=None):
+    """r_u with forward(r_u) = rd, by bisection (forward increasing on [0, hi])."""
+    rd = np.asarray(rd, np.float64)
+    lo, hi = np.zeros_like(rd), np.full_like(rd, hi if hi is not None else 3.0 * rd.max() + 1.0)
+    for _ in range(60):
+        mid = (lo + hi) / 2
+        below = forward(mid) < rd
+        lo, hi = np.where(below, mid, lo), np.where(below, hi, mid)
+    return (lo + hi) / 2
+
+
+def fit_division(rd, ru, parameters="k1k2", scale_free=True):
+    """The division model's (k1, k2) whose corrected radii best match ``ru``.
+
+    Parameters
+    ----------
+    rd, ru : ndarray
+        Distorted radii (px) over the frame and the true undistorted radius
+        of each (px).
+    parameters : {"k1", "k1k2"}
+        Fit k1 alone (k2 = 0) or both.
+    scale_free : bool
+        Compare up to a uniform scale (which changes no line's straightness);
+        ``False`` matches the radii as they are.
 
     Returns
     -------
-    (k1, error) : (float, float)
-        k1 in px^-2 and the largest remaining error in corrected radius (px).
+    (k1, k2, residual) : (float, float, float)
+        px^-2, px^-4, and the largest error in corrected radius (px, at
+        the fitted scale).
     """
-    R = min(width, height) / 2
+    rd, ru = np.asarray(rd, np.float64), np.asarray(ru, np.float64)
+    # scaled so that the normal equations are well conditioned
+    R = float(rd.max())
+    x, y = rd / R, ru / R
+    cols = 2 if parameters == "k1k2" else 1
+    sel = x > 0
+    # a linear start: x / y = s (1 + a x^2 + b x^4), weighted by y (errors in radius)
+    A = np.column_stack([np.ones(sel.sum())] + [x[sel] ** (2 * (i + 1)) for i in range(cols)]) * y[sel, None]
+    sol, *_ = np.linalg.lstsq(A, x[sel], rcond=None)
+    theta = np.array([1.0 / sol[0]] + list(sol[1:] / sol[0]))  # (1/s, a, b)
+    if not scale_free:
+        theta[0] = 1.0
+
+    def residual(t):
+        den = 1 + t[1] * x ** 2 + (t[2] * x ** 4 if cols == 2 else 0)
+        return t[0] * x / den - y
+
+    def jac(t):
+        den = 1 + t[1] * x ** 2 + (t[2] * x ** 4 if cols == 2 else 0)
+        cols_ = [x / den] if scale_free else []
+        cols_.append(-t[0] * x ** 3 / den ** 2)
+        if cols == 2:
+            cols_.append(-t[0] * x ** 5 / den ** 2)
+        return np.column_stack(cols_)
+
+    free = slice(0, None) if scale_free else slice(1, None)
+    for _ in range(30):  # Gauss-Newton from the linear start
+        r = residual(theta)
+        J = jac(theta)
+        step, *_ = np.linalg.lstsq(J, -r, rcond=None)
+        new = theta.copy()
+        new[free] += step
+        if np.sum(residual(new) ** 2) <= np.sum(r ** 2):
+            theta = new
+        if np.max(np.abs(step)) < 1e-12:
+            break
+    k1 = float(theta[1] / R ** 2)
+    k2 = float(theta[2] / R ** 4) if cols == 2 else 0.0
+    return k1, k2, float(np.max(np.abs(residual(theta))) * R)
+
+
+def convert(rd, ru, centre, width, height, parameters="best", scale_free=True):
+    """A :class:`DivisionModel` fitted to radii (:func:`fit_division`), checked on the frame.
+
+    ``parameters="best"`` keeps k2 where it brings the residual under
+    ``K2_GAIN`` times k1's alone and the model stays valid over the frame.
+
+    Returns
+    -------
+    (DivisionModel, residual_px)
+    """
+    if parameters not in MODEL_CHOICES:
+        raise InputError(f"model must be one of {', '.join(MODEL_CHOICES)}, got {parameters!r}")
+    k1, _, err1 = fit_division(rd, ru, "k1", scale_free)
+    kmax = DivisionModel(0.0, *centre).k1_limit(width, height)
+    if not abs(k1) < kmax:  # beyond what one coefficient can do over this frame: its nearest valid value
+        k1 = math.copysign(0.99 * kmax, k1)
+        err1 = float(np.max(np.abs(rd / (1 + k1 * rd ** 2) - ru)))
+    one = DivisionModel(k1, *centre)
+    if parameters == "k1":
+        return one, err1
+    k1b, k2b, err2 = fit_division(rd, ru, "k1k2", scale_free)
+    two = DivisionModel(k1b, *centre, k2=k2b)
+    try:
+        two.check_domain(width, height)
+        valid = True
+    except InputError:
+        valid = False
+    if parameters == "k1k2":
+        if not valid:
+            raise InputError(f"the two-parameter fit ({two}) is outside the model's domain over the "
+                             f"{width}x{height} frame; use the one-parameter model")
+        return two, err2
+    return (two, err2) if valid and err2 < K2_GAIN * err1 else (one, err1)
+
+
+def lensfun_model_for(model, params, width, height, parameters="best", scale_free=True):
+    """The division model (centre at the image centre) closest to a lensfun profile.
+
+    lensfun's models keep radius 1 fixed and may magnify the centre, the
+    division model keeps the centre's scale: they are compared up to a
+    uniform scale of the corrected image (``scale_free``; with ``False`` the
+    radii are matched as they are, and k1 also absorbs lensfun's central
+    magnification).
+
+    Returns
+    -------
+    (DivisionModel, residual_px)
+    """
+    unit = lensfun_unit(width, height)
     rd = frame_radii(width, height)
-    # the true undistorted radius of every distorted radius: invert lensfun's
-    # monotone r_d(r_u) by bisection (in normalised units)
-    target = rd / R
-    lo, hi = np.zeros_like(target), np.full_like(target, 3.0 * target.max() + 1.0)
-    for _ in range(60):
-        mid = (lo + hi) / 2
-        below = lensfun_forward(model, params, mid) < target
-        lo, hi = np.where(below, mid, lo), np.where(below, hi, mid)
-    ru = (lo + hi) / 2 * R
+    ru = invert_radial(lambda r: lensfun_forward(model, params, r), rd / unit) * unit
+    return convert(rd, ru, ((width - 1) / 2, (height - 1) / 2), width, height, parameters, scale_free)
 
-    def fit(k1):
-        u = rd / (1 + k1 * rd ** 2)
-        scale = float(np.dot(u, ru) / max(np.dot(u, u), 1e-300)) if scale_free else 1.0
-        return float(np.sum((scale * u - ru) ** 2)), scale * u
 
-    kmax = 1.0 / rd.max() ** 2
-    a, b = -0.99 * kmax, 0.99 * kmax
-    g = (math.sqrt(5) - 1) / 2
-    c, d = b - g * (b - a), a + g * (b - a)
-    fc, fd = fit(c)[0], fit(d)[0]
-    for _ in range(100):
-        if fc < fd:
-            b, d, fd = d, c, fc
-            c = b - g * (b - a)
-            fc = fit(c)[0]
-        else:
-            a, c, fc = c, d, fd
-            d = a + g * (b - a)
-            fd = fit(d)[0]
-    k1 = (a + b) / 2
-    return float(k1), float(np.max(np.abs(fit(k1)[1] - ru)))
+def division_k1_for(model, params, width, height, scale_free=True):
+    """The one-parameter k1 (px^-2) closest to a lensfun profile, and the residual (px)."""
+    m, err = lensfun_model_for(model, params, width, height, "k1", scale_free)
+    return m.k1, err
 
 
 def lensfun_files(db=None):
@@ -152,73 +255,144 @@ def find_lens(name, db=None):
     return hits[0]
 
 
-def import_lensfun(name, width, height, db=None, kind="auto"):
-    """A :class:`Calibration` for a lensfun lens at a frame size (the law fitted to its focal lengths)."""
+def _law_from_samples(samples, kind="auto"):
+    f = [s["focal_mm"] for s in samples]
+    if len(samples) == 1:
+        return None
+    return fit_zoom_law(f, [s["k1"] for s in samples], [s["xc"] for s in samples], [s["yc"] for s in samples],
+                        kind=kind, k2=[s.get("k2", 0.0) for s in samples])
+
+
+def import_lensfun(name, width, height, db=None, kind="auto", parameters="best"):
+    """A :class:`Calibration` for a lensfun lens at a frame size (the law fitted to its focal lengths).
+
+    Each sample records ``fit_residual_px``, the conversion's largest error
+    in corrected radius over the frame.
+    """
     lens = find_lens(name, db)
     samples = []
     for focal, (model, params) in lens["distortion"].items():
-        k1, err = division_k1_for(model, params, width, height)
-        samples.append({"focal_mm": focal, "k1": k1, "xc": (width - 1) / 2, "yc": (height - 1) / 2,
-                        "confident": True, "source": f"lensfun {lens['file']}: {model} {params}",
-                        "conversion_error_px": err})
+        m, err = lensfun_model_for(model, params, width, height, parameters)
+        samples.append({"focal_mm": focal, "k1": m.k1, "k2": m.k2, "xc": m.xc, "yc": m.yc,
+                        "model": m.parameters, "confident": True,
+                        "source": f"lensfun {lens['file']}: {model} {params}", "fit_residual_px": err})
     if len(samples) < 3:
         raise InputError(f"{lens['maker']} {lens['model']} has {len(samples)} calibrated focal lengths; "
                          "a zoom law needs at least 3")
-    f = [s["focal_mm"] for s in samples]
-    law = fit_zoom_law(f, [s["k1"] for s in samples], [s["xc"] for s in samples], [s["yc"] for s in samples],
-                       kind=kind)
+    law = _law_from_samples(samples, kind)
     return Calibration((width, height), law, samples,
-                       {"source": "lensfun", "lens": f"{lens['maker']} {lens['model']}", "law_kind": kind})
+                       {"source": "lensfun", "lens": f"{lens['maker']} {lens['model']}", "law_kind": kind,
+                        "model": parameters})
 
 
-def import_opencv(path, focal_mm, width=None, height=None):
-    """A one-focal-length :class:`Calibration` from an OpenCV calibration YAML/XML.
-
-    Reads ``camera_matrix`` and ``distortion_coefficients`` (k1, k2, p1, p2[, k3]),
-    and fits the division model's k1 and centre (the principal point) to the
-    Brown model's radial part over the frame (tangential terms are ignored).
-    The law is constant in f over a 1 mm band around ``focal_mm``.
-    """
+def _read_opencv(path, width=None, height=None):
+    """K (3x3), D and the frame size from an OpenCV FileStorage (YAML/XML/JSON)."""
     import cv2
 
-    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
-    if not fs.isOpened():
+    try:
+        fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+    except cv2.error:
+        fs = None
+    if fs is None or not fs.isOpened():
         raise InputError(f"cannot read OpenCV calibration {str(path)!r}")
     try:
-        K = fs.getNode("camera_matrix").mat()
-        D = fs.getNode("distortion_coefficients").mat()
-        w = width or int(fs.getNode("image_width").real() or 0)
-        h = height or int(fs.getNode("image_height").real() or 0)
+        def node(*names):
+            for n in names:
+                nd = fs.getNode(n)
+                if not nd.empty():
+                    return nd
+            return None
+
+        k_node, d_node = node("camera_matrix", "K", "cameraMatrix"), node("distortion_coefficients", "D",
+                                                                          "dist_coeffs", "distCoeffs")
+        K = k_node.mat() if k_node is not None else None
+        D = d_node.mat() if d_node is not None else None
+        wn, hn = node("image_width", "width"), node("image_height", "height")
+        w = width or int(wn.real() if wn is not None else 0)
+        h = height or int(hn.real() if hn is not None else 0)
     finally:
         fs.release()
     if K is None or K.shape != (3, 3) or D is None or D.size < 4:
-        raise InputError(f"{path}: needs camera_matrix (3x3) and distortion_coefficients (4 or more)")
+        raise InputError(f"{path}: needs camera_matrix (or K, 3x3) and distortion_coefficients (or D, "
+                         "4 or more values)")
     if not (w and h):
         raise InputError(f"{path}: no image_width/image_height; pass the frame size")
+    return K.astype(np.float64), D.ravel().astype(np.float64), int(w), int(h)
+
+
+def opencv_model_for(K, D, width, height, parameters="best"):
+    """The division model (centre at the principal point) closest to a Brown model's radial part.
+
+    Returns
+    -------
+    (DivisionModel, residual_px)
+    """
     fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
-    d = D.ravel()
-    k1b, k2b = d[0], d[1]
-    k3b = d[4] if d.size > 4 else 0.0
+    k1b, k2b = D[0], D[1]
+    k3b = D[4] if D.size > 4 else 0.0
     f = math.sqrt(fx * fy)
-    # Brown: r_d = r_u (1 + k1 s^2 + k2 s^4 + k3 s^6), s = r_u / f (normalised)
-    xs, ys = np.meshgrid(np.arange(0, w, 8) - cx, np.arange(0, h, 8) - cy)
-    rd = np.hypot(xs, ys).ravel()
-    lo, hi = np.zeros_like(rd), 3 * rd + 1
-    for _ in range(60):
-        mid = (lo + hi) / 2
-        s2 = (mid / f) ** 2
-        below = mid * (1 + k1b * s2 + k2b * s2 ** 2 + k3b * s2 ** 3) < rd
-        lo, hi = np.where(below, mid, lo), np.where(below, hi, mid)
-    ru = (lo + hi) / 2
-    k1 = float(np.sum(ru * rd ** 2 * (rd - ru)) / max(np.sum((ru * rd ** 2) ** 2), 1e-300))
-    for _ in range(8):
-        den = 1 + k1 * rd ** 2
-        jac = -rd ** 3 / den ** 2
-        k1 -= float(np.sum((rd / den - ru) * jac) / max(np.sum(jac * jac), 1e-300))
-    fm = float(focal_mm)
-    samples = [{"focal_mm": fm, "k1": k1, "xc": float(cx), "yc": float(cy), "confident": True,
-                "source": f"OpenCV {Path(path).name}"}]
-    from ..host.zoomlaw import Polynomial, ZoomLaw
-    law = ZoomLaw(Polynomial((k1,)), Polynomial((float(cx),)), Polynomial((float(cy),)), (fm - 0.5, fm + 0.5),
-                  choices={"k1": "constant", "xc": "constant", "yc": "constant"})
-    return Calibration((w, h), law, samples, {"source": "OpenCV calibration", "file": str(path)})
+    rd = frame_radii(width, height, centre=(cx, cy))
+
+    def brown(ru):
+        s2 = (ru / f) ** 2
+        return ru * (1 + k1b * s2 + k2b * s2 ** 2 + k3b * s2 ** 3)
+
+    ru = invert_radial(brown, rd)
+    return convert(rd, ru, (float(cx), float(cy)), width, height, parameters, scale_free=False)
+
+
+def import_opencv(items, focal_mm=None, width=None, height=None, parameters="best", kind="auto"):
+    """A :class:`Calibration` from OpenCV calibrations, one per focal length.
+
+    Parameters
+    ----------
+    items : path, or sequence of (path, focal_mm)
+        OpenCV FileStorage files (YAML/XML) with ``camera_matrix`` (or ``K``)
+        and ``distortion_coefficients`` (or ``D``: k1, k2, p1, p2[, k3]), and
+        the focal length each was made at. With one file, ``focal_mm`` gives
+        its focal length.
+    width, height : int, optional
+        Frame size, where the files have no ``image_width`` / ``image_height``.
+    parameters : {"k1", "k1k2", "best"}
+        The division model's coefficients.
+    kind : str
+        The zoom law's kind, with several files.
+
+    The division model's centre is the principal point, and its
+    coefficients fit the Brown model's radial part over the frame
+    (tangential terms are ignored); each sample records the fit's
+    residual. One file gives a constant law over a 1 mm band around its
+    focal length.
+    """
+    if isinstance(items, (str, os.PathLike)):
+        if focal_mm is None:
+            raise InputError(f"give the focal length of {str(items)!r}")
+        items = [(items, focal_mm)]
+    samples, size = [], None
+    for path, focal in items:
+        K, D, w, h = _read_opencv(path, width, height)
+        if size is None:
+            size = (w, h)
+        elif size != (w, h):
+            raise InputError(f"{path} is for {w}x{h} frames, the others for {size[0]}x{size[1]}")
+        m, err = opencv_model_for(K, D, w, h, parameters)
+        samples.append({"focal_mm": float(focal), "k1": m.k1, "k2": m.k2, "xc": m.xc, "yc": m.yc,
+                        "model": m.parameters, "confident": True, "source": f"OpenCV {Path(path).name}",
+                        "fit_residual_px": err})
+    focals = [s["focal_mm"] for s in samples]
+    if len(set(focals)) != len(focals):
+        raise InputError(f"focal lengths must be distinct, got {sorted(focals)}")
+    samples.sort(key=lambda s: s["focal_mm"])
+    if len(samples) == 1:
+        from ..host.zoomlaw import Polynomial, ZoomLaw
+        s = samples[0]
+        fm = s["focal_mm"]
+        law = ZoomLaw(Polynomial((s["k1"],)), Polynomial((s["xc"],)), Polynomial((s["yc"],)), (fm - 0.5, fm + 0.5),
+                      choices={"k1": "constant", "k2": "constant", "xc": "constant", "yc": "constant"},
+                      k2=Polynomial((s["k2"],)))
+    elif len(samples) == 2:
+        raise InputError("a zoom law needs at least 3 focal lengths (or one); got 2 OpenCV files")
+    else:
+        law = _law_from_samples(samples, kind)
+    return Calibration(size, law, samples, {"source": "OpenCV calibration",
+                                            "files": [str(p) for p, _ in items], "model": parameters})

@@ -1,7 +1,9 @@
 """Least-squares refinement of the search's result (beyond the paper).
 
-Starting from the best grid candidate, (k1, xc, yc) are fitted by
-Levenberg-Marquardt to make the inlier edge points straight: the residual of
+Starting from the best grid candidate, (k1[, k2], xc, yc) are fitted by
+Levenberg-Marquardt to make the inlier edge points straight (the plumb-line
+fit of the two-parameter division model, as IPOL 2016 does after its Hough
+search): the residual of
 a point is its distance to the total-least-squares line of its group, both
 in undistorted coordinates, converted back to distorted pixels (divided by
 the map's stretch across the line) so that compressing the image cannot
@@ -34,7 +36,8 @@ class Refinement:
     corner_std: float  # px of the distorted image, at the frame's corners and edge midpoints
     rounds: int
     groups: np.ndarray
-    param_std: tuple = (math.inf, math.inf, math.inf)  # standard deviations of k1 (px^-2), xc, yc (px)  # line index of every edge point (-1: not an inlier)
+    #: standard deviations of k1 (px^-2), xc, yc (px)[, k2 (px^-4) where fitted]
+    param_std: tuple = (math.inf, math.inf, math.inf)
 
 
 #: Lines the refinement takes from the Hough transform (more than the search's
@@ -42,7 +45,7 @@ class Refinement:
 REFINE_TOP_N = 64
 
 
-def group_points(edges: Edges, model: DivisionModel, config: SearchConfig, min_points=20, max_gap=8.0):
+def group_points(edges: Edges, model: DivisionModel, config: SearchConfig, min_points=20, max_gap=20.0):
     """Inliers of the lines found under ``model``: a segment index per edge point (-1: none).
 
     Each line's inliers are split where consecutive points along the line lie
@@ -59,8 +62,8 @@ def group_points(edges: Edges, model: DivisionModel, config: SearchConfig, min_p
     votes = line_votes(x, y, beta, member, lines, config, scale)
     groups = np.where(votes > 0, member, -1)
     d = edges.points - model.centre
-    kr2 = model.k1 * np.sum(d * d, axis=1)
-    stretch = np.maximum(1 / (1 + kr2), (1 - kr2) / (1 + kr2) ** 2)
+    r2 = np.sum(d * d, axis=1)
+    stretch = np.maximum(1 / model.denominator(r2), model.radial_stretch(r2))
     # A Hough line can gather separate segments that only look collinear
     # under a wrong model; split each group at gaps along the line so that a
     # group is one connected edge.
@@ -75,11 +78,29 @@ def group_points(edges: Edges, model: DivisionModel, config: SearchConfig, min_p
         # the gap is measured in distorted pixels: divide by the map's stretch
         s_ = stretch[idx[order]]
         cuts = np.flatnonzero(np.diff(t[order]) > max_gap * np.maximum(s_[1:], s_[:-1])) + 1
+        normal = np.array([math.cos(lines[q, 0]), math.sin(lines[q, 0])])
         for seg in np.split(idx[order], cuts):
-            if len(seg) >= min_points:
-                out[seg] = n_out
+            for part in _split_by_polarity(seg, edges.normals[seg] @ normal,
+                                           x[seg] * normal[0] + y[seg] * normal[1], min_points):
+                out[part] = n_out
                 n_out += 1
     return out
+
+
+#: Edge points of one Hough line whose two polarities lie this far apart (px) are two edges.
+POLARITY_SPLIT_PX = 1.0
+
+
+def _split_by_polarity(seg, polarity, offset, min_points):
+    """A segment's points as one group, or two where its dark-to-light and light-to-dark edge
+    points lie on two parallel lines (the two sides of a thin line; a chessboard's row edge,
+    whose polarity alternates along the same line, stays one group)."""
+    pos, neg = seg[polarity > 0], seg[polarity <= 0]
+    if len(pos) >= min_points and len(neg) >= min_points:
+        gap = abs(np.median(offset[polarity > 0]) - np.median(offset[polarity <= 0]))
+        if gap > POLARITY_SPLIT_PX:
+            return [pos, neg]
+    return [seg] if len(seg) >= min_points else []
 
 
 def straightness_residuals(points, groups, model: DivisionModel, n_groups):
@@ -99,23 +120,56 @@ def straightness_residuals(points, groups, model: DivisionModel, n_groups):
     # stretch of the map across the line at the point: |J n|, J = g I + h d d^T
     d = points - model.centre
     r2 = np.sum(d * d, axis=1)
-    g = 1.0 / (1.0 + model.k1 * r2)
-    h = -2.0 * model.k1 * g * g
+    g = 1.0 / model.denominator(r2)
+    h = -2.0 * (model.k1 + 2.0 * model.k2 * r2) * g * g
     dn = d[:, 0] * nx + d[:, 1] * ny
     jx, jy = g * nx + h * dn * d[:, 0], g * ny + h * dn * d[:, 1]
     return dist / np.hypot(jx, jy)
 
 
+def _parameterisation(start: DivisionModel, fit_centre, fit_k2, R):
+    """theta <-> model: k1 R^2, [k2 R^4], [xc / R, yc / R] (all of order 1)."""
+    def model_of(theta):
+        k2 = theta[1] / R ** 4 if fit_k2 else start.k2
+        c = theta[-2:] * R if fit_centre else (start.xc, start.yc)
+        return DivisionModel(theta[0] / R ** 2, c[0], c[1], k2)
+
+    theta = [start.k1 * R ** 2] + ([start.k2 * R ** 4] if fit_k2 else []) \
+        + ([start.xc / R, start.yc / R] if fit_centre else [])
+    return np.array(theta), model_of
+
+
+def _jacobian(fun, theta, base):
+    """Forward differences of ``fun`` at ``theta`` (``base = fun(theta)``), one column per parameter."""
+    J = np.empty(base.shape + (len(theta),))
+    for k in range(len(theta)):
+        step = 1e-7 * max(1.0, abs(theta[k]))
+        tp = theta.copy()
+        tp[k] += step
+        J[..., k] = (fun(tp) - base) / step
+    return J
+
+
+def robust_cost(edges: Edges, groups, model: DivisionModel, huber=1.0):
+    """Huber cost of the straightness residuals of grouped edge points under ``model``, and their count."""
+    sel = groups >= 0
+    n_groups = int(groups.max()) + 1 if sel.any() else 0
+    r = straightness_residuals(edges.points[sel], groups[sel], model, n_groups)
+    a = np.abs(r)
+    return float(np.sum(np.where(a <= huber, r * r, 2 * huber * a - huber * huber))), int(sel.sum())
+
+
 def refine(edges: Edges, start: DivisionModel, config: SearchConfig = SearchConfig(), fit_centre=True,
-           rounds=3, iterations=30, huber=1.0, max_k1_fraction=0.98, centre_window=0.2):
-    """Levenberg-Marquardt fit of (k1[, xc, yc]) that straightens the inlier edges.
+           rounds=3, iterations=30, huber=1.0, max_k1_fraction=0.98, centre_window=0.2, fit_k2=False,
+           groups=None):
+    """Levenberg-Marquardt fit of (k1[, k2][, xc, yc]) that straightens the inlier edges.
 
     Parameters
     ----------
     edges : Edges
         All edge points of the image.
     start : DivisionModel
-        The search's best candidate.
+        The search's best candidate (or an earlier refinement).
     fit_centre : bool
         Fit the centre too, or keep ``start``'s.
     rounds : int
@@ -123,10 +177,17 @@ def refine(edges: Edges, start: DivisionModel, config: SearchConfig = SearchConf
     huber : float
         Residuals beyond this (px) are down-weighted.
     max_k1_fraction : float
-        Steps to ``|k1| >= max_k1_fraction * K_max`` are refused (the pole).
+        With k1 alone, steps to ``|k1| >= max_k1_fraction * K_max`` are
+        refused (the pole); with k2, steps that bring the model's pole or
+        fold within ``1 / sqrt(max_k1_fraction)`` of the frame's radius.
     centre_window : float
         Steps that take the centre out of the central ``centre_window`` of
         the width and height are refused (twice the search's window).
+    fit_k2 : bool
+        Fit the second coefficient too (from ``start.k2``).
+    groups : ndarray of int, optional
+        Keep these point groups (one round, no regrouping): to compare two
+        models on the same points.
 
     Returns
     -------
@@ -135,19 +196,20 @@ def refine(edges: Edges, start: DivisionModel, config: SearchConfig = SearchConf
     h, w = edges.shape
     R = math.hypot(w, h) / 2
 
-    def model_of(theta):
-        if fit_centre:
-            return DivisionModel(theta[0] / R ** 2, theta[1] * R, theta[2] * R)
-        return DivisionModel(theta[0] / R ** 2, start.xc, start.yc)
-
     def allowed(m):
         if abs(m.xc - (w - 1) / 2) > centre_window / 2 * w or abs(m.yc - (h - 1) / 2) > centre_window / 2 * h:
             return False
-        return abs(m.k1) < max_k1_fraction * m.k1_limit(w, h)
+        if m.k2 == 0:
+            return abs(m.k1) < max_k1_fraction * m.k1_limit(w, h)
+        return m.radial_limit() > m.r_max(w, h) / math.sqrt(max_k1_fraction)
 
-    theta = np.array([start.k1 * R ** 2, start.xc / R, start.yc / R] if fit_centre else [start.k1 * R ** 2])
+    theta, model_of = _parameterisation(start, fit_centre, fit_k2, R)
     model = start
-    groups = group_points(edges, model, config)
+    fixed = groups is not None
+    if fixed:
+        rounds = 1
+    else:
+        groups = group_points(edges, model, config)
     info = (0, np.inf)
     for rnd in range(rounds):
         sel = groups >= 0
@@ -164,12 +226,7 @@ def refine(edges: Edges, start: DivisionModel, config: SearchConfig = SearchConf
         for _ in range(iterations):
             wgt = np.where(np.abs(r) <= huber, 1.0, huber / np.maximum(np.abs(r), 1e-12))
             cost = np.sum(wgt * r * r)
-            J = np.empty((len(r), len(theta)))
-            for k in range(len(theta)):
-                step = 1e-7 * max(1.0, abs(theta[k]))
-                tp = theta.copy()
-                tp[k] += step
-                J[:, k] = (residuals(tp) - r) / step
+            J = _jacobian(residuals, theta, r)
             A = J.T @ (wgt[:, None] * J)
             g = J.T @ (wgt * r)
             improved = False
@@ -192,7 +249,8 @@ def refine(edges: Edges, start: DivisionModel, config: SearchConfig = SearchConf
                 break
         model = model_of(theta)
         info = (len(r), A, wgt, r)
-        groups = group_points(edges, model, config)
+        if not fixed:
+            groups = group_points(edges, model, config)
     # uncertainty of the corrected border from the parameters' covariance
     corner_std = math.inf
     rms = math.inf
@@ -206,21 +264,17 @@ def refine(edges: Edges, start: DivisionModel, config: SearchConfig = SearchConf
         try:
             cov = sigma2 * np.linalg.inv(A)
             sd = np.sqrt(np.maximum(np.diag(cov), 0))
-            param_std = (float(sd[0] / R ** 2),) + ((float(sd[1] * R), float(sd[2] * R)) if fit_centre else (0.0, 0.0))
+            param_std = (float(sd[0] / R ** 2),) + ((float(sd[-2] * R), float(sd[-1] * R)) if fit_centre
+                                                    else (0.0, 0.0)) \
+                + ((float(sd[1] / R ** 4),) if fit_k2 else ())
             border = np.array([[0, 0], [w - 1, 0], [0, h - 1], [w - 1, h - 1],
                                [(w - 1) / 2, 0], [0, (h - 1) / 2]], float)
             base = model.undistort_points(border)
-            Jc = np.empty((len(border), 2, len(theta)))
-            for k in range(len(theta)):
-                step = 1e-7 * max(1.0, abs(theta[k]))
-                tp = theta.copy()
-                tp[k] += step
-                Jc[:, :, k] = (model_of(tp).undistort_points(border) - base) / step
+            Jc = _jacobian(lambda t: model_of(t).undistort_points(border), theta, base)
             var = np.einsum("nik,kl,nil->n", Jc, cov, Jc)
             # in distorted pixels: divide by the map's radial stretch dr_u/dr_d there
             d = border - model.centre
-            kr2 = model.k1 * np.sum(d * d, axis=1)
-            stretch = (1 - kr2) / (1 + kr2) ** 2
+            stretch = model.radial_stretch(np.sum(d * d, axis=1))
             corner_std = float(np.sqrt(np.max(var / stretch ** 2)))
         except np.linalg.LinAlgError:
             pass

@@ -132,16 +132,15 @@ def fast_atan2(y, x):
 
 
 def undistorted_edges(pts, model, frame):
-    """Undistorted (x - ox, y - oy), normal angle beta in [0, pi), validity, and 1 + k1 r_d^2."""
+    """Undistorted (x - ox, y - oy), normal angle beta in [0, pi), validity, and 1 + k1 r_d^2 + k2 r_d^4."""
     d = pts[:, :2] - model.centre
-    den = 1.0 + model.k1 * np.sum(d * d, axis=1)
+    den = model.denominator(np.sum(d * d, axis=1))
     valid = den > 0
-    m = DivisionModel(model.k1, model.xc, model.yc)
     u = np.full((len(pts), 2), np.nan)
     n = np.full((len(pts), 2), np.nan)
     if valid.any():
-        u[valid] = m.undistort_points(pts[valid, :2])
-        n[valid] = m.undistort_normals(pts[valid, :2], pts[valid, 2:])
+        u[valid] = model.undistort_points(pts[valid, :2])
+        n[valid] = model.undistort_normals(pts[valid, :2], pts[valid, 2:])
     beta = fast_atan2(n[:, 1], n[:, 0])
     beta = np.where(beta < 0, beta + np.pi, beta)
     beta = np.where(beta >= np.pi, beta - np.pi, beta)

@@ -19,13 +19,13 @@ newer schema version is refused, not misread.
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
 
 from .errors import InputError
+from .imageio import atomic_output
+from .model import DivisionModel
 from .zoomlaw import PAPER_FRAME_SIZE, PAPER_LAW, ZoomLaw
 
 SCHEMA = "zoomcorr.calibration"
@@ -112,17 +112,105 @@ class Calibration:
             raise InputError(f"output folder {str(p.parent)!r} does not exist")
         data = self.to_dict()
         data["provenance"].setdefault("created", datetime.now(timezone.utc).isoformat(timespec="seconds"))
-        fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".part", dir=p.parent)
-        try:
-            with os.fdopen(fd, "w") as fh:
+        with atomic_output(p) as tmp:
+            with open(tmp, "w") as fh:
                 json.dump(data, fh, indent=2)
                 fh.write("\n")
-            os.replace(tmp, p)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
         return p
+
+    def remap_maps(self, focal_mm, size=None, strict=False):
+        """``cv2.remap`` maps of the correction at ``focal_mm``, for OpenCV users.
+
+        ``cv2.remap(frame, mapx, mapy, cv2.INTER_LINEAR)`` then gives the
+        corrector's ``fit="same"`` output (up to OpenCV's own resampling).
+
+        Parameters
+        ----------
+        focal_mm : float
+        size : (int, int), optional
+            Frame (width, height): the calibration's by default, or another
+            resolution of the same aspect (the model scaled to it).
+        strict : bool
+            Refuse a focal length outside the calibrated range.
+
+        Returns
+        -------
+        mapx, mapy : ndarray, float32, shape (H, W)
+            Source (x, y) of every output pixel; -1 where there is none.
+        """
+        import numpy as np
+
+        model, (w, h) = self.model_at(focal_mm, size, strict)
+        ys, xs = np.mgrid[0:h, 0:w].astype(np.float64)
+        src = model.distort_points(np.column_stack([xs.ravel(), ys.ravel()]), invalid="nan")
+        src = np.where(np.isfinite(src), src, -1.0)
+        return (src[:, 0].reshape(h, w).astype(np.float32), src[:, 1].reshape(h, w).astype(np.float32))
+
+    def model_at(self, focal_mm, size=None, strict=False):
+        """The :class:`DivisionModel` at ``focal_mm`` for frames of ``size`` (default: the calibration's)."""
+        model = self.at(focal_mm, strict=strict)
+        w0, h0 = self.frame_size
+        if size is None or tuple(size) == (w0, h0):
+            return model, (w0, h0)
+        w, h = (int(v) for v in size)
+        s = w / w0
+        if w < 2 or h < 2 or abs(h / h0 - s) > 1.5 / min(h0, h):
+            raise InputError(f"size {w}x{h} is not the calibration's {w0}x{h0} frame at another scale; "
+                             "expected the same aspect ratio")
+        # pixel centres: x' + 0.5 = s (x + 0.5)
+        return DivisionModel(model.k1 / s ** 2, (model.xc + 0.5) * s - 0.5, (model.yc + 0.5) * s - 0.5,
+                             model.k2 / s ** 4), (w, h)
+
+    def export_opencv(self, path, focal_mm, strict=False):
+        """Write an OpenCV FileStorage YAML whose K and D approximate the correction at ``focal_mm``.
+
+        OpenCV's radial model ``r_d = r_u (1 + k1 s^2 + k2 s^4 + k3 s^6)``,
+        ``s = r_u / f`` (tangential terms 0), fitted by least squares to the
+        division model's inverse over the frame, with the principal point at
+        the distortion centre and ``f`` the frame's larger side (a
+        convention: any f gives the same map, the coefficients scale with
+        it). The file also records ``image_width``, ``image_height`` and
+        ``max_error_px``, the largest difference between OpenCV's
+        ``initUndistortRectifyMap`` with them and :meth:`remap_maps`.
+
+        Returns
+        -------
+        float
+            That largest difference (px), over the output pixels with a source.
+        """
+        import cv2
+        import numpy as np
+
+        p = Path(path)
+        if p.suffix.lower() not in (".yaml", ".yml", ".xml"):
+            raise InputError(f"output {str(p)!r} must end in .yaml, .yml or .xml")
+        if not p.parent.resolve().is_dir():
+            raise InputError(f"output folder {str(p.parent)!r} does not exist")
+        model = self.at(focal_mm, strict=strict)
+        w, h = self.frame_size
+        f = float(max(w, h))
+        far = model.r_max(w, h)
+        rd = np.linspace(1.0, far, 400)
+        ru = rd / model.denominator(rd * rd)
+        s2 = (ru / f) ** 2
+        A = np.column_stack([s2, s2 ** 2, s2 ** 3])
+        (k1b, k2b, k3b), *_ = np.linalg.lstsq(A, rd / ru - 1.0, rcond=None)
+        K = np.array([[f, 0, model.xc], [0, f, model.yc], [0, 0, 1]], np.float64)
+        D = np.array([[k1b, k2b, 0.0, 0.0, k3b]], np.float64)
+        mx, my = cv2.initUndistortRectifyMap(K, D, None, K, (w, h), cv2.CV_32FC1)
+        ox, oy = self.remap_maps(focal_mm, strict=strict)
+        ok = (ox >= 0) & (ox <= w - 1) & (oy >= 0) & (oy <= h - 1)
+        err = float(np.max(np.hypot(mx - ox, my - oy)[ok])) if ok.any() else float("nan")
+        with atomic_output(p) as tmp:
+            fs = cv2.FileStorage(str(tmp), cv2.FILE_STORAGE_WRITE)
+            fs.write("image_width", int(w))
+            fs.write("image_height", int(h))
+            fs.write("camera_matrix", K)
+            fs.write("distortion_coefficients", D)
+            fs.write("focal_mm", float(focal_mm))
+            fs.write("max_error_px", err)
+            fs.release()
+        return err
 
     @classmethod
     def paper_camera(cls):

@@ -70,13 +70,16 @@ def _model_for_image(args, w, h):
     from .host.model import DivisionModel
 
     if args.calib is not None:
+        given = [f"--{n}" for n in ("k1", "k2", "center") if getattr(args, n) is not None]
+        if given:
+            raise InputError(f"{', '.join(given)} and --calib both give the parameters; use one or the other")
         if args.focal is None:
             raise InputError("with --calib, give --focal F (mm) for an image")
         return _load_calibration(args.calib, w, h).at(args.focal, strict=args.strict)
     if args.k1 is None:
-        raise InputError("give --k1 (and optionally --center), or --calib with --focal")
+        raise InputError("give --k1 [--k2] (and optionally --center), or --calib with --focal")
     xc, yc = args.center if args.center is not None else ((w - 1) / 2, (h - 1) / 2)
-    return DivisionModel(args.k1, xc, yc)
+    return DivisionModel(args.k1, xc, yc, args.k2 or 0.0)
 
 
 def _load_calibration(path, w=None, h=None):
@@ -196,16 +199,23 @@ def _check_json_output(path):
     return out
 
 
+def _print_samples(cal):
+    for s in cal.samples:
+        print(f"  {s['focal_mm']:g} mm: {s['model']} k1 = {s['k1']:.6g} px^-2, k2 = {s['k2']:.6g} px^-4, "
+              f"centre ({s['xc']:.2f}, {s['yc']:.2f}), fit residual {s['fit_residual_px']:.3f} px")
+
+
 def cmd_import_lensfun(args):
     from .calib.importers import import_lensfun
 
     out = _check_json_output(args.output)
-    cal = import_lensfun(args.lens, *args.size, db=args.db, kind=args.law)
+    cal = import_lensfun(args.lens, *args.size, db=args.db, kind=args.law, parameters=args.model)
     cal.save(out)
-    worst = max(s["conversion_error_px"] for s in cal.samples)
+    worst = max(s["fit_residual_px"] for s in cal.samples)
     print(f"{out}: {cal.provenance['lens']}, {len(cal.samples)} focal lengths "
           f"{cal.law.focal_range_mm[0]:g}-{cal.law.focal_range_mm[1]:g} mm, law {cal.law.choices}, "
-          f"division-model conversion error <= {worst:.3f} px")
+          f"division-model fit residual <= {worst:.3f} px")
+    _print_samples(cal)
     return 0
 
 
@@ -214,10 +224,32 @@ def cmd_import_opencv(args):
 
     out = _check_json_output(args.output)
     w, h = args.size if args.size else (None, None)
-    cal = import_opencv(args.input, args.focal, w, h)
+    items = []
+    for text in args.inputs:
+        path, sep, focal = text.rpartition("@")
+        if not sep:
+            if args.focal is None or len(args.inputs) > 1:
+                raise InputError(f"{text!r}: give each file as CALIB.yaml@FOCAL_MM (or one file with --focal)")
+            path, focal = text, args.focal
+        try:
+            items.append((path, float(focal)))
+        except ValueError:
+            raise InputError(f"{text!r}: focal length {focal!r} is not a number (mm)") from None
+    cal = import_opencv(items, width=w, height=h, parameters=args.model, kind=args.law)
     cal.save(out)
-    s = cal.samples[0]
-    print(f"{out}: k1 = {s['k1']:.6g} px^-2, centre = ({s['xc']:.2f}, {s['yc']:.2f}) at {args.focal:g} mm")
+    print(f"{out}: {len(cal.samples)} OpenCV calibration(s), {cal.frame_size[0]}x{cal.frame_size[1]}, "
+          f"law {cal.law.choices}")
+    _print_samples(cal)
+    return 0
+
+
+def cmd_export_opencv(args):
+    from .host.calibration import Calibration
+
+    cal = Calibration.load(args.calib)
+    residual = cal.export_opencv(args.output, args.focal, strict=args.strict)
+    print(f"{args.output}: K and D (k1, k2, p1, p2, k3) at {args.focal:g} mm; Brown's model against the "
+          f"calibration's correction: largest difference {residual:.3f} px over the frame")
     return 0
 
 
@@ -235,7 +267,8 @@ def cmd_estimate(args):
     if args.json:
         print(json.dumps(est.to_dict()))
     else:
-        print(f"{args.input}: k1 = {est.k1:.6g} px^-2, centre = ({est.xc:.2f}, {est.yc:.2f}), "
+        k2 = f", k2 = {est.k2:.6g} px^-4" if est.k2 else " (k2 not needed)"
+        print(f"{args.input}: k1 = {est.k1:.6g} px^-2{k2}, centre = ({est.xc:.2f}, {est.yc:.2f}), "
               f"{est.lines} lines, {est.inliers} of {est.edge_points} edge points on them, "
               f"residual {est.residual_rms:.3f} px, {est.seconds:.2f} s")
         print("confident" if est.confident else "NOT confident: " + "; ".join(est.reasons))
@@ -271,12 +304,14 @@ def build_parser():
 
     p = sub.add_parser("correct", help="undistort an image or a video",
                        description="Undistort an image (PNG, JPEG, TIFF) with the division model "
-                                   "x_u = c + (x_d - c) / (1 + k1 r_d^2), given --k1 [--center], or "
+                                   "x_u = c + (x_d - c) / (1 + k1 r_d^2 + k2 r_d^4), given --k1 [--k2] "
+                                   "[--center], or "
                                    "--calib with --focal; or a video (MP4, AVI, MKV, MOV) with --calib and "
                                    "--focal or --focal-log (CSV: frame or time_s, focal_mm).")
     p.add_argument("input", metavar="IMAGE|VIDEO", help="distorted image or video")
     p.add_argument("-o", "--output", required=True, metavar="OUT", help="corrected image (written atomically)")
     p.add_argument("--k1", type=float, help="distortion coefficient, px^-2 (negative: barrel)")
+    p.add_argument("--k2", type=float, help="second coefficient, px^-4 (default 0: the one-parameter model)")
     p.add_argument("--center", type=_pair, metavar="X,Y",
                    help="distortion centre in px (pixel (0,0) = centre of the top-left pixel); default: image centre")
     p.add_argument("--fit", choices=["same", "full", "crop"], default="same",
@@ -327,18 +362,34 @@ def build_parser():
     p.add_argument("lens", metavar='"MAKER MODEL"', help="words that the lens's maker and model contain")
     p.add_argument("--size", type=_size, required=True, metavar="WxH", help="frame size, e.g. 720x576")
     p.add_argument("--db", help="lensfun XML file or folder")
+    p.add_argument("--model", choices=["k1", "k1k2", "best"], default="best",
+                   help="division model coefficients (default: k2 only where it fits better)")
     p.add_argument("--law", default="auto", choices=["auto", "table", "paper", "inverse", "rational"])
     p.add_argument("-o", "--output", required=True, metavar="LENS.json")
     p.set_defaults(func=cmd_import_lensfun)
 
-    p = sub.add_parser("import-opencv", help="a one-focal-length calibration from an OpenCV YAML",
-                       description="Convert an OpenCV calibration (camera_matrix, distortion_coefficients) "
-                                   "to the division model; the radial part is fitted over the frame.")
-    p.add_argument("input", metavar="CALIB.yaml")
-    p.add_argument("--focal", type=float, required=True, metavar="MM", help="the focal length it was taken at")
-    p.add_argument("--size", type=_size, metavar="WxH", help="frame size, if the file has none")
+    p = sub.add_parser("import-opencv", help="a calibration from OpenCV YAMLs at one or several focal lengths",
+                       description="Convert OpenCV calibrations (camera_matrix or K, distortion_coefficients "
+                                   "or D) to the division model, the radial part fitted over the frame; "
+                                   "several files at several focal lengths give one zoom law.")
+    p.add_argument("inputs", nargs="+", metavar="CALIB.yaml[@FOCAL_MM]")
+    p.add_argument("--focal", type=float, metavar="MM", help="the focal length of a single file")
+    p.add_argument("--size", type=_size, metavar="WxH", help="frame size, if the files have none")
+    p.add_argument("--model", choices=["k1", "k1k2", "best"], default="best",
+                   help="division model coefficients (default: k2 only where it fits better)")
+    p.add_argument("--law", default="auto", choices=["auto", "table", "paper", "inverse", "rational"])
     p.add_argument("-o", "--output", required=True, metavar="LENS.json")
     p.set_defaults(func=cmd_import_opencv)
+
+    p = sub.add_parser("export-opencv", help="write an OpenCV K/D YAML approximating a calibration",
+                       description="Fit OpenCV's radial model (K, D = k1, k2, 0, 0, k3) to the calibration's "
+                                   "correction at one focal length and write it as an OpenCV FileStorage "
+                                   "YAML, with the largest difference over the frame.")
+    p.add_argument("calib", metavar="LENS.json")
+    p.add_argument("--focal", type=float, required=True, metavar="MM")
+    p.add_argument("--strict", action="store_true", help="refuse a focal length outside the calibrated range")
+    p.add_argument("-o", "--output", required=True, metavar="CAMERA.yaml")
+    p.set_defaults(func=cmd_export_opencv)
 
     p = sub.add_parser("bench", help="benchmark the corrector (or the search) against OpenCV",
                        description="Throughput of the corrector against OpenCV on the same frames "

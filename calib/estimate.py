@@ -22,6 +22,8 @@ MAX_RESIDUAL_RMS_PX = 0.6
 MIN_ORIENTATION_SPREAD_DEG = 20.0
 MIN_LONG_LINES = 4
 LONG_LINE_FRACTION = 0.25  # of the shorter image side
+#: Frames with a longer side than this are estimated at a reduced size (see estimate()).
+MAX_SIDE = 2048
 
 
 @dataclass
@@ -93,10 +95,22 @@ class Estimate:
     k2_std: float = math.inf
     model_kind: str = "k1"
     bic_gain: float = 0.0
+    reduced_by: float = 1.0
 
     @property
     def model(self):
         return DivisionModel(self.k1, self.xc, self.yc, self.k2)
+
+    def rescaled(self, sx, sy, width, height, seconds):
+        """This estimate for the frame resampled by (sx, sy) (see :meth:`DivisionModel.scaled`)."""
+        m = self.model.scaled(sx, sy)
+        s = 0.5 * (sx + sy)
+        return replace(self, k1=m.k1, k2=m.k2, xc=m.xc, yc=m.yc, k1_std=self.k1_std / s ** 2,
+                       k2_std=self.k2_std / s ** 4, xc_std=self.xc_std * sx, yc_std=self.yc_std * sy,
+                       residual_rms=self.residual_rms * s, border_std=self.border_std * s,
+                       search_k1=self.search_k1 / s ** 2,
+                       search_centre=tuple(((np.array(self.search_centre) + 0.5) * [sx, sy] - 0.5).tolist()),
+                       width=width, height=height, seconds=seconds, reduced_by=float(s))
 
     def to_dict(self):
         d = asdict(self)
@@ -158,6 +172,19 @@ def estimate(image, centre="search", config: SearchConfig = SearchConfig(), engi
     Estimate
     """
     t0 = time.perf_counter()
+    image = np.asarray(image)
+    h0, w0 = image.shape[:2]
+    factor = -(-max(h0, w0) // MAX_SIDE)
+    if factor > 1:
+        # 4K and up: estimated on the frame reduced (area average) to at most MAX_SIDE, the
+        # answer scaled back. Edge thresholds, smoothing and every pixel tolerance of the
+        # search were set at that size; at full 4K the percentile threshold falls into the
+        # sensor noise.
+        import cv2
+
+        small = cv2.resize(image, (w0 // factor, h0 // factor), interpolation=cv2.INTER_AREA)
+        est = estimate(small, centre, config, engine, progress)
+        return est.rescaled(w0 / small.shape[1], h0 / small.shape[0], w0, h0, time.perf_counter() - t0)
     edges = detect_edges(image)
     h, w = edges.shape
     if len(edges) < 50:
@@ -194,19 +221,24 @@ def estimate(image, centre="search", config: SearchConfig = SearchConfig(), engi
         return fit_centre and (abs(mm.xc - (w - 1) / 2) > win * w - 1 or abs(mm.yc - (h - 1) / 2) > win * h - 1)
 
     ref = max(refs, key=lambda r: (not at_edge(r.model), r.inliers, -r.residual_rms))
-    # The second coefficient, from the one-parameter answer; kept where it lowers the
-    # (robust) residual by more than the Bayesian information criterion allows for
-    # one more parameter, both models fitted to the same points.
-    ref2 = refine(edges, ref.model, config, fit_centre=fit_centre, fit_k2=True)
+    # The second coefficient, fitted from the best one-parameter answer whose centre
+    # stayed inside the window (one coefficient alone may push the centre out to make
+    # up for the missing one); kept where it lowers the robust residual by more than
+    # the Bayesian information criterion allows one more parameter, both models
+    # fitted to the same points.
+    inside = [r for r in refs if not at_edge(r.model)]
+    k2_start = max(inside, key=lambda r: (r.inliers, -r.residual_rms)).model if inside else \
+        DivisionModel(starts[-1].k1, (w - 1) / 2, (h - 1) / 2)
+    ref2 = refine(edges, k2_start, config, fit_centre=fit_centre, fit_k2=True)
     bic_gain = 0.0
     if ref2.lines >= 2 and not at_edge(ref2.model):
-        same = refine(edges, ref.model, config, fit_centre=fit_centre, groups=ref2.groups)
+        same = refine(edges, k2_start, config, fit_centre=fit_centre, groups=ref2.groups)
         c1, n = robust_cost(edges, ref2.groups, same.model)
         c2, _ = robust_cost(edges, ref2.groups, ref2.model)
         if c2 > 0 and c1 > c2:
             bic_gain = n * math.log(c1 / c2) - math.log(n)
-        if bic_gain > 0:
-            ref = ref2
+        if bic_gain > 0 or at_edge(ref.model):
+            ref = ref2 if bic_gain > 0 else same
     m = ref.model
     final_votes = votes_of(np.array([[m.k1, m.xc, m.yc]]))
     v0 = float(votes_of(np.array([[0.0, m.xc, m.yc]]))[0])

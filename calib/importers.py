@@ -63,27 +63,45 @@ def lensfun_unit(width, height, aspect=4 / 3):
     return math.hypot(width, height) / 2 / math.hypot(aspect, 1.0)
 
 
-def frame_radii(width, height, step=8, centre=None):
-    """Distances (px) of a grid of the frame's pixels from ``centre`` (the image centre by default)."""
+def frame_radii(width, height, n=400, centre=None):
+    """``n`` radii (px) evenly from 0 to the frame's farthest pixel centre from ``centre``
+    (the image centre by default): every radius the frame holds, once (the fits and their
+    largest errors are over these, so the corners count as much as the middle)."""
     cx, cy = centre if centre is not None else ((width - 1) / 2, (height - 1) / 2)
-    xs, ys = np.meshgrid(np.arange(0, width, step) - cx, np.arange(0, height, step) - cy)
-    r = np.hypot(xs, ys).ravel()
     far = math.hypot(max(cx, width - 1 - cx), max(cy, height - 1 - cy))
-    return np.concatenate([r, np.linspace(0, far, 64)])  # out to the farthest corner
+    return np.linspace(0.0, far, n)
 
 
 def invert_radial(forward, rd, hi=None):
-    """r_u with forward(r_u) = rd, by bisection (forward increasing on [0, hi])."""
+    """r_u with forward(r_u) = rd, on forward's first increasing branch from 0.
+
+    ``forward`` is sampled densely out to ``hi`` (3 rd.max() + 1 by default)
+    and inverted by interpolation, then polished by bisection-safe secant
+    steps; raises :class:`InputError` where ``rd`` lies beyond the branch
+    (the model folds back inside the frame).
+    """
     rd = np.asarray(rd, np.float64)
-    lo, hi = np.zeros_like(rd), np.full_like(rd, hi if hi is not None else 3.0 * rd.max() + 1.0)
-    for _ in range(60):
-        mid = (lo + hi) / 2
-        below = forward(mid) < rd
-        lo, hi = np.where(below, mid, lo), np.where(below, hi, mid)
-    return (lo + hi) / 2
+    hi = hi if hi is not None else 3.0 * float(rd.max()) + 1.0
+    grid = np.linspace(0.0, hi, 40001)
+    f = forward(grid)
+    rising = np.flatnonzero(np.diff(f) <= 0)
+    end = rising[0] + 1 if len(rising) else len(grid)
+    if rd.max() > f[end - 1]:
+        raise InputError(f"the distortion model folds back at r = {grid[end - 1]:.4g} before reaching the "
+                         f"frame's radius {rd.max():.4g}")
+    lo_i = np.clip(np.searchsorted(f[:end], rd) - 1, 0, max(end - 2, 0))
+    a, b = grid[lo_i], grid[lo_i + 1]
+    fa, fb = f[lo_i], f[lo_i + 1]
+    for _ in range(3):  # regula falsi inside each grid cell
+        mid = np.where(fb > fa, a + (rd - fa) * (b - a) / np.where(fb > fa, fb - fa, 1), a)
+        fm = forward(mid)
+        below = fm < rd
+        a, fa = np.where(below, mid, a), np.where(below, fm, fa)
+        b, fb = np.where(below, b, mid), np.where(below, fb, fm)
+    return np.where(fb > fa, a + (rd - fa) * (b - a) / np.where(fb > fa, fb - fa, 1), a)
 
 
-def fit_division(rd, ru, parameters="k1k2", scale_free=True):
+def fit_division(rd, ru, parameters="k1k2", scale_free=True, minimax_rounds=20):
     """The division model's (k1, k2) whose corrected radii best match ``ru``.
 
     Parameters
@@ -96,6 +114,9 @@ def fit_division(rd, ru, parameters="k1k2", scale_free=True):
     scale_free : bool
         Compare up to a uniform scale (which changes no line's straightness);
         ``False`` matches the radii as they are.
+    minimax_rounds : int
+        After the least-squares fit, rounds of reweighting (Lawson's
+        algorithm) towards the smallest largest error; 0: least squares.
 
     Returns
     -------
@@ -110,15 +131,19 @@ def fit_division(rd, ru, parameters="k1k2", scale_free=True):
     cols = 2 if parameters == "k1k2" else 1
     sel = x > 0
     # a linear start: x / y = s (1 + a x^2 + b x^4), weighted by y (errors in radius)
-    A = np.column_stack([np.ones(sel.sum())] + [x[sel] ** (2 * (i + 1)) for i in range(cols)]) * y[sel, None]
-    sol, *_ = np.linalg.lstsq(A, x[sel], rcond=None)
-    theta = np.array([1.0 / sol[0]] + list(sol[1:] / sol[0]))  # (1/s, a, b)
-    if not scale_free:
-        theta[0] = 1.0
+    powers = [x[sel] ** (2 * (i + 1)) for i in range(cols)]
+    if scale_free:
+        A = np.column_stack([np.ones(sel.sum())] + powers) * y[sel, None]
+        sol, *_ = np.linalg.lstsq(A, x[sel], rcond=None)
+        theta = np.array([1.0 / sol[0]] + list(sol[1:] / sol[0]))  # (1/s, a[, b])
+    else:
+        A = np.column_stack(powers) * y[sel, None]
+        sol, *_ = np.linalg.lstsq(A, x[sel] - y[sel], rcond=None)
+        theta = np.array([1.0] + list(sol))
 
     def residual(t):
         den = 1 + t[1] * x ** 2 + (t[2] * x ** 4 if cols == 2 else 0)
-        return t[0] * x / den - y
+        return np.where(den > 0, t[0] * x / np.where(den > 0, den, 1), np.inf) - y
 
     def jac(t):
         den = 1 + t[1] * x ** 2 + (t[2] * x ** 4 if cols == 2 else 0)
@@ -129,16 +154,41 @@ def fit_division(rd, ru, parameters="k1k2", scale_free=True):
         return np.column_stack(cols_)
 
     free = slice(0, None) if scale_free else slice(1, None)
-    for _ in range(30):  # Gauss-Newton from the linear start
-        r = residual(theta)
-        J = jac(theta)
-        step, *_ = np.linalg.lstsq(J, -r, rcond=None)
-        new = theta.copy()
-        new[free] += step
-        if np.sum(residual(new) ** 2) <= np.sum(r ** 2):
-            theta = new
-        if np.max(np.abs(step)) < 1e-12:
-            break
+
+    def gauss_newton(theta, w, iterations=30):
+        """Weighted least squares from theta, steps halved until the cost falls."""
+        sw = np.sqrt(w)
+        cost = np.sum(w * residual(theta) ** 2)
+        for _ in range(iterations):
+            step, *_ = np.linalg.lstsq(jac(theta) * sw[:, None], -sw * residual(theta), rcond=None)
+            for _ in range(20):
+                new = theta.copy()
+                new[free] += step
+                c = np.sum(w * residual(new) ** 2)
+                if c <= cost:
+                    break
+                step = step / 2
+            else:
+                return theta
+            done = cost - c <= 1e-15 * max(cost, 1e-300)
+            theta, cost = new, c
+            if done:
+                break
+        return theta
+
+    # least squares, then Lawson's reweighting towards the smallest largest error (the
+    # figure that matters for a correction: the frame's corners), kept where it helps
+    w = np.full(len(x), 1.0 / len(x))
+    theta = gauss_newton(theta, w)
+    best = (np.max(np.abs(residual(theta))), theta)
+    for _ in range(minimax_rounds):
+        w = w * (np.abs(residual(theta)) + 1e-12)
+        w /= w.sum()
+        theta = gauss_newton(theta, w, 10)
+        worst = np.max(np.abs(residual(theta)))
+        if worst < best[0]:
+            best = (worst, theta)
+    theta = best[1]
     k1 = float(theta[1] / R ** 2)
     k2 = float(theta[2] / R ** 4) if cols == 2 else 0.0
     return k1, k2, float(np.max(np.abs(residual(theta))) * R)
@@ -240,6 +290,7 @@ def lensfun_lenses(db=None):
                 if d.get("model") in ("poly3", "poly5", "ptlens"):
                     samples[focal] = (d.get("model"), params)
             lenses.append({"maker": maker, "model": model, "file": os.path.basename(f),
+                           "type": (lens.findtext("type") or "rectilinear").strip(),
                            "distortion": dict(sorted(samples.items()))})
     return lenses
 

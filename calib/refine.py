@@ -84,11 +84,68 @@ def group_points(edges: Edges, model: DivisionModel, config: SearchConfig, min_p
                                            x[seg] * normal[0] + y[seg] * normal[1], min_points):
                 out[part] = n_out
                 n_out += 1
+    return merge_collinear(np.column_stack([x, y]), out, stretch)
+
+
+#: Segments whose points lie within this mean distance (px) of each other's line, in
+#: directions within MERGE_ANGLE_DEG, are one line.
+MERGE_DISTANCE_PX = 0.75
+MERGE_ANGLE_DEG = 1.0
+
+
+def _tls(p):
+    """Total-least-squares line of points: (centroid, unit normal, direction angle in [0, pi))."""
+    c = p.mean(axis=0)
+    _, _, vt = np.linalg.svd(p - c, full_matrices=False)
+    return c, vt[1], math.atan2(vt[0, 1], vt[0, 0]) % math.pi
+
+
+def merge_collinear(u, groups, stretch):
+    """Join point groups that lie on one straight line (undistorted points ``u``).
+
+    The Hough transform and the gaps split a long line into several groups
+    (crossing lines interrupt it, a line slightly curved under a wrong model
+    falls into several bins); as one group it counts as one long line and
+    costs the fit one line's parameters, not several. Two groups are joined
+    where their directions agree within ``MERGE_ANGLE_DEG`` and the points
+    of each lie within ``MERGE_DISTANCE_PX`` (mean, distorted px) of the
+    other's line; chains of such pairs become one group.
+    """
+    n = int(groups.max()) + 1 if (groups >= 0).any() else 0
+    if n < 2:
+        return groups
+    members = [np.flatnonzero(groups == q) for q in range(n)]
+    fits = [_tls(u[m]) for m in members]
+    angle = np.array([f[2] for f in fits])
+    parent = list(range(n))
+
+    def root(q):
+        while parent[q] != q:
+            parent[q] = parent[parent[q]]
+            q = parent[q]
+        return q
+
+    def mean_distance(a, b):
+        c, nrm, _ = fits[a]
+        m = members[b]
+        return float(np.mean(np.abs((u[m] - c) @ nrm) / stretch[m]))
+
+    tol = math.radians(MERGE_ANGLE_DEG)
+    for a in range(n):
+        diff = np.abs(angle - angle[a])
+        near = np.flatnonzero((np.minimum(diff, math.pi - diff) < tol) & (np.arange(n) > a))
+        for b in near:
+            if root(a) != root(b) and max(mean_distance(a, b), mean_distance(b, a)) < MERGE_DISTANCE_PX:
+                parent[root(b)] = root(a)
+    roots = np.array([root(q) for q in range(n)])
+    _, relabel = np.unique(roots, return_inverse=True)
+    out = groups.copy()
+    out[groups >= 0] = relabel[groups[groups >= 0]]
     return out
 
 
 #: Edge points of one Hough line whose two polarities lie this far apart (px) are two edges.
-POLARITY_SPLIT_PX = 1.0
+POLARITY_SPLIT_PX = 1.5
 
 
 def _split_by_polarity(seg, polarity, offset, min_points):
@@ -161,7 +218,7 @@ def robust_cost(edges: Edges, groups, model: DivisionModel, huber=1.0):
 
 def refine(edges: Edges, start: DivisionModel, config: SearchConfig = SearchConfig(), fit_centre=True,
            rounds=3, iterations=30, huber=1.0, max_k1_fraction=0.98, centre_window=0.2, fit_k2=False,
-           groups=None):
+           groups=None, max_fit_points=8000):
     """Levenberg-Marquardt fit of (k1[, k2][, xc, yc]) that straightens the inlier edges.
 
     Parameters
@@ -188,6 +245,9 @@ def refine(edges: Edges, start: DivisionModel, config: SearchConfig = SearchConf
     groups : ndarray of int, optional
         Keep these point groups (one round, no regrouping): to compare two
         models on the same points.
+    max_fit_points : int
+        The fit uses at most this many inliers (every k-th); the covariance
+        is scaled to all of them.
 
     Returns
     -------
@@ -216,7 +276,13 @@ def refine(edges: Edges, start: DivisionModel, config: SearchConfig = SearchConf
         n_groups = int(groups.max()) + 1 if sel.any() else 0
         if n_groups < 2 or sel.sum() < 3 * len(theta) + 2 * n_groups:
             break
-        pts, grp = edges.points[sel], groups[sel]
+        # at most max_fit_points, every k-th point of the inliers (each group keeps its extent)
+        idx = np.flatnonzero(sel)
+        thin = max(1, -(-len(idx) // max_fit_points))
+        idx = idx[::thin]
+        pts, grp = edges.points[idx], groups[idx]
+        if np.bincount(grp, minlength=n_groups).min() < 3:
+            pts, grp, thin = edges.points[sel], groups[sel], 1
 
         def residuals(t):
             return straightness_residuals(pts, grp, model_of(t), n_groups)
@@ -248,7 +314,7 @@ def refine(edges: Edges, start: DivisionModel, config: SearchConfig = SearchConf
             if not improved or np.max(np.abs(delta)) < 1e-12:
                 break
         model = model_of(theta)
-        info = (len(r), A, wgt, r)
+        info = (len(r), A, wgt, r, thin)
         if not fixed:
             groups = group_points(edges, model, config)
     # uncertainty of the corrected border from the parameters' covariance
@@ -256,13 +322,13 @@ def refine(edges: Edges, start: DivisionModel, config: SearchConfig = SearchConf
     rms = math.inf
     param_std = (math.inf, math.inf, math.inf)
     if isinstance(info[1], np.ndarray):
-        m_pts, A, wgt, r = info
+        m_pts, A, wgt, r, thin = info
         n_groups = int(groups.max()) + 1 if (groups >= 0).any() else 0
         dof = max(1, m_pts - len(theta) - 2 * n_groups)
         sigma2 = float(np.sum(wgt * r * r) / dof)
         rms = float(np.sqrt(np.mean(r * r)))
         try:
-            cov = sigma2 * np.linalg.inv(A)
+            cov = sigma2 * np.linalg.inv(A) / thin   # as if every inlier had been fitted
             sd = np.sqrt(np.maximum(np.diag(cov), 0))
             param_std = (float(sd[0] / R ** 2),) + ((float(sd[-2] * R), float(sd[-1] * R)) if fit_centre
                                                     else (0.0, 0.0)) \

@@ -157,9 +157,7 @@ class Calibration:
         if w < 2 or h < 2 or abs(h / h0 - s) > 1.5 / min(h0, h):
             raise InputError(f"size {w}x{h} is not the calibration's {w0}x{h0} frame at another scale; "
                              "expected the same aspect ratio")
-        # pixel centres: x' + 0.5 = s (x + 0.5)
-        return DivisionModel(model.k1 / s ** 2, (model.xc + 0.5) * s - 0.5, (model.yc + 0.5) * s - 0.5,
-                             model.k2 / s ** 4), (w, h)
+        return model.scaled(s), (w, h)
 
     def export_opencv(self, path, focal_mm, strict=False):
         """Write an OpenCV FileStorage YAML whose K and D approximate the correction at ``focal_mm``.
@@ -193,8 +191,8 @@ class Calibration:
         rd = np.linspace(1.0, far, 400)
         ru = rd / model.denominator(rd * rd)
         s2 = (ru / f) ** 2
-        A = np.column_stack([s2, s2 ** 2, s2 ** 3])
-        (k1b, k2b, k3b), *_ = np.linalg.lstsq(A, rd / ru - 1.0, rcond=None)
+        A = np.column_stack([s2, s2 ** 2, s2 ** 3]) * ru[:, None]   # errors in distorted px
+        (k1b, k2b, k3b), *_ = np.linalg.lstsq(A, rd - ru, rcond=None)
         K = np.array([[f, 0, model.xc], [0, f, model.yc], [0, 0, 1]], np.float64)
         D = np.array([[k1b, k2b, 0.0, 0.0, k3b]], np.float64)
         mx, my = cv2.initUndistortRectifyMap(K, D, None, K, (w, h), cv2.CV_32FC1)

@@ -334,6 +334,20 @@ class DivisionModel:
                               f"of k1 = {self.k1:.6g}, k2 = {self.k2:.6g}")
         return self.centre + s * d
 
+    def scaled(self, sx, sy=None):
+        """The same lens on the frame resampled by ``sx`` (and ``sy``, default ``sx``): pixel
+        centres map as ``x' + 0.5 = s (x + 0.5)``, k1 scales by ``1 / s^2``, k2 by ``1 / s^4``.
+
+        The radial model needs one scale; ``sy`` may differ from ``sx`` only by the rounding
+        of a frame size (under 1 %), and their mean is used for the coefficients.
+        """
+        sy = sx if sy is None else sy
+        if not (sx > 0 and sy > 0) or abs(sx / sy - 1) > 0.01:
+            raise InputError(f"a frame can be rescaled by one factor, got {sx:g} x {sy:g}")
+        s = 0.5 * (sx + sy)
+        return DivisionModel(self.k1 / s ** 2, (self.xc + 0.5) * sx - 0.5, (self.yc + 0.5) * sy - 0.5,
+                             self.k2 / s ** 4)
+
     # -- the kernels' radial table -----------------------------------------
     def radial_table(self, width, height, n=RADIAL_N):
         """The inverse map as the corrector's kernels interpolate it when ``k2 != 0``.

@@ -126,7 +126,7 @@ def straightness(model, points, groups):
 
 def floor_model(lens, width, height):
     """The best two-parameter division model of the true lens (its centre, radii over the frame)."""
-    rd = frame_radii(width, height, step=8, centre=tuple(lens.centre))
+    rd = frame_radii(width, height, centre=tuple(lens.centre))
     ru = np.interp(rd, lens._rd, lens._ru)
     for choice in ("k1k2", "k1"):
         try:
@@ -137,11 +137,12 @@ def floor_model(lens, width, height):
 
 
 def wide_ends(db=None, count=12):
-    """``count`` zoom lenses spread over the database: (name, model, params, focal) at their wide end."""
+    """``count`` rectilinear zoom lenses spread over the database: (name, model, params, focal) at their
+    wide end (fisheyes are another projection, not a radial distortion of a rectilinear one)."""
     zooms = []
     for lens in lensfun_lenses(db):
         dist = lens["distortion"]
-        if len(dist) >= 3:
+        if len(dist) >= 3 and lens["type"] == "rectilinear":
             f = min(dist)
             zooms.append((f"{lens['maker']} {lens['model']}", *dist[f], f))
     zooms.sort(key=lambda z: z[0])

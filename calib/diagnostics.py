@@ -8,7 +8,6 @@ import numpy as np
 
 from ..host.corrector import Corrector
 from ..host.imageio import atomic_output, write_image
-from ..host.model import DivisionModel
 from .edges import detect_edges, to_gray_float
 from .refine import group_points
 from .search import SearchConfig, VoteEngine, subsample
@@ -40,7 +39,7 @@ def save_diagnostics(image, est, out_dir, config: SearchConfig = SearchConfig(),
     bgr = _bgr(image)
     h, w = bgr.shape[:2]
     edges = detect_edges(image)
-    model = DivisionModel(est.k1, est.xc, est.yc)
+    model = est.model
     written = []
 
     pic = (bgr * 0.35).astype(np.uint8)

@@ -81,43 +81,56 @@ def group_points(edges: Edges, model: DivisionModel, config: SearchConfig, min_p
         normal = np.array([math.cos(lines[q, 0]), math.sin(lines[q, 0])])
         for seg in np.split(idx[order], cuts):
             for part in _split_by_polarity(seg, edges.normals[seg] @ normal,
-                                           x[seg] * normal[0] + y[seg] * normal[1], min_points):
+                                           np.column_stack([x[seg], y[seg]]), min_points):
                 out[part] = n_out
                 n_out += 1
-    return merge_collinear(np.column_stack([x, y]), out, stretch)
+    return merge_collinear(np.column_stack([x, y]), out)
 
 
-#: Segments whose points lie within this mean distance (px) of each other's line, in
-#: directions within MERGE_ANGLE_DEG, are one line.
-MERGE_DISTANCE_PX = 0.75
+#: Segments in directions within MERGE_ANGLE_DEG are one line where one straight line fits
+#: all their points to MERGE_RMS_PX (RMS distance, px).
+MERGE_RMS_PX = 0.4
 MERGE_ANGLE_DEG = 1.0
 
 
-def _tls(p):
-    """Total-least-squares line of points: (centroid, unit normal, direction angle in [0, pi))."""
-    c = p.mean(axis=0)
-    _, _, vt = np.linalg.svd(p - c, full_matrices=False)
-    return c, vt[1], math.atan2(vt[0, 1], vt[0, 0]) % math.pi
+def _moments(p):
+    """(n, sum x, sum y, sum xx, sum xy, sum yy) of points ``p``."""
+    x, y = p[:, 0], p[:, 1]
+    return np.array([len(p), x.sum(), y.sum(), (x * x).sum(), (x * y).sum(), (y * y).sum()])
 
 
-def merge_collinear(u, groups, stretch):
+def _line_fit(mom):
+    """RMS distance of the points behind ``mom`` to their total-least-squares line, and its direction."""
+    n, sx, sy, sxx, sxy, syy = mom
+    cxx, cxy, cyy = sxx / n - (sx / n) ** 2, sxy / n - sx * sy / n ** 2, syy / n - (sy / n) ** 2
+    tr, det = cxx + cyy, cxx * cyy - cxy * cxy
+    small = max(tr / 2 - math.sqrt(max(tr * tr / 4 - det, 0.0)), 0.0)
+    return math.sqrt(small), (0.5 * math.atan2(2 * cxy, cxx - cyy)) % math.pi
+
+
+def merge_collinear(u, groups):
     """Join point groups that lie on one straight line (undistorted points ``u``).
 
     The Hough transform and the gaps split a long line into several groups
     (crossing lines interrupt it, a line slightly curved under a wrong model
     falls into several bins); as one group it counts as one long line and
-    costs the fit one line's parameters, not several. Two groups are joined
-    where their directions agree within ``MERGE_ANGLE_DEG`` and the points
-    of each lie within ``MERGE_DISTANCE_PX`` (mean, distorted px) of the
-    other's line; chains of such pairs become one group.
+    costs the fit one line's parameters, not several. Groups in directions
+    within ``MERGE_ANGLE_DEG`` are joined where one straight line fits the
+    points of both to ``MERGE_RMS_PX``; chains of such joins become one
+    group, each join checked on everything joined so far (so the two sides
+    of a thin line, a few pixels apart, stay apart however short their
+    pieces are).
     """
     n = int(groups.max()) + 1 if (groups >= 0).any() else 0
     if n < 2:
         return groups
-    members = [np.flatnonzero(groups == q) for q in range(n)]
-    fits = [_tls(u[m]) for m in members]
-    angle = np.array([f[2] for f in fits])
+    sel = groups >= 0
+    mom = np.zeros((n, 6))
+    np.add.at(mom, groups[sel], np.column_stack([np.ones(sel.sum()), u[sel, 0], u[sel, 1], u[sel, 0] ** 2,
+                                                  u[sel, 0] * u[sel, 1], u[sel, 1] ** 2]))
+    angle = np.array([_line_fit(m)[1] for m in mom])
     parent = list(range(n))
+    acc = {q: mom[q].copy() for q in range(n)}
 
     def root(q):
         while parent[q] != q:
@@ -125,38 +138,41 @@ def merge_collinear(u, groups, stretch):
             q = parent[q]
         return q
 
-    def mean_distance(a, b):
-        c, nrm, _ = fits[a]
-        m = members[b]
-        return float(np.mean(np.abs((u[m] - c) @ nrm) / stretch[m]))
-
     tol = math.radians(MERGE_ANGLE_DEG)
-    for a in range(n):
+    for a in np.argsort(-mom[:, 0]):   # longest groups first
         diff = np.abs(angle - angle[a])
-        near = np.flatnonzero((np.minimum(diff, math.pi - diff) < tol) & (np.arange(n) > a))
-        for b in near:
-            if root(a) != root(b) and max(mean_distance(a, b), mean_distance(b, a)) < MERGE_DISTANCE_PX:
-                parent[root(b)] = root(a)
+        for b in np.flatnonzero(np.minimum(diff, math.pi - diff) < tol):
+            ra, rb = root(a), root(b)
+            if ra == rb:
+                continue
+            both = acc[ra] + acc[rb]
+            if _line_fit(both)[0] <= MERGE_RMS_PX:
+                parent[rb] = ra
+                acc[ra] = both
     roots = np.array([root(q) for q in range(n)])
     _, relabel = np.unique(roots, return_inverse=True)
     out = groups.copy()
-    out[groups >= 0] = relabel[groups[groups >= 0]]
+    out[sel] = relabel[groups[sel]]
     return out
 
 
-#: Edge points of one Hough line whose two polarities lie this far apart (px) are two edges.
-POLARITY_SPLIT_PX = 1.5
+#: A segment is two edges (the two sides of a thin line) where one straight line fits it to
+#: more than POLARITY_SPLIT_PX (RMS, px) and over twice as badly as its dark-to-light and
+#: light-to-dark points each.
+POLARITY_SPLIT_PX = 0.3
 
 
-def _split_by_polarity(seg, polarity, offset, min_points):
+def _split_by_polarity(seg, polarity, u, min_points):
     """A segment's points as one group, or two where its dark-to-light and light-to-dark edge
-    points lie on two parallel lines (the two sides of a thin line; a chessboard's row edge,
-    whose polarity alternates along the same line, stays one group)."""
-    pos, neg = seg[polarity > 0], seg[polarity <= 0]
-    if len(pos) >= min_points and len(neg) >= min_points:
-        gap = abs(np.median(offset[polarity > 0]) - np.median(offset[polarity <= 0]))
-        if gap > POLARITY_SPLIT_PX:
-            return [pos, neg]
+    points lie on two lines (the two sides of a thin line; a chessboard's row edge, whose
+    polarity alternates along one line, stays one group). ``u``: the segment's undistorted
+    points. A side too short to be a line is dropped."""
+    up = polarity > 0
+    if up.sum() >= 3 and (~up).sum() >= 3:
+        both = _line_fit(_moments(u))[0]
+        sides = max(_line_fit(_moments(u[up]))[0], _line_fit(_moments(u[~up]))[0])
+        if both > POLARITY_SPLIT_PX and both > 2 * sides:
+            return [part for part in (seg[up], seg[~up]) if len(part) >= min_points]
     return [seg] if len(seg) >= min_points else []
 
 

@@ -17,8 +17,9 @@ kinds as k1; a law whose samples all have k2 = 0 keeps k2 = 0):
 ``auto``
     Per parameter, the form with the smallest leave-one-out error among
     polynomials in f and in 1/f of degree 1-3 (as the samples allow; a
-    constant for the centre), the rational and the paper's forms for k1 and, when the law is used only inside the sampled range,
-    the table.
+    constant for the centre), the rational form and (up to 12 samples) the
+    paper's for k1 and k2, and, when the law is used only inside the sampled
+    range, the table.
 """
 
 from __future__ import annotations
@@ -104,6 +105,8 @@ def _paper_k1(f, v):
     return best[1]
 
 
+#: 'auto' tries the paper's piecewise form up to this many samples.
+PAPER_MAX_SAMPLES = 12
 #: The distortion coefficients (the centre's curves are the others).
 COEFFICIENTS = ("k1", "k2")
 
@@ -118,7 +121,9 @@ def _candidates(n, name, with_table):
                         lambda f, v, w=None, d=degree, var=variable: _poly(f, v, d, var, w)))
     if coefficient and n >= 4:
         out.append(("rational", lambda f, v, w=None: _rational(f, v)))
-    if coefficient and n >= 7:  # leave-one-out still leaves 3 samples each side
+    # leave-one-out still leaves 3 samples each side; beyond PAPER_MAX_SAMPLES the breakpoint
+    # search makes its leave-one-out quadratic in the samples, and the smooth forms suffice
+    if coefficient and 7 <= n <= PAPER_MAX_SAMPLES:
         out.append(("paper", lambda f, v, w=None: _paper_k1(f, v)))
     if with_table:
         out.append(("table", lambda f, v, w=None: Table(tuple(map(float, f)), tuple(map(float, v)))))

@@ -1,17 +1,19 @@
 """Zoom laws on real lenses: leave-one-out prediction over lensfun's database.
 
-Every zoom lens with at least 5 calibrated focal lengths is converted to the
-division model at 720x576 (zoomcorr.calib.importers); each interior focal
-length is left out in turn, the law is fitted to the others and evaluated
-there, and the error is the largest difference in corrected radius over the
-frame (px). Reported per law kind: median and 90th percentile over all
-left-out cases, for two conversions of lensfun's models: up to a uniform
-scale (the importer's; lensfun's models may magnify the centre, the division
-model keeps its scale) and with the radii matched as they are. Skips cleanly where no database is found (Debian's
+Every rectilinear zoom lens with at least 5 calibrated focal lengths is
+converted to the division model at 720x576 (``zoomcorr.calib.importers``,
+the importer's defaults: up to a uniform scale, k2 where it fits better, and
+with ``--model k1`` the one-parameter model); each interior focal length is
+left out in turn, the law is fitted to the others (k1 and k2 with the same
+kind) and evaluated there, and the error is the largest difference in
+corrected radius over the frame (px) between the law's model and the
+left-out sample's. Reported per law kind: median and 90th percentile over
+all left-out cases; ``kf_hermite`` is lensfun's own way (a cubic spline
+through k * f). Skips cleanly where no database is found (Debian's
 liblensfun-data-v1, or ``--db PATH``).
 
-Run: ``python -m zoomcorr.perf.lensfun_bench [--db PATH] [--max-lenses N]``;
-writes ``perf/results/lensfun.json``.
+Run: ``python -m zoomcorr.perf.lensfun_bench [--db PATH] [--max-lenses N] [--model k1|best]``;
+writes ``perf/results/lensfun.json`` (``lensfun_k1.json`` for ``--model k1``).
 """
 
 from __future__ import annotations
@@ -19,12 +21,13 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 import warnings
 
 import numpy as np
 
-from ..calib.importers import division_k1_for, frame_radii, lensfun_lenses
-from ..calib.zoomfit import fit_zoom_law
+from ..calib.importers import frame_radii, lensfun_lenses, lensfun_model_for
+from ..calib.zoomfit import _poly, fit_zoom_law
 from ..host.errors import InputError
 from .common import RESULTS, write_json
 
@@ -36,6 +39,7 @@ def hermite_kf(f, k, x):
     """k(x) from a Catmull-Rom (cubic Hermite) spline through k*f, divided by x (lensfun-like)."""
     v = k * f
     i = int(np.clip(np.searchsorted(f, x) - 1, 0, len(f) - 2))
+
     def slope(j):
         if j == 0:
             return (v[1] - v[0]) / (f[1] - f[0])
@@ -48,62 +52,76 @@ def hermite_kf(f, k, x):
     return (h00 * v[i] + h10 * h * slope(i) + h01 * v[i + 1] + h11 * h * slope(i + 1)) / x
 
 
-def predict(kind, f, k, x):
+def predict(kind, f, k1, k2, x):
+    """(k1, k2) at focal length x from the samples (f, k1, k2) by a law of ``kind``."""
     if kind == "kf_hermite":
-        return hermite_kf(f, k, x)
-    c = np.full(len(f), (W - 1) / 2)
-    law_kind = {"quadratic_f": {"k1": "auto"}, "table": "table", "rational": "rational",
-                "inverse": "inverse", "auto": "auto"}[kind]
+        return hermite_kf(f, k1, x), hermite_kf(f, k2, x) if np.any(k2) else 0.0
     if kind == "quadratic_f":
-        from ..calib.zoomfit import _poly
-        return float(_poly(f, k, 2, "f")(x))
-    law = fit_zoom_law(f, k, c, c, kind=law_kind)
-    return law.k1(x)
+        return float(_poly(f, k1, 2, "f")(x)), float(_poly(f, k2, 2, "f")(x)) if np.any(k2) else 0.0
+    c = np.full(len(f), (W - 1) / 2)
+    law = fit_zoom_law(f, k1, c, c, kind=kind, k2=k2)
+    m = law.at(x)
+    return m.k1, m.k2
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--db", help="lensfun XML file or folder (default: the system's)")
     ap.add_argument("--max-lenses", type=int, default=0, help="stop after this many lenses (0: all)")
-    ap.add_argument("-o", "--output", default=str(RESULTS / "lensfun.json"))
+    ap.add_argument("--model", choices=["best", "k1"], default="best",
+                    help="the conversion: k2 where it fits better (default), or k1 alone")
+    ap.add_argument("-o", "--output", default=None)
     args = ap.parse_args(argv)
+    output = args.output or str(RESULTS / ("lensfun.json" if args.model == "best" else "lensfun_k1.json"))
     try:
         lenses = lensfun_lenses(args.db)
     except InputError as exc:
         print(f"skipped: {exc}")
         return 0
+    t0 = time.perf_counter()
     rd = frame_radii(W, H)
-    summaries = {}
-    for conversion, scale_free in (("scale_free", True), ("radius_as_is", False)):
-        errors = {k: [] for k in KINDS}
-        used = 0
-        for lens in lenses:
-            dist = lens["distortion"]
-            if len(dist) < 5:
-                continue
-            f = np.array(list(dist))
-            k = np.array([division_k1_for(m, p, W, H, scale_free=scale_free)[0] for m, p in dist.values()])
-            used += 1
-            for i in range(1, len(f) - 1):
-                keep = np.arange(len(f)) != i
-                truth = rd / (1 + k[i] * rd ** 2)
-                for kind in KINDS:
-                    try:
-                        with warnings.catch_warnings():
-                            warnings.simplefilter("ignore")
-                            kp = float(predict(kind, f[keep], k[keep], f[i]))
-                        errors[kind].append(float(np.max(np.abs(rd / (1 + kp * rd ** 2) - truth))))
-                    except (InputError, np.linalg.LinAlgError, ValueError):
-                        errors[kind].append(float("inf"))
-            if args.max_lenses and used >= args.max_lenses:
-                break
-        summaries[conversion] = {k: {"median_px": float(np.median(v)), "p90_px": float(np.percentile(v, 90)),
-                                     "cases": len(v)} for k, v in errors.items() if v}
-    data = {"lenses": used, "frame": [W, H], "summary": summaries,
-            "conversions": {"scale_free": "k1 fitted up to a uniform scale (the importer's default)",
-                            "radius_as_is": "k1 fitted to lensfun's radii as they are"},
-            "command": "python -m zoomcorr.perf.lensfun_bench" + (f" --db {args.db}" if args.db else "")}
-    write_json(args.output, data)
+    errors = {k: [] for k in KINDS}
+    used = with_k2 = samples = 0
+    for lens in lenses:
+        dist = lens["distortion"]
+        if len(dist) < 5 or lens["type"] != "rectilinear":
+            continue
+        f = np.array(list(dist))
+        models = []
+        for m, p in dist.values():
+            try:
+                models.append(lensfun_model_for(m, p, W, H, args.model)[0])
+            except InputError:
+                models.append(None)
+        if any(m is None for m in models):
+            continue
+        k1 = np.array([m.k1 for m in models])
+        k2 = np.array([m.k2 for m in models])
+        used += 1
+        samples += len(models)
+        with_k2 += int(np.sum(k2 != 0))
+        for i in range(1, len(f) - 1):
+            keep = np.arange(len(f)) != i
+            truth = rd / models[i].denominator(rd * rd)
+            for kind in KINDS:
+                try:
+                    with warnings.catch_warnings():
+                        warnings.simplefilter("ignore")
+                        a, b = predict(kind, f[keep], k1[keep], k2[keep], f[i])
+                    den = 1 + a * rd ** 2 + b * rd ** 4
+                    errors[kind].append(float(np.max(np.abs(rd / den - truth))) if np.all(den > 0) else np.inf)
+                except (InputError, np.linalg.LinAlgError, ValueError):
+                    errors[kind].append(float("inf"))
+        if args.max_lenses and used >= args.max_lenses:
+            break
+    summary = {k: {"median_px": float(np.median(v)), "p90_px": float(np.percentile(v, 90)), "cases": len(v)}
+               for k, v in errors.items() if v}
+    data = {"lenses": used, "samples": samples, "samples_with_k2": with_k2, "frame": [W, H],
+            "conversion": args.model, "summary": summary, "seconds": time.perf_counter() - t0,
+            "command": "python -m zoomcorr.perf.lensfun_bench" + (f" --db {args.db}" if args.db else "")
+            + (f" --max-lenses {args.max_lenses}" if args.max_lenses else "")
+            + (" --model k1" if args.model == "k1" else "")}
+    write_json(output, data)
     print(json.dumps(data, indent=1))
     return 0
 

@@ -149,9 +149,48 @@ def test_cli_estimate_json(tmp_path):
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     d = json.loads(r.stdout.strip().splitlines()[-1])
-    for key in ("k1", "xc", "yc", "votes", "lines", "inliers", "confident", "seconds"):
+    for key in ("k1", "k2", "model", "xc", "yc", "votes", "lines", "inliers", "confident", "seconds"):
         assert key in d
-    assert d["confident"] and abs(d["k1"] - true.k1) < 2e-8
+    assert d["confident"] and d["model"] in ("k1", "k1k2")
+    got = DivisionModel(d["k1"], d["xc"], d["yc"], d["k2"])
+    assert checkpoint_rmse(true, got, 640, 480) < 0.25
     assert "search level" in r.stderr
     for name in ("edges.png", "lines.png", "corrected.png", "votes_k1.png"):
         assert (tmp_path / "d" / name).stat().st_size > 1000
+
+
+def test_estimate_two_parameters():
+    """A lens with a second coefficient: the refinement fits k2 and the criterion keeps it."""
+    r = np.hypot(319.5, 239.5)
+    true = DivisionModel(-0.45 / r ** 2, 327.0, 236.0, k2=0.2 / r ** 4)
+    img = render_distorted(board, true, 640, 480, noise=1.0)
+    est = estimate(img)
+    assert est.confident, est.reasons
+    assert est.model_kind == "k1k2" and est.k2 != 0 and est.bic_gain > 0
+    assert checkpoint_rmse(true, est.model, 640, 480) < 0.25
+    d = est.to_dict()
+    assert d["model"] == "k1k2" and d["k2"] == est.k2
+    # the one-parameter answer on the same image is worse
+    one = DivisionModel(-0.45 / r ** 2, 327.0, 236.0)
+    assert checkpoint_rmse(true, one, 640, 480) > 4 * checkpoint_rmse(true, est.model, 640, 480)
+
+
+def test_estimate_at_reduced_size(monkeypatch):
+    """Frames over MAX_SIDE are estimated reduced and the answer scaled back to their pixels."""
+    import zoomcorr.calib.estimate as estimate_mod
+
+    true = DivisionModel(-1.2e-6, 330.0, 232.0)
+    img = render_distorted(board, true, 640, 480, noise=1.0)
+    monkeypatch.setattr(estimate_mod, "MAX_SIDE", 400)
+    est = estimate_mod.estimate(img)
+    assert est.reduced_by == 2.0 and (est.width, est.height) == (640, 480)
+    assert est.confident, est.reasons
+    assert checkpoint_rmse(true, est.model, 640, 480) < 0.5
+
+
+def test_scaled_model_is_the_same_lens():
+    m = DivisionModel(-1.2e-6, 330.0, 232.0, k2=3e-13)
+    s = m.scaled(2.0)
+    p = np.array([[10.0, 20.0], [600.0, 400.0], [320.0, 240.0]])
+    np.testing.assert_allclose(s.undistort_points((p + 0.5) * 2 - 0.5), (m.undistort_points(p) + 0.5) * 2 - 0.5,
+                               atol=1e-9)

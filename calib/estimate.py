@@ -232,6 +232,8 @@ def estimate(image, centre="search", config: SearchConfig = SearchConfig(), engi
     ref2 = refine(edges, k2_start, config, fit_centre=fit_centre, fit_k2=True)
     bic_gain = 0.0
     if ref2.lines >= 2 and not at_edge(ref2.model):
+        # both fitted to the final groups (the refinement's last fit was on the previous ones)
+        ref2 = refine(edges, ref2.model, config, fit_centre=fit_centre, fit_k2=True, groups=ref2.groups)
         same = refine(edges, k2_start, config, fit_centre=fit_centre, groups=ref2.groups)
         c1, n = robust_cost(edges, ref2.groups, same.model)
         c2, _ = robust_cost(edges, ref2.groups, ref2.model)

@@ -158,6 +158,30 @@ def leave_one_out(f, v, fitter, w=None, ends=False):
     return np.array(errs)
 
 
+def poly_leave_one_out(f, v, degree, variable, w=None, ends=False):
+    """:func:`leave_one_out` of a polynomial fit, in closed form.
+
+    A least-squares polynomial's leave-one-out residual is its residual
+    divided by ``1 - h_ii`` (the hat matrix's diagonal), so all of them come
+    from one fit: the cost does not grow with the square of the samples.
+    """
+    order = np.argsort(f)
+    f, v = np.asarray(f, float)[order], np.asarray(v, float)[order]
+    wt = np.ones(len(f)) if w is None else np.asarray(w, float)[order]
+    x = f if variable == "f" else 1.0 / f
+    X = np.vander(x, degree + 1)
+    A = X * wt[:, None]
+    q, rr = np.linalg.qr(A)
+    if np.min(np.abs(np.diag(rr))) <= 1e-12 * np.max(np.abs(np.diag(rr))):
+        raise np.linalg.LinAlgError("singular polynomial fit")
+    beta = np.linalg.solve(rr, q.T @ (wt * v))
+    h = np.sum(q * q, axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        e = (X @ beta - v) / (1 - h)
+    e = np.where(h < 1 - 1e-12, e, np.inf) * (1.0 if w is None else wt / wt.mean())
+    return e if ends else e[1:-1]
+
+
 def _fit_one(name, f, v, kind, with_table, w=None):
     coefficient = name in COEFFICIENTS
     if name == "k2" and not np.any(v):
@@ -174,7 +198,13 @@ def _fit_one(name, f, v, kind, with_table, w=None):
     # auto: smallest RMS leave-one-out error
     scores = []
     for label, fitter in _candidates(len(f), name, with_table):
-        e = leave_one_out(f, v, fitter, w, ends=not with_table)
+        if label.startswith("poly"):
+            try:
+                e = poly_leave_one_out(f, v, int(label[4]), label[6:-1], w, ends=not with_table)
+            except np.linalg.LinAlgError:
+                e = np.array([math.inf])
+        else:
+            e = leave_one_out(f, v, fitter, w, ends=not with_table)
         scores.append((float(np.sqrt(np.mean(e ** 2))) if len(e) else math.inf, label, fitter))
     # Of the forms close to the smallest error (10 %; K1_TOLERANCE for k1): for the centre (noisy
     # where the distortion is weak) the simplest; for k1 the first in the

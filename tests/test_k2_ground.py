@@ -252,3 +252,29 @@ def test_correct_with_k2_and_conflicting_options(tmp_path):
     r = subprocess.run([EXE, "correct", str(src), "-o", str(tmp_path / "o3.png"), "--k1", "-3e-6",
                         "--k2", "-4e-12"], capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "outside the model's domain" in r.stderr
+
+
+def test_polynomial_leave_one_out_in_closed_form():
+    from zoomcorr.calib.zoomfit import _poly, leave_one_out, poly_leave_one_out
+
+    rng = np.random.default_rng(4)
+    f = np.sort(rng.uniform(3, 60, 15))
+    v = 1e-7 / f + 2e-9 + rng.normal(0, 1e-10, 15)
+    w = rng.uniform(0.5, 2, 15)
+    for degree, variable in [(1, "f"), (2, "1/f"), (3, "1/f")]:
+        for ends in (False, True):
+            for wt in (None, w):
+                slow = leave_one_out(f, v, lambda a, b, c=None: _poly(a, b, degree, variable, c), wt, ends)
+                fast = poly_leave_one_out(f, v, degree, variable, wt, ends)
+                np.testing.assert_allclose(np.abs(fast), np.abs(slow), rtol=1e-6, atol=1e-20)
+
+
+def test_fit_of_300_samples_is_quick():
+    import time
+
+    f = np.linspace(4, 120, 300)
+    k1 = -0.5 / R ** 2 * (4 / f) + 0.03 / R ** 2
+    t0 = time.perf_counter()
+    law = fit_zoom_law(f, k1, np.full(300, 360.0), np.full(300, 288.0), k2=0.1 / R ** 4 * (4 / f) ** 2)
+    assert time.perf_counter() - t0 < 20
+    assert law.at(50.0).k1 == pytest.approx(-0.5 / R ** 2 * (4 / 50) + 0.03 / R ** 2, rel=1e-3)

@@ -332,3 +332,40 @@ def test_no_access_outside_the_frames(gather, tmp_path):
                          timeout=600)
     assert res.returncode == 0 and "ok" in res.stdout, \
         f"exit {res.returncode}: {res.stdout[-500:]} {res.stderr[-2000:]}"
+
+
+def test_kernel_config_for_device(monkeypatch):
+    import dataclasses
+
+    from zoomcorr import InputError
+    from zoomcorr.host.kernelconfig import FRAME_PARAMS
+
+    _, queue = default_context()
+    cfg = KernelConfig.for_device(queue.device, np.uint8)
+    assert cfg.strategy == "tuned" and cfg.item_pixels == 64 and cfg.gather  # a CPU device (PoCL)
+    assert KernelConfig.for_device(queue.device, np.float32).runs == 2
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        cfg.run = 8
+    monkeypatch.setenv("ZOOMCORR_KERNEL", "portable")
+    assert KernelConfig.for_device(queue.device, np.uint8).strategy == "portable"
+    monkeypatch.setenv("ZOOMCORR_KERNEL", "fast")
+    with pytest.raises(InputError, match="portable or tuned"):
+        KernelConfig.for_device(queue.device, np.uint8)
+    d = cfg.defines(np.uint8, 3)
+    assert d["ZC_NPARAMS"] == len(FRAME_PARAMS) == 9 and d["RADIAL_N"] > 2
+    corr = Corrector((20, 30, 3), np.uint8, config=dataclasses.replace(cfg, gather=False))
+    assert corr.build_info()["gathers"] is False
+
+
+def test_frame_params_order_matches_the_kernel():
+    """The host's parameter rows and the kernels' argument order are one list (frame.h)."""
+    from zoomcorr.host.device import kernel_source
+    from zoomcorr.host.kernelconfig import FRAME_PARAMS
+
+    text = kernel_source("frame.h")
+    assert ", ".join(FRAME_PARAMS) in text
+    for name in ("undistort.cl", "undistort_portable.cl"):
+        src = kernel_source(name)
+        sig = src[src.index("__kernel void undistort("):src.index("{", src.index("__kernel void undistort("))]
+        args = [a.split()[-1] for a in sig.split("radial,")[1].split(",") if a.strip().startswith("real_t")]
+        assert tuple(args) == FRAME_PARAMS, (name, args)

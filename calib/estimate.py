@@ -22,6 +22,9 @@ MAX_RESIDUAL_RMS_PX = 0.6
 MIN_ORIENTATION_SPREAD_DEG = 20.0
 MIN_LONG_LINES = 4
 LONG_LINE_FRACTION = 0.25  # of the shorter image side
+#: k2 is kept only where its model's correction differs from the one-parameter one's by at
+#: least this much somewhere in the frame (px, up to a uniform scale and shift).
+MIN_K2_EFFECT_PX = 0.1
 #: Frames with a longer side than this are estimated at a reduced size (see estimate()).
 MAX_SIDE = 2048
 
@@ -156,6 +159,14 @@ def estimate(image, centre="search", config: SearchConfig = SearchConfig(), engi
              progress=None):
     """Estimate the division model of one image from its straight edges.
 
+    The voting search finds (k1, xc, yc); a Levenberg-Marquardt fit of the
+    edge points' straightness refines them, then fits k2 too. k2 is kept
+    where its fit lowers the robust residual by more than the Bayesian
+    information criterion allows one more parameter, and where the two
+    corrections differ by ``MIN_K2_EFFECT_PX`` somewhere in the frame; the
+    answer's ``model_kind`` says which. Frames over ``MAX_SIDE`` pixels are
+    estimated reduced (area average) and the answer scaled back.
+
     Parameters
     ----------
     image : ndarray, HxW or HxWxC (BGR), uint8, uint16 or float
@@ -237,7 +248,7 @@ def estimate(image, centre="search", config: SearchConfig = SearchConfig(), engi
         same = refine(edges, k2_start, config, fit_centre=fit_centre, groups=ref2.groups)
         c1, n = robust_cost(edges, ref2.groups, same.model)
         c2, _ = robust_cost(edges, ref2.groups, ref2.model)
-        if c2 > 0 and c1 > c2:
+        if c2 > 0 and c1 > c2 and model_difference(ref2.model, same.model, w, h) >= MIN_K2_EFFECT_PX:
             bic_gain = n * math.log(c1 / c2) - math.log(n)
         if bic_gain > 0 or at_edge(ref.model):
             ref = ref2 if bic_gain > 0 else same
@@ -273,6 +284,23 @@ def estimate(image, centre="search", config: SearchConfig = SearchConfig(), engi
         levels=res.levels, candidates=res.candidates, width=w, height=h, k2=m.k2,
         k2_std=ref.param_std[3] if len(ref.param_std) > 3 else (math.inf if m.k2 else 0.0),
         model_kind=m.parameters, bic_gain=bic_gain)
+
+
+def model_difference(a: DivisionModel, b: DivisionModel, width, height, step=32):
+    """Largest difference (px) between two corrections over the frame, up to a uniform scale and shift.
+
+    A uniform scale and shift of the corrected image change no line's
+    straightness; what is left is what one model straightens and the other
+    does not.
+    """
+    xs, ys = np.meshgrid(np.linspace(0, width - 1, max(2, width // step)),
+                         np.linspace(0, height - 1, max(2, height // step)))
+    p = np.column_stack([xs.ravel(), ys.ravel()])
+    ua, ub = a.undistort_points(p), b.undistort_points(p)
+    ca, cb = ua.mean(axis=0), ub.mean(axis=0)
+    da, db = ua - ca, ub - cb
+    s = float(np.sum(da * db) / max(np.sum(db * db), 1e-300))
+    return float(np.max(np.hypot(*(da - s * db).T)))
 
 
 def checkpoint_rmse(true: DivisionModel, est: DivisionModel, width, height, step=16):

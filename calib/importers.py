@@ -47,10 +47,10 @@ def lensfun_forward(model, params, ru):
     """lensfun's r_d(r_u) in its normalised units (see the module docstring)."""
     ru = np.asarray(ru, dtype=np.float64)
     if model == "poly3":
-        k1 = params["k1"]
+        k1 = params.get("k1", 0.0)   # lensfun's defaults for a missing coefficient: 0
         return ru * (1 - k1 + k1 * ru ** 2)
     if model == "poly5":
-        return ru * (1 + params["k1"] * ru ** 2 + params.get("k2", 0.0) * ru ** 4)
+        return ru * (1 + params.get("k1", 0.0) * ru ** 2 + params.get("k2", 0.0) * ru ** 4)
     if model == "ptlens":
         a, b, c = params.get("a", 0.0), params.get("b", 0.0), params.get("c", 0.0)
         return ru * (a * ru ** 3 + b * ru ** 2 + c * ru + 1 - a - b - c)
@@ -306,6 +306,36 @@ def find_lens(name, db=None):
     return hits[0]
 
 
+def lens_models(distortion, width, height, parameters="best"):
+    """Division models for every focal length of a lensfun lens, one choice for the whole lens.
+
+    ``parameters="best"`` uses k2 at every focal length where the two-parameter
+    fits are valid at all of them and bring the lens's largest residual under
+    ``K2_GAIN`` times the one-parameter fits'; otherwise k1 alone at all of them
+    (a zoom law then sees coefficients of one model, not k1 jumping where k2
+    comes and goes).
+
+    Returns
+    -------
+    list of (focal_mm, DivisionModel, residual_px, (lensfun model, params))
+    """
+    if parameters not in MODEL_CHOICES:
+        raise InputError(f"model must be one of {', '.join(MODEL_CHOICES)}, got {parameters!r}")
+    items = list(distortion.items())
+    one = [lensfun_model_for(m, p, width, height, "k1") for _, (m, p) in items]
+    two = None
+    if parameters != "k1":
+        try:
+            two = [lensfun_model_for(m, p, width, height, "k1k2") for _, (m, p) in items]
+        except InputError:
+            if parameters == "k1k2":
+                raise
+    use = one
+    if two is not None and (parameters == "k1k2" or max(e for _, e in two) < K2_GAIN * max(e for _, e in one)):
+        use = two
+    return [(f, m, e, prof) for (f, prof), (m, e) in zip(items, use)]
+
+
 def _law_from_samples(samples, kind="auto"):
     f = [s["focal_mm"] for s in samples]
     if len(samples) == 1:
@@ -317,13 +347,13 @@ def _law_from_samples(samples, kind="auto"):
 def import_lensfun(name, width, height, db=None, kind="auto", parameters="best"):
     """A :class:`Calibration` for a lensfun lens at a frame size (the law fitted to its focal lengths).
 
-    Each sample records ``fit_residual_px``, the conversion's largest error
-    in corrected radius over the frame.
+    The model is chosen for the whole lens (:func:`lens_models`). Each sample
+    records ``fit_residual_px``, the conversion's largest error in corrected
+    radius over the frame.
     """
     lens = find_lens(name, db)
     samples = []
-    for focal, (model, params) in lens["distortion"].items():
-        m, err = lensfun_model_for(model, params, width, height, parameters)
+    for focal, m, err, (model, params) in lens_models(lens["distortion"], width, height, parameters):
         samples.append({"focal_mm": focal, "k1": m.k1, "k2": m.k2, "xc": m.xc, "yc": m.yc,
                         "model": m.parameters, "confident": True,
                         "source": f"lensfun {lens['file']}: {model} {params}", "fit_residual_px": err})

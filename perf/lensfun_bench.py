@@ -2,8 +2,8 @@
 
 Every rectilinear zoom lens with at least 5 calibrated focal lengths is
 converted to the division model at 720x576 (``zoomcorr.calib.importers``,
-the importer's defaults: up to a uniform scale, k2 where it fits better, and
-with ``--model k1`` the one-parameter model); each interior focal length is
+the importer's defaults: up to a uniform scale, k2 for the whole lens where
+it fits better, and with ``--model k1`` the one-parameter model); each interior focal length is
 left out in turn, the law is fitted to the others (k1 and k2 with the same
 kind) and evaluated there, and the error is the largest difference in
 corrected radius over the frame (px) between the law's model and the
@@ -26,7 +26,7 @@ import warnings
 
 import numpy as np
 
-from ..calib.importers import frame_radii, lensfun_lenses, lensfun_model_for
+from ..calib.importers import frame_radii, lens_models, lensfun_lenses
 from ..calib.zoomfit import _poly, fit_zoom_law
 from ..host.errors import InputError
 from .common import RESULTS, write_json
@@ -87,13 +87,9 @@ def main(argv=None):
         if len(dist) < 5 or lens["type"] != "rectilinear":
             continue
         f = np.array(list(dist))
-        models = []
-        for m, p in dist.values():
-            try:
-                models.append(lensfun_model_for(m, p, W, H, args.model)[0])
-            except InputError:
-                models.append(None)
-        if any(m is None for m in models):
+        try:
+            models = [m for _, m, _, _ in lens_models(dist, W, H, args.model)]
+        except InputError:
             continue
         k1 = np.array([m.k1 for m in models])
         k2 = np.array([m.k2 for m in models])

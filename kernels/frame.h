@@ -1,5 +1,7 @@
 /* What the two corrector kernels (undistort.cl, undistort_portable.cl) share
- * besides the maths of division.h: the per-frame parameters of a batch.
+ * besides the maths of division.h: their required build options, and the
+ * per-frame parameters of a batch. Included before division.h (RADIAL_N
+ * enables its inverse_displacement()).
  *
  * A batch row holds one frame's scalars in the order of the single-frame
  * kernel's scalar arguments: k1, k2, ru2_scale, xc, yc, x0, y0, sx, sy. The
@@ -8,6 +10,22 @@
  */
 #ifndef ZOOMCORR_FRAME_H
 #define ZOOMCORR_FRAME_H
+
+#ifndef PIXEL_T
+#error "PIXEL_T (the pixel type: uchar, ushort or float) must be defined"
+#endif
+#ifndef CN
+#error "CN (channels per pixel: 1, 3 or 4) must be defined"
+#endif
+#if CN != 1 && CN != 3 && CN != 4
+#error "CN must be 1, 3 or 4"
+#endif
+#ifndef RADIAL_N
+#error "RADIAL_N (entries of the radial table, zoomcorr.host.model.RADIAL_N) must be defined"
+#endif
+#ifndef PIXEL_FLOAT
+#define PIXEL_FLOAT 0
+#endif
 
 #ifndef ZC_NPARAMS
 #error "ZC_NPARAMS (the length of zoomcorr.host.kernelconfig.FRAME_PARAMS) must be defined"

@@ -39,24 +39,9 @@
  * (pointer, row step, width, height), the radial table, then per-frame
  * scalars. Steps are in elements of PIXEL_T.
  */
-#ifndef RADIAL_N
-#error "RADIAL_N (entries of the radial table, zoomcorr.host.model.RADIAL_N) must be defined"
-#endif
-#include "division.h"
 #include "frame.h"
+#include "division.h"
 
-#ifndef PIXEL_T
-#error "PIXEL_T (the pixel type: uchar, ushort or float) must be defined"
-#endif
-#ifndef CN
-#error "CN (channels per pixel: 1, 3 or 4) must be defined"
-#endif
-#if CN != 1 && CN != 3 && CN != 4
-#error "CN must be 1, 3 or 4"
-#endif
-#ifndef PIXEL_FLOAT
-#define PIXEL_FLOAT 0
-#endif
 #ifndef PIXEL_UCHAR
 #define PIXEL_UCHAR 0
 #endif

@@ -54,19 +54,17 @@ class LensfunLens:
             raise InputError(f"lensfun {model} {params} is not monotonic over the frame")
         self._ru, self._rd = ru * self.unit, rd * self.unit
 
-    def undistort_points(self, p):
+    def _map(self, p, r_from, r_to):
         d = np.asarray(p, np.float64) - self.centre
-        rd = np.hypot(d[:, 0], d[:, 1])
-        ru = np.interp(rd, self._rd, self._ru)
-        s = np.divide(ru, rd, out=np.ones_like(rd), where=rd > 0)
+        r = np.hypot(d[:, 0], d[:, 1])
+        s = np.divide(np.interp(r, r_from, r_to), r, out=np.ones_like(r), where=r > 0)
         return self.centre + d * s[:, None]
 
+    def undistort_points(self, p):
+        return self._map(p, self._rd, self._ru)
+
     def distort_points(self, p):
-        d = np.asarray(p, np.float64) - self.centre
-        ru = np.hypot(d[:, 0], d[:, 1])
-        rd = np.interp(ru, self._ru, self._rd)
-        s = np.divide(rd, ru, out=np.ones_like(ru), where=ru > 0)
-        return self.centre + d * s[:, None]
+        return self._map(p, self._ru, self._rd)
 
 
 def line_grid(xu, yu, spacing, width=3.0, origin=(0.0, 0.0), contrast=(30, 220)):

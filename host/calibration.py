@@ -25,7 +25,6 @@ from pathlib import Path
 
 from .errors import InputError
 from .imageio import atomic_output
-from .model import DivisionModel
 from .zoomlaw import PAPER_FRAME_SIZE, PAPER_LAW, ZoomLaw
 
 SCHEMA = "zoomcorr.calibration"

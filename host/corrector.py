@@ -14,6 +14,7 @@ from .kernelconfig import FRAME_PARAMS, KernelConfig
 from .model import RADIAL_N, DivisionModel
 from .pixels import describe, fill_values, frame_layout
 
+
 def gathers_in_use(context=None):
     """Whether uint8 correctors on ``context``'s device read with AVX-512 gathers.
 

@@ -175,7 +175,8 @@ def plot(results, path):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    keys = ["zoomcorr", "zoomcorr_k2", "zoomcorr_nogather", "zoomcorr_batch", "zoomcorr_device", "cv_remap_16sc2", "cv_remap_32fc1",
+    keys = ["zoomcorr", "zoomcorr_k2", "zoomcorr_nogather", "zoomcorr_batch", "zoomcorr_device",
+            "cv_remap_16sc2", "cv_remap_32fc1",
             "cv_initmap_remap", "cv_undistort"]
     cases = list(results)
     fig, ax = plt.subplots(figsize=(11, 4.5))

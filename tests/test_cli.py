@@ -128,8 +128,8 @@ def test_bench_quick(tmp_path):
     assert r.returncode == 0, r.stderr
     data = json.loads(out.read_text())
     row = data["results"]["720x576 gray"]
-    for key in ("zoomcorr", "zoomcorr_k2", "zoomcorr_nogather", "zoomcorr_batch", "zoomcorr_device", "cv_remap_16sc2", "cv_remap_32fc1",
-                "cv_initmap_remap", "cv_undistort", "numpy_twin"):
+    for key in ("zoomcorr", "zoomcorr_k2", "zoomcorr_nogather", "zoomcorr_batch", "zoomcorr_device",
+                "cv_remap_16sc2", "cv_remap_32fc1", "cv_initmap_remap", "cv_undistort", "numpy_twin"):
         assert row[key]["ms"] > 0
     assert data["environment"]["device"] and out.with_suffix(".png").stat().st_size > 1000
 

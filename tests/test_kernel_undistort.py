@@ -44,7 +44,8 @@ def test_kernel_matches_twin_k2(strategy, dtype, shape, ab):
     m = model_k1k2(shape, *ab, (0.7, -0.4))
     _, queue = default_context()
     corr = Corrector(shape, dtype, fill=3, config=KernelConfig.for_device(queue.device, dtype, strategy))
-    assert_close(corr(frame, m), undistort_reference(frame, m, fill=3), dtype, f"{strategy} {dtype.__name__} {shape} {m}")
+    assert_close(corr(frame, m), undistort_reference(frame, m, fill=3), dtype,
+                 f"{strategy} {dtype.__name__} {shape} {m}")
 
 
 @pytest.mark.parametrize("fit", ["full", "crop"])

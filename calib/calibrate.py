@@ -71,7 +71,8 @@ def calibrate_templates(templates, kind="auto", focal_range_mm=None, progress=Tr
     f = [s["focal_mm"] for s in good]
     law = fit_zoom_law(f, [s["k1"] for s in good], [s["xc"] for s in good], [s["yc"] for s in good],
                        kind=kind, focal_range_mm=focal_range_mm,
-                       centre_std_px=[s["centre_std_px"] for s in good], k2=[s["k2"] for s in good])
+                       centre_std_px=[s["centre_std_px"] for s in good], k2=[s["k2"] for s in good],
+                       frame_size=size)
     from .. import __version__
     return Calibration(size, law, samples, {"tool": f"zoomcorr {__version__}", "law_kind": kind,
                                             "templates": n, "used": len(good)})

@@ -336,12 +336,10 @@ def lens_models(distortion, width, height, parameters="best"):
     return [(f, m, e, prof) for (f, prof), (m, e) in zip(items, use)]
 
 
-def _law_from_samples(samples, kind="auto"):
+def _law_from_samples(samples, kind, frame_size):
     f = [s["focal_mm"] for s in samples]
-    if len(samples) == 1:
-        return None
     return fit_zoom_law(f, [s["k1"] for s in samples], [s["xc"] for s in samples], [s["yc"] for s in samples],
-                        kind=kind, k2=[s.get("k2", 0.0) for s in samples])
+                        kind=kind, k2=[s.get("k2", 0.0) for s in samples], frame_size=frame_size)
 
 
 def import_lensfun(name, width, height, db=None, kind="auto", parameters="best"):
@@ -360,7 +358,7 @@ def import_lensfun(name, width, height, db=None, kind="auto", parameters="best")
     if len(samples) < 3:
         raise InputError(f"{lens['maker']} {lens['model']} has {len(samples)} calibrated focal lengths; "
                          "a zoom law needs at least 3")
-    law = _law_from_samples(samples, kind)
+    law = _law_from_samples(samples, kind, (width, height))
     return Calibration((width, height), law, samples,
                        {"source": "lensfun", "lens": f"{lens['maker']} {lens['model']}", "law_kind": kind,
                         "model": parameters})
@@ -474,6 +472,6 @@ def import_opencv(items, focal_mm=None, width=None, height=None, parameters="bes
     elif len(samples) == 2:
         raise InputError("a zoom law needs at least 3 focal lengths (or one); got 2 OpenCV files")
     else:
-        law = _law_from_samples(samples, kind)
+        law = _law_from_samples(samples, kind, size)
     return Calibration(size, law, samples, {"source": "OpenCV calibration",
                                             "files": [str(p) for p, _ in items], "model": parameters})

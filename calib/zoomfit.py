@@ -198,29 +198,65 @@ def _fit_one(name, f, v, kind, with_table, w=None):
     # auto: smallest RMS leave-one-out error
     scores = []
     for label, fitter in _candidates(len(f), name, with_table):
-        if label.startswith("poly"):
-            try:
-                e = poly_leave_one_out(f, v, int(label[4]), label[6:-1], w, ends=not with_table)
-            except np.linalg.LinAlgError:
-                e = np.array([math.inf])
-        else:
-            e = leave_one_out(f, v, fitter, w, ends=not with_table)
+        e = _loo_errors(label, fitter, f, v, w, ends=not with_table)
         scores.append((float(np.sqrt(np.mean(e ** 2))) if len(e) else math.inf, label, fitter))
-    # Of the forms close to the smallest error (10 %; K1_TOLERANCE for k1): for the centre (noisy
-    # where the distortion is weak) the simplest; for k1 the first in the
-    # order of K1_PREFERENCE (forms in 1/f first: real zoom lenses follow
-    # them, and leave-one-out on a handful of samples is itself noisy).
+    label, fitter = _choose(scores, name, len(f))
+    return fitter(f, v, w), label
+
+
+def _loo_errors(label, fitter, f, v, w, ends):
+    """Leave-one-out errors (prediction minus sample) of one candidate form; closed form for polynomials."""
+    if label.startswith("poly"):
+        try:
+            return poly_leave_one_out(f, v, int(label[4]), label[6:-1], w, ends=ends)
+        except np.linalg.LinAlgError:
+            return np.full(len(f) if ends else max(len(f) - 2, 0), math.inf)
+    return leave_one_out(f, v, fitter, w, ends=ends)
+
+
+def _choose(scores, name, n):
+    """Of the forms close to the smallest error (10 %; K1_TOLERANCE for the coefficients): for the
+    centre (noisy where the distortion is weak) the simplest; for the coefficients the first in the
+    order of K1_PREFERENCE (forms in 1/f first: real zoom lenses follow them, and leave-one-out on
+    a handful of samples is itself noisy). ``scores``: (error, label, fitter)."""
+    coefficient = name in COEFFICIENTS
     best = min(sc[0] for sc in scores)
     ok = [sc for sc in scores if sc[0] <= (K1_TOLERANCE if coefficient else 1.1) * best]
     if coefficient:
         rank = {lab: i for i, lab in enumerate(K1_PREFERENCE)}
         _, label, fitter = min(ok, key=lambda sc: (rank.get(sc[1], len(rank)), sc[0]))
     else:
-        _, label, fitter = min(ok, key=lambda sc: (_complexity(sc[1], len(f)), sc[0]))
-    return fitter(f, v, w), label
+        _, label, fitter = min(ok, key=lambda sc: (_complexity(sc[1], n), sc[0]))
+    return label, fitter
 
 
-def fit_zoom_law(focal_mm, k1, xc, yc, kind="auto", focal_range_mm=None, centre_std_px=None, k2=None):
+def _fit_coefficients_jointly(f, k1, k2, with_table, radius_px):
+    """k1(f) and k2(f) of one form, chosen by the leave-one-out error of the correction itself.
+
+    The two coefficients trade off against each other from one focal length to the next; a form
+    chosen for each by its own values can pair curves whose combination bends where neither does.
+    Here every candidate form is scored by the largest error in corrected radius (px, out to
+    ``radius_px``) of its leave-one-out (k1, k2) at each left-out focal length.
+    """
+    r = np.linspace(0.0, radius_px, 33)
+    ends = not with_table
+    sel = slice(None) if ends else slice(1, len(f) - 1)
+    truth = r / (1 + np.outer(k1[sel], r * r) + np.outer(k2[sel], r ** 4))
+    scores = []
+    for label, fitter in _candidates(len(f), "k1", with_table):
+        p1 = k1[sel] + _loo_errors(label, fitter, f, k1, None, ends)
+        p2 = k2[sel] + _loo_errors(label, fitter, f, k2, None, ends)
+        with np.errstate(invalid="ignore", over="ignore"):
+            den = 1 + np.outer(p1, r * r) + np.outer(p2, r ** 4)
+            err = np.where(np.all(den > 0, axis=1), np.max(np.abs(r / np.where(den > 0, den, 1) - truth), axis=1),
+                           math.inf)
+        scores.append((float(np.sqrt(np.mean(err ** 2))) if len(err) else math.inf, label, fitter))
+    label, fitter = _choose(scores, "k1", len(f))
+    return (fitter(f, k1, None), label), (fitter(f, k2, None), label)
+
+
+def fit_zoom_law(focal_mm, k1, xc, yc, kind="auto", focal_range_mm=None, centre_std_px=None, k2=None,
+                 frame_size=None):
     """Fit a :class:`~zoomcorr.host.zoomlaw.ZoomLaw` to per-focal-length samples.
 
     Parameters
@@ -241,7 +277,12 @@ def fit_zoom_law(focal_mm, k1, xc, yc, kind="auto", focal_range_mm=None, centre_
         is barely observable, and such samples should not bend the law.
     k2 : array_like, shape (N,), optional
         The samples' second coefficient (px^-4); zero by default. Fitted with
-        the same kinds and the same auto selection as k1.
+        the same kinds as k1.
+    frame_size : (int, int), optional
+        The frames' (width, height). With it and a nonzero k2, ``auto``
+        chooses one form for k1 and k2 together, by the leave-one-out error
+        in corrected radius over the frame (see ``_fit_coefficients_jointly``);
+        without it, each by its own values.
 
     Returns
     -------
@@ -278,8 +319,14 @@ def fit_zoom_law(focal_mm, k1, xc, yc, kind="auto", focal_range_mm=None, centre_
                       if np.any(np.isfinite(sd)) else 1.0)
         w_c = 1.0 / np.maximum(sd, 1e-3)
     curves, choices = {}, {}
+    joint = kinds.get("k1", "auto") == "auto" and kinds.get("k2", kinds.get("k1", "auto")) == "auto" \
+        and frame_size is not None and np.any(vals[3])
+    if joint:
+        (curves["k1"], choices["k1"]), (curves["k2"], choices["k2"]) = \
+            _fit_coefficients_jointly(f, vals[0], vals[3], with_table, math.hypot(*frame_size) / 2)
     for name, v in zip(("k1", "xc", "yc", "k2"), vals):
-        curves[name], choices[name] = _fit_one(name, f, v, kinds.get(name, kinds.get("k1", "auto"))
-                                               if name == "k2" else kinds.get(name, "auto"), with_table,
-                                               None if name in COEFFICIENTS else w_c)
+        if name not in curves:
+            curves[name], choices[name] = _fit_one(name, f, v, kinds.get(name, kinds.get("k1", "auto"))
+                                                   if name == "k2" else kinds.get(name, "auto"), with_table,
+                                                   None if name in COEFFICIENTS else w_c)
     return ZoomLaw(focal_range_mm=(lo, hi), choices=choices, **curves)

@@ -3,13 +3,18 @@
 Every rectilinear zoom lens with at least 5 calibrated focal lengths is
 converted to the division model at 720x576 (``zoomcorr.calib.importers``,
 the importer's defaults: up to a uniform scale, k2 for the whole lens where
-it fits better, and with ``--model k1`` the one-parameter model); each interior focal length is
-left out in turn, the law is fitted to the others (k1 and k2 with the same
-kind) and evaluated there, and the error is the largest difference in
-corrected radius over the frame (px) between the law's model and the
-left-out sample's. Reported per law kind: median and 90th percentile over
-all left-out cases; ``kf_hermite`` is lensfun's own way (a cubic spline
-through k * f). Skips cleanly where no database is found (Debian's
+it fits better; ``--model k1``: the one-parameter model). Each interior
+focal length is left out in turn, the law is fitted to the others (k1 and k2
+with the same kind) and evaluated there, and the error is measured against
+the lens itself: the largest difference over the frame between the radius
+the law's model corrects to and the true undistorted radius of the left-out
+profile (px), up to a uniform scale (which changes no line's straightness).
+``lensfun`` is lensfun's own way, scored the same: its profile's
+coefficients interpolated from the other focal lengths (a cubic Hermite
+spline through coefficient * f), where all of a lens's profiles are of one
+kind; ``floor`` is the conversion's own error at the left-out focal length
+(what a law cannot beat). Reported: median and 90th percentile over all
+left-out cases. Skips cleanly where no database is found (Debian's
 liblensfun-data-v1, or ``--db PATH``).
 
 Run: ``python -m zoomcorr.perf.lensfun_bench [--db PATH] [--max-lenses N] [--model k1|best]``;
@@ -26,13 +31,13 @@ import warnings
 
 import numpy as np
 
-from ..calib.importers import frame_radii, lens_models, lensfun_lenses
+from ..calib.importers import frame_radii, invert_radial, lens_models, lensfun_forward, lensfun_lenses, lensfun_unit
 from ..calib.zoomfit import _poly, fit_zoom_law
 from ..host.errors import InputError
 from .common import RESULTS, write_json
 
 W, H = 720, 576
-KINDS = ("table", "quadratic_f", "rational", "inverse", "auto", "kf_hermite")
+KINDS = ("table", "quadratic_f", "rational", "inverse", "auto", "kf_hermite", "lensfun", "floor")
 
 
 def hermite_kf(f, k, x):
@@ -59,9 +64,34 @@ def predict(kind, f, k1, k2, x):
     if kind == "quadratic_f":
         return float(_poly(f, k1, 2, "f")(x)), float(_poly(f, k2, 2, "f")(x)) if np.any(k2) else 0.0
     c = np.full(len(f), (W - 1) / 2)
-    law = fit_zoom_law(f, k1, c, c, kind=kind, k2=k2)
+    law = fit_zoom_law(f, k1, c, c, kind=kind, k2=k2, frame_size=(W, H))
     m = law.at(x)
     return m.k1, m.k2
+
+
+def true_radii(model, params, rd):
+    """The undistorted radius (px) of each distorted radius ``rd`` under a lensfun profile at W x H."""
+    unit = lensfun_unit(W, H)
+    return invert_radial(lambda r: lensfun_forward(model, params, r), rd / unit) * unit
+
+
+def error_up_to_scale(corrected, truth):
+    """Largest |s corrected - truth| (px) at the least-squares uniform scale s."""
+    s = float(np.dot(corrected, truth) / max(np.dot(corrected, corrected), 1e-300))
+    return float(np.max(np.abs(s * corrected - truth)))
+
+
+def lensfun_prediction(dist, f, keep, x, rd):
+    """lensfun's own interpolation of its profiles' coefficients to focal length x, as radii; None where
+    the lens mixes profile kinds."""
+    kinds = {m for m, _ in dist.values()}
+    if len(kinds) != 1:
+        return None
+    kind = kinds.pop()
+    profiles = [p for _, p in dist.values()]
+    names = sorted({k for p in profiles for k in p})
+    params = {n: float(hermite_kf(f[keep], np.array([p.get(n, 0.0) for p in profiles])[keep], x)) for n in names}
+    return true_radii(kind, params, rd)
 
 
 def main(argv=None):
@@ -89,6 +119,7 @@ def main(argv=None):
         f = np.array(list(dist))
         try:
             models = [m for _, m, _, _ in lens_models(dist, W, H, args.model)]
+            truths = [true_radii(m, p, rd) for m, p in dist.values()]
         except InputError:
             continue
         k1 = np.array([m.k1 for m in models])
@@ -98,14 +129,26 @@ def main(argv=None):
         with_k2 += int(np.sum(k2 != 0))
         for i in range(1, len(f) - 1):
             keep = np.arange(len(f)) != i
-            truth = rd / models[i].denominator(rd * rd)
             for kind in KINDS:
                 try:
-                    with warnings.catch_warnings():
-                        warnings.simplefilter("ignore")
-                        a, b = predict(kind, f[keep], k1[keep], k2[keep], f[i])
-                    den = 1 + a * rd ** 2 + b * rd ** 4
-                    errors[kind].append(float(np.max(np.abs(rd / den - truth))) if np.all(den > 0) else np.inf)
+                    if kind == "floor":
+                        corrected = rd / models[i].denominator(rd * rd)
+                    elif kind == "lensfun":
+                        pred = lensfun_prediction(dist, f, keep, f[i], rd)
+                        if pred is None:
+                            continue
+                        errors[kind].append(error_up_to_scale(pred, truths[i]))
+                        continue
+                    else:
+                        with warnings.catch_warnings():
+                            warnings.simplefilter("ignore")
+                            a, b = predict(kind, f[keep], k1[keep], k2[keep], f[i])
+                        den = 1 + a * rd ** 2 + b * rd ** 4
+                        if not np.all(den > 0):
+                            errors[kind].append(float("inf"))
+                            continue
+                        corrected = rd / den
+                    errors[kind].append(error_up_to_scale(corrected, truths[i]))
                 except (InputError, np.linalg.LinAlgError, ValueError):
                     errors[kind].append(float("inf"))
         if args.max_lenses and used >= args.max_lenses:

@@ -50,9 +50,12 @@ class LensfunLens:
         far = 1.2 * math.hypot(width, height) / self.unit
         ru = np.linspace(0.0, far, 40001)
         rd = lensfun_forward(model, params, ru)
-        if not np.all(np.diff(rd) > 0):
-            raise InputError(f"lensfun {model} {params} is not monotonic over the frame")
-        self._ru, self._rd = ru * self.unit, rd * self.unit
+        fold = np.flatnonzero(np.diff(rd) <= 0)
+        end = fold[0] + 1 if len(fold) else len(ru)
+        corner = math.hypot(max(centre[0], width - 1 - centre[0]), max(centre[1], height - 1 - centre[1]))
+        if rd[end - 1] * self.unit < 1.02 * corner:
+            raise InputError(f"lensfun {model} {params} folds back inside the frame")
+        self._ru, self._rd = ru[:end] * self.unit, rd[:end] * self.unit
 
     def _map(self, p, r_from, r_to):
         d = np.asarray(p, np.float64) - self.centre
@@ -214,7 +217,11 @@ def main(argv=None):
             for scene in SCENES:
                 if size == "3840x2160" and scene != "chessboard":
                     continue
-                r = run_case(name, model, params, focal, size, scene, i)
+                try:
+                    r = run_case(name, model, params, focal, size, scene, i)
+                except InputError as exc:
+                    print(f"{size} {scene:10s} {name[:40]:40s} skipped: {exc}", flush=True)
+                    continue
                 rows.append(r)
                 print(f"{size} {scene:10s} {name[:40]:40s} raw {r['raw_rms_px']:7.3f} floor {r['floor_rms_px']:6.3f} "
                       f"estimate {r['rms_px']:7.3f} (max {r['max_px']:.2f}) {r['model']:4s} "

@@ -228,8 +228,9 @@ def plot(rows, ipol, path):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer cases, no core scaling")
-    ap.add_argument("--shared", default=str(Path(__file__).resolve().parents[1] / ".." / "shared"),
-                    help="folder holding data/ipol-lens-distortion (skipped if absent)")
+    ap.add_argument("--shared", default=str(Path.cwd().resolve().parent / "shared"),
+                    help="folder holding data/ipol-lens-distortion (default: ../shared from the current "
+                         "folder, the repository's root under `make bench`; skipped if absent)")
     ap.add_argument("--time-only", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("-o", "--output", default=str(RESULTS / "search.json"))
     args = ap.parse_args(argv)
@@ -247,7 +248,8 @@ def main(argv=None):
         runs = {1: [], 2: []}
         for _ in range(3):
             for threads in (1, 2):
-                env = dict(os.environ, POCL_MAX_PTHREAD_COUNT=str(threads))
+                # PYTHONSAFEPATH: the installed package, not a source tree in the current folder
+                env = dict(os.environ, POCL_MAX_PTHREAD_COUNT=str(threads), PYTHONSAFEPATH="1")
                 r = subprocess.run([sys.executable, "-m", "zoomcorr.perf.search_bench", "--time-only"],
                                    capture_output=True, text=True, env=env, check=True)
                 runs[threads].append(json.loads(r.stdout.strip().splitlines()[-1]))

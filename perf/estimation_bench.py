@@ -27,6 +27,7 @@ import json
 import math
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -35,7 +36,7 @@ from ..calib.importers import convert, frame_radii, lensfun_forward, lensfun_len
 from ..calib.refine import straightness_residuals
 from ..calib.synth import chessboard
 from ..host.errors import InputError
-from .common import RESULTS, write_json
+from .common import RESULTS, save_figure, write_json
 
 SIZES = {"1920x1080": (1920, 1080), "3840x2160": (3840, 2160)}
 
@@ -198,6 +199,38 @@ def summarise(rows):
     return out
 
 
+def plot(rows, path):
+    """Straightness after correction against the floor, per case (log-log; the diagonal is the floor)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.5, 5))
+    marks = {("1920x1080", "chessboard"): "o", ("1920x1080", "line grid"): "s", ("3840x2160", "chessboard"): "^"}
+    for (size, scene), mark in marks.items():
+        sel = [r for r in rows if r["size"] == size and r["scene"] == scene]
+        if not sel:
+            continue
+        for conf in (True, False):
+            pts = [r for r in sel if r["confident"] == conf]
+            if not pts:
+                continue
+            ax.scatter([max(r["floor_rms_px"], 1e-3) for r in pts], [r["rms_px"] for r in pts], marker=mark,
+                       facecolors=None if conf else "none", edgecolors="C3" if not conf else None,
+                       label=f"{size} {scene}" + ("" if conf else " (not confident)"))
+    lim = [1e-3, 10]
+    ax.plot(lim, lim, "k--", lw=0.8, label="floor")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlim(lim)
+    ax.set_xlabel("floor: best two-parameter model of the true lens (px RMS)")
+    ax.set_ylabel("estimate (px RMS)")
+    ax.set_title("straightness after correction, lensfun-rendered frames", fontsize=10)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    save_figure(fig, path)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--db", help="lensfun XML file or folder (default: the system's)")
@@ -230,6 +263,7 @@ def main(argv=None):
     data = {"summary": summarise(rows), "cases": rows,
             "command": "python -m zoomcorr.perf.estimation_bench" + (" --quick" if args.quick else "")}
     write_json(args.output, data)
+    plot(rows, Path(args.output).with_suffix(".png"))
     print(json.dumps(data["summary"], indent=1))
     return 0
 

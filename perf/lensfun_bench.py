@@ -28,13 +28,14 @@ import json
 import sys
 import time
 import warnings
+from pathlib import Path
 
 import numpy as np
 
 from ..calib.importers import frame_radii, invert_radial, lens_models, lensfun_forward, lensfun_lenses, lensfun_unit
 from ..calib.zoomfit import _poly, fit_zoom_law
 from ..host.errors import InputError
-from .common import RESULTS, write_json
+from .common import RESULTS, save_figure, write_json
 
 W, H = 720, 576
 KINDS = ("table", "quadratic_f", "rational", "inverse", "auto", "kf_hermite", "lensfun", "floor")
@@ -92,6 +93,26 @@ def lensfun_prediction(dist, f, keep, x, rd):
     names = sorted({k for p in profiles for k in p})
     params = {n: float(hermite_kf(f[keep], np.array([p.get(n, 0.0) for p in profiles])[keep], x)) for n in names}
     return true_radii(kind, params, rd)
+
+
+def plot(summary, path, title):
+    """Median and 90th percentile per law kind."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    kinds = list(summary)
+    x = np.arange(len(kinds))
+    fig, ax = plt.subplots(figsize=(8, 4))
+    ax.bar(x - 0.2, [summary[k]["median_px"] for k in kinds], 0.4, label="median")
+    ax.bar(x + 0.2, [summary[k]["p90_px"] for k in kinds], 0.4, label="90th percentile")
+    ax.set_xticks(x)
+    ax.set_xticklabels(kinds, fontsize=8)
+    ax.set_ylabel("leave-one-out error (px)")
+    ax.set_title(title, fontsize=10)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    save_figure(fig, path)
 
 
 def main(argv=None):
@@ -161,6 +182,8 @@ def main(argv=None):
             + (f" --max-lenses {args.max_lenses}" if args.max_lenses else "")
             + (" --model k1" if args.model == "k1" else "")}
     write_json(output, data)
+    plot(summary, Path(output).with_suffix(".png"),
+         f"zoom laws on {used} lensfun lenses at {W}x{H}, conversion: {args.model}")
     print(json.dumps(data, indent=1))
     return 0
 

@@ -19,14 +19,36 @@ import argparse
 import json
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
 from ..calib.importers import lensfun_lenses, lensfun_model_for
 from ..host.errors import InputError
-from .common import RESULTS, write_json
+from .common import RESULTS, save_figure, write_json
 
 SIZES = ((720, 576), (1920, 1080), (3840, 2160))
+
+
+def plot(table, path):
+    """Median and 90th percentile of one and two coefficients per frame size."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    sizes = list(table)
+    x = np.arange(len(sizes))
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for j, (key, label) in enumerate((("k1", "one coefficient"), ("k1k2", "two coefficients"))):
+        ax.bar(x + (j - 0.5) * 0.4, [table[s][key]["median_px"] for s in sizes], 0.4, label=f"{label}: median")
+        ax.scatter(x + (j - 0.5) * 0.4, [table[s][key]["p90_px"] for s in sizes], marker="_", s=300, color="k")
+    ax.set_xticks(x)
+    ax.set_xticklabels(sizes)
+    ax.set_ylabel("largest error in corrected radius (px); bar: median, dash: 90th pct")
+    ax.set_title("division model against lensfun's profiles", fontsize=10)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    save_figure(fig, path)
 
 
 def main(argv=None):
@@ -69,6 +91,7 @@ def main(argv=None):
             "command": "python -m zoomcorr.perf.model_bench" + (f" --db {args.db}" if args.db else "")
             + (f" --max-profiles {args.max_profiles}" if args.max_profiles else "")}
     write_json(args.output, data)
+    plot(table, Path(args.output).with_suffix(".png"))
     print(json.dumps(data, indent=1))
     return 0
 

@@ -278,3 +278,24 @@ def test_fit_of_300_samples_is_quick():
     law = fit_zoom_law(f, k1, np.full(300, 360.0), np.full(300, 288.0), k2=0.1 / R ** 4 * (4 / f) ** 2)
     assert time.perf_counter() - t0 < 20
     assert law.at(50.0).k1 == pytest.approx(-0.5 / R ** 2 * (4 / 50) + 0.03 / R ** 2, rel=1e-3)
+
+
+def test_benchmarks_run_on_a_small_database(tmp_path):
+    """The model, zoom-law and estimation benchmarks end to end on a one-lens database."""
+    db = tmp_path / "db.xml"
+    db.write_text(XML)
+    for module, extra in [("model_bench", []), ("lensfun_bench", []), ("estimation_bench", ["--quick"])]:
+        out = tmp_path / f"{module}.json"
+        r = subprocess.run([sys.executable, "-m", f"zoomcorr.perf.{module}", "--db", str(db), "-o", str(out),
+                            *extra], capture_output=True, text=True, timeout=600)
+        assert r.returncode == 0, (module, r.stderr[-2000:])
+        data = json.loads(out.read_text())
+        assert out.with_suffix(".png").stat().st_size > 1000
+        if module == "model_bench":
+            t = data["table"]["1920x1080"]
+            assert t["profiles"] == 5 and t["k1k2"]["median_px"] <= t["k1"]["median_px"]
+        elif module == "lensfun_bench":
+            assert data["lenses"] == 1 and data["summary"]["auto"]["cases"] == 3
+        else:
+            s = data["summary"]["1920x1080"]
+            assert s["cases"] == 2 and s["median_rms_px"] < s["median_raw_px"]

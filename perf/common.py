@@ -101,3 +101,21 @@ def save_figure(fig, path, dpi=90):
     os.replace(tmp, path)
     plt.close(fig)
     return path
+
+
+def finish_figure(fig, ax, title, path, legend_size=8):
+    """Title, legend and layout of a one-axes benchmark figure; saved as :func:`save_figure` does."""
+    ax.set_title(title, fontsize=10)
+    ax.legend(fontsize=legend_size)
+    fig.tight_layout()
+    return save_figure(fig, path)
+
+
+def lensfun_parser(doc, output):
+    """The argument parser of a benchmark over lensfun's database: ``--db`` and ``-o``."""
+    import argparse
+
+    ap = argparse.ArgumentParser(description=doc.splitlines()[0])
+    ap.add_argument("--db", help="lensfun XML file or folder (default: the system's)")
+    ap.add_argument("-o", "--output", default=output)
+    return ap

@@ -22,7 +22,6 @@ writes ``perf/results/estimation.json``. Skips where no lensfun database is foun
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import sys
@@ -36,7 +35,7 @@ from ..calib.importers import convert, frame_radii, lensfun_forward, lensfun_len
 from ..calib.refine import straightness_residuals
 from ..calib.synth import chessboard
 from ..host.errors import InputError
-from .common import RESULTS, save_figure, write_json
+from .common import RESULTS, finish_figure, lensfun_parser, write_json
 
 SIZES = {"1920x1080": (1920, 1080), "3840x2160": (3840, 2160)}
 
@@ -225,19 +224,14 @@ def plot(rows, path):
     ax.set_xlim(lim)
     ax.set_xlabel("floor: best two-parameter model of the true lens (px RMS)")
     ax.set_ylabel("estimate (px RMS)")
-    ax.set_title("straightness after correction, lensfun-rendered frames", fontsize=10)
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    save_figure(fig, path)
+    finish_figure(fig, ax, "straightness after correction, lensfun-rendered frames", path, legend_size=7)
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--db", help="lensfun XML file or folder (default: the system's)")
+    ap = lensfun_parser(__doc__, str(RESULTS / "estimation.json"))
     ap.add_argument("--lenses", type=int, default=12, help="zoom lenses at 1080p (default 12)")
     ap.add_argument("--lenses-4k", type=int, default=4, help="of them, how many also at 4K (default 4)")
     ap.add_argument("--quick", action="store_true", help="2 lenses, 1080p only")
-    ap.add_argument("-o", "--output", default=str(RESULTS / "estimation.json"))
     args = ap.parse_args(argv)
     try:
         lenses = wide_ends(args.db, 2 if args.quick else args.lenses)

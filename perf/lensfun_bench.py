@@ -23,7 +23,6 @@ writes ``perf/results/lensfun.json`` (``lensfun_k1.json`` for ``--model k1``).
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import time
@@ -35,7 +34,7 @@ import numpy as np
 from ..calib.importers import frame_radii, invert_radial, lens_models, lensfun_forward, lensfun_lenses, lensfun_unit
 from ..calib.zoomfit import _poly, fit_zoom_law
 from ..host.errors import InputError
-from .common import RESULTS, save_figure, write_json
+from .common import RESULTS, finish_figure, lensfun_parser, write_json
 
 W, H = 720, 576
 KINDS = ("table", "quadratic_f", "rational", "inverse", "auto", "kf_hermite", "lensfun", "floor")
@@ -109,19 +108,14 @@ def plot(summary, path, title):
     ax.set_xticks(x)
     ax.set_xticklabels(kinds, fontsize=8)
     ax.set_ylabel("leave-one-out error (px)")
-    ax.set_title(title, fontsize=10)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    save_figure(fig, path)
+    finish_figure(fig, ax, title, path)
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--db", help="lensfun XML file or folder (default: the system's)")
+    ap = lensfun_parser(__doc__, None)
     ap.add_argument("--max-lenses", type=int, default=0, help="stop after this many lenses (0: all)")
     ap.add_argument("--model", choices=["best", "k1"], default="best",
                     help="the conversion: k2 where it fits better (default), or k1 alone")
-    ap.add_argument("-o", "--output", default=None)
     args = ap.parse_args(argv)
     output = args.output or str(RESULTS / ("lensfun.json" if args.model == "best" else "lensfun_k1.json"))
     try:

@@ -15,7 +15,6 @@ writes ``perf/results/model.json``.
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import time
@@ -25,7 +24,7 @@ import numpy as np
 
 from ..calib.importers import lensfun_lenses, lensfun_model_for
 from ..host.errors import InputError
-from .common import RESULTS, save_figure, write_json
+from .common import RESULTS, finish_figure, lensfun_parser, write_json
 
 SIZES = ((720, 576), (1920, 1080), (3840, 2160))
 
@@ -45,17 +44,12 @@ def plot(table, path):
     ax.set_xticks(x)
     ax.set_xticklabels(sizes)
     ax.set_ylabel("largest error in corrected radius (px); bar: median, dash: 90th pct")
-    ax.set_title("division model against lensfun's profiles", fontsize=10)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    save_figure(fig, path)
+    finish_figure(fig, ax, "division model against lensfun's profiles", path)
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--db", help="lensfun XML file or folder (default: the system's)")
+    ap = lensfun_parser(__doc__, str(RESULTS / "model.json"))
     ap.add_argument("--max-profiles", type=int, default=0, help="stop after this many profiles (0: all)")
-    ap.add_argument("-o", "--output", default=str(RESULTS / "model.json"))
     args = ap.parse_args(argv)
     try:
         lenses = lensfun_lenses(args.db)

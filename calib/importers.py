@@ -194,39 +194,63 @@ def fit_division(rd, ru, parameters="k1k2", scale_free=True, minimax_rounds=20):
     return k1, k2, float(np.max(np.abs(residual(theta))) * R)
 
 
+def choose_models(fit, items, parameters="best"):
+    """One model choice for a set of samples (a lens's focal lengths, a set of calibration files).
+
+    ``fit(item, "k1" | "k1k2")`` gives ``(DivisionModel, residual_px)`` for each item.
+    ``parameters="best"`` uses k2 for all items where the two-parameter fits are valid for all
+    and bring the set's largest residual under ``K2_GAIN`` times the one-parameter fits'; k1 alone
+    for all otherwise (a zoom law then sees coefficients of one model, not k1 jumping where k2
+    comes and goes).
+
+    Returns
+    -------
+    list of (DivisionModel, residual_px), one per item
+    """
+    if parameters not in MODEL_CHOICES:
+        raise InputError(f"model must be one of {', '.join(MODEL_CHOICES)}, got {parameters!r}")
+    one = [fit(item, "k1") for item in items]
+    if parameters == "k1":
+        return one
+    try:
+        two = [fit(item, "k1k2") for item in items]
+    except InputError:
+        if parameters == "k1k2":
+            raise
+        return one
+    if parameters == "k1k2" or max(e for _, e in two) < K2_GAIN * max(e for _, e in one):
+        return two
+    return one
+
+
 def convert(rd, ru, centre, width, height, parameters="best", scale_free=True):
     """A :class:`DivisionModel` fitted to radii (:func:`fit_division`), checked on the frame.
 
-    ``parameters="best"`` keeps k2 where it brings the residual under
-    ``K2_GAIN`` times k1's alone and the model stays valid over the frame.
+    ``parameters``: ``"k1"``, ``"k1k2"`` (an :class:`InputError` where that fit leaves the
+    model's domain over the frame) or ``"best"`` (:func:`choose_models` for this one sample).
 
     Returns
     -------
     (DivisionModel, residual_px)
     """
-    if parameters not in MODEL_CHOICES:
-        raise InputError(f"model must be one of {', '.join(MODEL_CHOICES)}, got {parameters!r}")
-    k1, _, err1 = fit_division(rd, ru, "k1", scale_free)
-    kmax = DivisionModel(0.0, *centre).k1_limit(width, height)
-    if not abs(k1) < kmax:  # beyond what one coefficient can do over this frame: its nearest valid value
-        k1 = math.copysign(0.99 * kmax, k1)
-        err1 = float(np.max(np.abs(rd / (1 + k1 * rd ** 2) - ru)))
-    one = DivisionModel(k1, *centre)
+    if parameters not in ("k1", "k1k2"):
+        return choose_models(lambda _, p: convert(rd, ru, centre, width, height, p, scale_free), [None],
+                             parameters)[0]
     if parameters == "k1":
-        return one, err1
-    k1b, k2b, err2 = fit_division(rd, ru, "k1k2", scale_free)
-    two = DivisionModel(k1b, *centre, k2=k2b)
+        k1, _, err = fit_division(rd, ru, "k1", scale_free)
+        kmax = DivisionModel(0.0, *centre).k1_limit(width, height)
+        if not abs(k1) < kmax:  # beyond what one coefficient can do over this frame: its nearest valid value
+            k1 = math.copysign(0.99 * kmax, k1)
+            err = float(np.max(np.abs(rd / (1 + k1 * rd ** 2) - ru)))
+        return DivisionModel(k1, *centre), err
+    k1, k2, err = fit_division(rd, ru, "k1k2", scale_free)
+    two = DivisionModel(k1, *centre, k2=k2)
     try:
         two.check_domain(width, height)
-        valid = True
     except InputError:
-        valid = False
-    if parameters == "k1k2":
-        if not valid:
-            raise InputError(f"the two-parameter fit ({two}) is outside the model's domain over the "
-                             f"{width}x{height} frame; use the one-parameter model")
-        return two, err2
-    return (two, err2) if valid and err2 < K2_GAIN * err1 else (one, err1)
+        raise InputError(f"the two-parameter fit ({two}) is outside the model's domain over the "
+                         f"{width}x{height} frame; use the one-parameter model") from None
+    return two, err
 
 
 def lensfun_model_for(model, params, width, height, parameters="best", scale_free=True):
@@ -307,33 +331,16 @@ def find_lens(name, db=None):
 
 
 def lens_models(distortion, width, height, parameters="best"):
-    """Division models for every focal length of a lensfun lens, one choice for the whole lens.
-
-    ``parameters="best"`` uses k2 at every focal length where the two-parameter
-    fits are valid at all of them and bring the lens's largest residual under
-    ``K2_GAIN`` times the one-parameter fits'; otherwise k1 alone at all of them
-    (a zoom law then sees coefficients of one model, not k1 jumping where k2
-    comes and goes).
+    """Division models for every focal length of a lensfun lens, one choice for the whole lens
+    (:func:`choose_models`).
 
     Returns
     -------
     list of (focal_mm, DivisionModel, residual_px, (lensfun model, params))
     """
-    if parameters not in MODEL_CHOICES:
-        raise InputError(f"model must be one of {', '.join(MODEL_CHOICES)}, got {parameters!r}")
     items = list(distortion.items())
-    one = [lensfun_model_for(m, p, width, height, "k1") for _, (m, p) in items]
-    two = None
-    if parameters != "k1":
-        try:
-            two = [lensfun_model_for(m, p, width, height, "k1k2") for _, (m, p) in items]
-        except InputError:
-            if parameters == "k1k2":
-                raise
-    use = one
-    if two is not None and (parameters == "k1k2" or max(e for _, e in two) < K2_GAIN * max(e for _, e in one)):
-        use = two
-    return [(f, m, e, prof) for (f, prof), (m, e) in zip(items, use)]
+    fits = choose_models(lambda item, p: lensfun_model_for(*item[1], width, height, p), items, parameters)
+    return [(f, m, e, prof) for (f, prof), (m, e) in zip(items, fits)]
 
 
 def _law_from_samples(samples, kind, frame_size):
@@ -421,7 +428,8 @@ def opencv_model_for(K, D, width, height, parameters="best"):
 
 
 def import_opencv(items, focal_mm=None, width=None, height=None, parameters="best", kind="auto"):
-    """A :class:`Calibration` from OpenCV calibrations, one per focal length.
+    """A :class:`Calibration` from OpenCV calibrations, one per focal length (one model choice for
+    all of them, :func:`choose_models`).
 
     Parameters
     ----------
@@ -447,17 +455,18 @@ def import_opencv(items, focal_mm=None, width=None, height=None, parameters="bes
         if focal_mm is None:
             raise InputError(f"give the focal length of {str(items)!r}")
         items = [(items, focal_mm)]
-    samples, size = [], None
+    files, size = [], None
     for path, focal in items:
         K, D, w, h = _read_opencv(path, width, height)
         if size is None:
             size = (w, h)
         elif size != (w, h):
             raise InputError(f"{path} is for {w}x{h} frames, the others for {size[0]}x{size[1]}")
-        m, err = opencv_model_for(K, D, w, h, parameters)
-        samples.append({"focal_mm": float(focal), "k1": m.k1, "k2": m.k2, "xc": m.xc, "yc": m.yc,
-                        "model": m.parameters, "confident": True, "source": f"OpenCV {Path(path).name}",
-                        "fit_residual_px": err})
+        files.append((K, D))
+    fits = choose_models(lambda kd, p: opencv_model_for(*kd, *size, p), files, parameters)
+    samples = [{"focal_mm": float(focal), "k1": m.k1, "k2": m.k2, "xc": m.xc, "yc": m.yc, "model": m.parameters,
+                "confident": True, "source": f"OpenCV {Path(path).name}", "fit_residual_px": err}
+               for (path, focal), (m, err) in zip(items, fits)]
     focals = [s["focal_mm"] for s in samples]
     if len(set(focals)) != len(focals):
         raise InputError(f"focal lengths must be distinct, got {sorted(focals)}")

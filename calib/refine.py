@@ -21,8 +21,15 @@ import numpy as np
 
 from ..host.model import DivisionModel
 from .edges import Edges
-from .search import (HoughFrame, SearchConfig, hough_bins, hough_lines, line_membership, line_votes,
-                     undistorted_edges)
+from .search import (
+    HoughFrame,
+    SearchConfig,
+    hough_bins,
+    hough_lines,
+    line_membership,
+    line_votes,
+    undistorted_edges,
+)
 
 
 @dataclass
@@ -300,7 +307,7 @@ def refine(edges: Edges, start: DivisionModel, config: SearchConfig = SearchConf
         if np.bincount(grp, minlength=n_groups).min() < 3:
             pts, grp, thin = edges.points[sel], groups[sel], 1
 
-        def residuals(t):
+        def residuals(t, pts=pts, grp=grp, n_groups=n_groups):
             return straightness_residuals(pts, grp, model_of(t), n_groups)
 
         lam = 1e-3

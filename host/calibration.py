@@ -24,7 +24,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 from .errors import InputError
-from .imageio import atomic_output
+from .imageio import atomic_output, check_output_path
 from .zoomlaw import PAPER_FRAME_SIZE, PAPER_LAW, ZoomLaw
 
 SCHEMA = "zoomcorr.calibration"
@@ -178,11 +178,7 @@ class Calibration:
         import cv2
         import numpy as np
 
-        p = Path(path)
-        if p.suffix.lower() not in (".yaml", ".yml", ".xml"):
-            raise InputError(f"output {str(p)!r} must end in .yaml, .yml or .xml")
-        if not p.parent.resolve().is_dir():
-            raise InputError(f"output folder {str(p.parent)!r} does not exist")
+        p = check_output_path(path, suffixes=(".yaml", ".yml", ".xml"))
         model = self.at(focal_mm, strict=strict)
         w, h = self.frame_size
         f = float(max(w, h))

@@ -31,7 +31,13 @@ from pathlib import Path
 import numpy as np
 
 from ..calib.estimate import estimate
-from ..calib.importers import convert, frame_radii, lensfun_forward, lensfun_lenses, lensfun_unit
+from ..calib.importers import (
+    convert,
+    frame_radii,
+    lensfun_forward,
+    lensfun_lenses,
+    lensfun_unit,
+)
 from ..calib.refine import straightness_residuals
 from ..calib.synth import chessboard
 from ..host.errors import InputError

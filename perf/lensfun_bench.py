@@ -31,7 +31,14 @@ from pathlib import Path
 
 import numpy as np
 
-from ..calib.importers import frame_radii, invert_radial, lens_models, lensfun_forward, lensfun_lenses, lensfun_unit
+from ..calib.importers import (
+    frame_radii,
+    invert_radial,
+    lens_models,
+    lensfun_forward,
+    lensfun_lenses,
+    lensfun_unit,
+)
 from ..calib.zoomfit import _poly, fit_zoom_law
 from ..host.errors import InputError
 from .common import RESULTS, finish_figure, lensfun_parser, write_json

@@ -65,3 +65,11 @@ def textured(shape, dtype, seed=0):
     if np.dtype(dtype).kind == "f":
         return (img * 100).astype(dtype)
     return (img * np.iinfo(dtype).max * 0.9).astype(dtype)
+
+
+def lensfun_xml(*profiles, maker="Testar", model="Zoomar 4-48mm"):
+    """A one-lens lensfun database: ``profiles`` are ``(model, focal_mm, {coefficient: value})``."""
+    rows = "\n".join(f'      <distortion model="{m}" focal="{f:g}" '
+                     + " ".join(f'{k}="{v}"' for k, v in params.items()) + "/>" for m, f, params in profiles)
+    return (f'<lensdatabase version="1">\n  <lens>\n    <maker>{maker}</maker>\n    <model>{model}</model>\n'
+            f"    <calibration>\n{rows}\n    </calibration>\n  </lens>\n</lensdatabase>\n")

@@ -7,27 +7,22 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from conftest import lensfun_xml
+from zoomcorr.calib.importers import (
+    division_k1_for,
+    import_lensfun,
+    import_opencv,
+    lensfun_forward,
+)
+from zoomcorr.host.calibration import Calibration
 
 from zoomcorr import InputError
-from zoomcorr.calib.importers import division_k1_for, import_lensfun, import_opencv, lensfun_forward
-from zoomcorr.host.calibration import Calibration
 
 EXE = str(Path(sys.executable).parent / "zoomcorr")
 
-XML = """<lensdatabase version="1">
-  <lens>
-    <maker>Testar</maker>
-    <model>Zoomar 4-48mm</model>
-    <calibration>
-      <distortion model="ptlens" focal="4" a="0.01" b="-0.05" c="0.0"/>
-      <distortion model="poly3" focal="8" k1="-0.02"/>
-      <distortion model="poly5" focal="16" k1="-0.005" k2="0.0"/>
-      <distortion model="poly3" focal="32" k1="0.004"/>
-      <distortion model="poly3" focal="48" k1="0.006"/>
-    </calibration>
-  </lens>
-</lensdatabase>
-"""
+XML = lensfun_xml(("ptlens", 4, {"a": 0.01, "b": -0.05, "c": 0.0}), ("poly3", 8, {"k1": -0.02}),
+                 ("poly5", 16, {"k1": -0.005, "k2": 0.0}), ("poly3", 32, {"k1": 0.004}),
+                 ("poly3", 48, {"k1": 0.006}))
 
 
 def test_division_fit_of_a_lensfun_model():

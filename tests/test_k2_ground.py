@@ -10,13 +10,19 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-
-from zoomcorr import Corrector, DivisionModel, InputError
-from zoomcorr.calib.importers import (fit_division, import_lensfun, import_opencv, lensfun_model_for,
-                                      opencv_model_for)
+from conftest import lensfun_xml
+from zoomcorr.calib.importers import (
+    fit_division,
+    import_lensfun,
+    import_opencv,
+    lensfun_model_for,
+    opencv_model_for,
+)
 from zoomcorr.calib.zoomfit import fit_zoom_law
 from zoomcorr.host.calibration import SCHEMA_VERSION, Calibration
 from zoomcorr.host.zoomlaw import PAPER_LAW
+
+from zoomcorr import Corrector, DivisionModel, InputError
 
 EXE = str(Path(sys.executable).parent / "zoomcorr")
 F = np.array([4.0, 6.0, 9.0, 14.0, 20.0, 30.0, 45.0])
@@ -108,20 +114,9 @@ def test_lensfun_two_parameters_fit_better():
     two.check_domain(1920, 1080)
 
 
-XML = """<lensdatabase version="1">
-  <lens>
-    <maker>Testar</maker>
-    <model>Zoomar 4-48mm</model>
-    <calibration>
-      <distortion model="ptlens" focal="4" a="0.02" b="-0.06" c="0.0"/>
-      <distortion model="ptlens" focal="8" a="0.01" b="-0.03" c="0.0"/>
-      <distortion model="poly5" focal="16" k1="-0.005" k2="0.001"/>
-      <distortion model="poly3" focal="32" k1="0.004"/>
-      <distortion model="poly3" focal="48" k1="0.006"/>
-    </calibration>
-  </lens>
-</lensdatabase>
-"""
+XML = lensfun_xml(("ptlens", 4, {"a": 0.02, "b": -0.06, "c": 0.0}), ("ptlens", 8, {"a": 0.01, "b": -0.03, "c": 0.0}),
+                 ("poly5", 16, {"k1": -0.005, "k2": 0.001}), ("poly3", 32, {"k1": 0.004}),
+                 ("poly3", 48, {"k1": 0.006}))
 
 
 def test_import_lensfun_records_residuals(tmp_path):
@@ -134,7 +129,7 @@ def test_import_lensfun_records_residuals(tmp_path):
     assert all(s["k2"] == 0 for s in one.samples)
     assert cal.samples[0]["fit_residual_px"] < one.samples[0]["fit_residual_px"]
     r = subprocess.run([EXE, "import-lensfun", "Testar", "--size", "1920x1080", "--db", str(db), "--model", "k1k2",
-                        "-o", str(tmp_path / "lens.json")], capture_output=True, text=True, timeout=120)
+                        "-o", str(tmp_path / "lens.json")], capture_output=True, text=True, check=False, timeout=120)
     assert r.returncode == 0, r.stderr
     assert "fit residual" in r.stdout
 
@@ -168,7 +163,7 @@ def test_import_opencv_several_focal_lengths(tmp_path):
     err = np.abs(m.undistort_points(pts) - und).max()
     assert err < max(2 * cal.samples[0]["fit_residual_px"], 0.05), err
     r = subprocess.run([EXE, "import-opencv", *[f"{p}@{f}" for p, f in items], "-o", str(tmp_path / "l.json")],
-                       capture_output=True, text=True, timeout=120)
+                       capture_output=True, text=True, check=False, timeout=120)
     assert r.returncode == 0, r.stderr
     with pytest.raises(InputError, match="at least 3"):
         import_opencv(items[:2])
@@ -176,7 +171,7 @@ def test_import_opencv_several_focal_lengths(tmp_path):
 
 def test_opencv_brown_to_division_residual_is_measured():
     K = np.array([[900.0, 0, 960.0], [0, 900.0, 540.0], [0, 0, 1]])
-    m1, e1 = opencv_model_for(K, np.array([-0.25, 0.07, 0, 0, 0]), 1920, 1080, "k1")
+    _, e1 = opencv_model_for(K, np.array([-0.25, 0.07, 0, 0, 0]), 1920, 1080, "k1")
     m2, e2 = opencv_model_for(K, np.array([-0.25, 0.07, 0, 0, 0]), 1920, 1080, "k1k2")
     assert e2 < e1 and m2.k2 != 0
 
@@ -189,8 +184,9 @@ def k2_calibration():
 
 
 def test_remap_maps_give_the_corrector_output():
-    from zoomcorr.demo import sample_path
     from zoomcorr.host.imageio import read_image
+
+    from zoomcorr.demo import sample_path
 
     img = cv2.resize(read_image(sample_path()), (720, 576))
     cal = k2_calibration()
@@ -200,9 +196,9 @@ def test_remap_maps_give_the_corrector_output():
     diff = np.abs(got.astype(int) - ref.astype(int))
     assert diff.max() <= 1 and diff.mean() < 0.01
     # another resolution of the same aspect: the model scaled
-    mx2, my2 = cal.remap_maps(6.0, size=(1440, 1152))
+    mx2, _ = cal.remap_maps(6.0, size=(1440, 1152))
     assert mx2.shape == (1152, 1440)
-    m2, size = cal.model_at(6.0, (1440, 1152))
+    m2, _ = cal.model_at(6.0, (1440, 1152))
     p = np.array([[10.0, 20.0], [700.0, 560.0], [355.0, 300.0]])
     p2 = (p + 0.5) * 2 - 0.5   # the same points at twice the resolution (pixel centres)
     np.testing.assert_allclose(m2.undistort_points(p2), (cal.at(6.0).undistort_points(p) + 0.5) * 2 - 0.5,
@@ -216,7 +212,7 @@ def test_export_opencv(tmp_path):
     cal.save(tmp_path / "lens.json")
     out = tmp_path / "cam.yaml"
     r = subprocess.run([EXE, "export-opencv", str(tmp_path / "lens.json"), "--focal", "6", "-o", str(out)],
-                       capture_output=True, text=True, timeout=120)
+                       capture_output=True, text=True, check=False, timeout=120)
     assert r.returncode == 0, r.stderr
     fs = cv2.FileStorage(str(out), cv2.FILE_STORAGE_READ)
     K, D, err = fs.getNode("camera_matrix").mat(), fs.getNode("distortion_coefficients").mat(), \
@@ -233,24 +229,26 @@ def test_export_opencv(tmp_path):
 # -- command line ----------------------------------------------------------------------------
 
 def test_correct_with_k2_and_conflicting_options(tmp_path):
-    from zoomcorr.demo import sample_path
     from zoomcorr.host.imageio import read_image
+
+    from zoomcorr.demo import sample_path
 
     src = tmp_path / "in.png"
     img = read_image(sample_path())
     cv2.imwrite(str(src), img)
     h, w = img.shape[:2]
     r = subprocess.run([EXE, "correct", str(src), "-o", str(tmp_path / "out.png"), "--k1", "-1e-6",
-                        "--k2", "5e-13"], capture_output=True, text=True, timeout=120)
+                        "--k2", "5e-13"], capture_output=True, text=True, check=False, timeout=120)
     assert r.returncode == 0, r.stderr
     want = Corrector(img.shape, img.dtype)(img, DivisionModel(-1e-6, (w - 1) / 2, (h - 1) / 2, 5e-13))
     np.testing.assert_array_equal(cv2.imread(str(tmp_path / "out.png")), want)
     Calibration.paper_camera().save(tmp_path / "lens.json")
     r = subprocess.run([EXE, "correct", str(src), "-o", str(tmp_path / "o2.png"), "--k1", "-1e-6", "--calib",
-                        str(tmp_path / "lens.json"), "--focal", "5"], capture_output=True, text=True, timeout=120)
+                        str(tmp_path / "lens.json"), "--focal", "5"],
+                       capture_output=True, text=True, check=False, timeout=120)
     assert r.returncode == 2 and "--k1 and --calib both" in r.stderr
     r = subprocess.run([EXE, "correct", str(src), "-o", str(tmp_path / "o3.png"), "--k1", "-3e-6",
-                        "--k2", "-4e-12"], capture_output=True, text=True, timeout=120)
+                        "--k2", "-4e-12"], capture_output=True, text=True, check=False, timeout=120)
     assert r.returncode == 2 and "outside the model's domain" in r.stderr
 
 
@@ -264,7 +262,7 @@ def test_polynomial_leave_one_out_in_closed_form():
     for degree, variable in [(1, "f"), (2, "1/f"), (3, "1/f")]:
         for ends in (False, True):
             for wt in (None, w):
-                slow = leave_one_out(f, v, lambda a, b, c=None: _poly(a, b, degree, variable, c), wt, ends)
+                slow = leave_one_out(f, v, lambda a, b, c=None, d=degree, x=variable: _poly(a, b, d, x, c), wt, ends)
                 fast = poly_leave_one_out(f, v, degree, variable, wt, ends)
                 np.testing.assert_allclose(np.abs(fast), np.abs(slow), rtol=1e-6, atol=1e-20)
 
@@ -287,7 +285,7 @@ def test_benchmarks_run_on_a_small_database(tmp_path):
     for module, extra in [("model_bench", []), ("lensfun_bench", []), ("estimation_bench", ["--quick"])]:
         out = tmp_path / f"{module}.json"
         r = subprocess.run([sys.executable, "-m", f"zoomcorr.perf.{module}", "--db", str(db), "-o", str(out),
-                            *extra], capture_output=True, text=True, timeout=600)
+                            *extra], capture_output=True, text=True, check=False, timeout=600)
         assert r.returncode == 0, (module, r.stderr[-2000:])
         data = json.loads(out.read_text())
         assert out.with_suffix(".png").stat().st_size > 1000

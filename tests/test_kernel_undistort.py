@@ -1,14 +1,14 @@
 """kernels/undistort.cl against its NumPy twin (zoomcorr.host.reference)."""
 
 import numpy as np
-import pytest
 import pyopencl.array as cla
-
+import pytest
 from conftest import assert_close, textured
-from zoomcorr import Corrector, DivisionModel, Geometry
 from zoomcorr.host.device import default_context
 from zoomcorr.host.kernelconfig import KernelConfig
 from zoomcorr.host.reference import undistort_reference
+
+from zoomcorr import Corrector, DivisionModel, Geometry
 
 DTYPES = [np.uint8, np.uint16, np.float32]
 # Odd sizes, none a multiple of the work-group size (32, 4).
@@ -256,7 +256,7 @@ def test_portable_kernel_matches_twin(dtype, shape):
     """The portable kernel (the GPU build: standard OpenCL C, one pixel per work-item),
     compiled and run on PoCL, k2 = 0 and k2 of both signs."""
     frame = textured(shape, dtype, seed=4)
-    ctx, queue = default_context()
+    _, queue = default_context()
     config = KernelConfig.for_device(queue.device, dtype, "portable")
     corr = Corrector(shape, dtype, fill=2, config=config)
     assert corr.config.source == "undistort_portable.cl" and corr.config.item_pixels == 1
@@ -338,8 +338,9 @@ def test_no_access_outside_the_frames(gather, tmp_path):
 def test_kernel_config_for_device(monkeypatch):
     import dataclasses
 
-    from zoomcorr import InputError
     from zoomcorr.host.kernelconfig import FRAME_PARAMS
+
+    from zoomcorr import InputError
 
     _, queue = default_context()
     cfg = KernelConfig.for_device(queue.device, np.uint8)

@@ -9,7 +9,7 @@ import numpy as np
 
 from ..host.calibration import Calibration
 from ..host.errors import InputError
-from ..host.imageio import atomic_output
+from ..host.imageio import output_file
 from .estimate import estimate
 from .zoomfit import _candidates, fit_zoom_law, leave_one_out
 
@@ -113,7 +113,7 @@ def plot_law(calibration, path, reference=None):
         axes[1, j].set_title("leave-one-out residual", fontsize=8)
         axes[1, j].set_xlabel("focal length (mm)")
     fig.tight_layout()
-    with atomic_output(Path(path)) as tmp:
+    with output_file(path, suffixes=(".png",)) as tmp:
         fig.savefig(tmp, dpi=90)
     plt.close(fig)
     return Path(path)

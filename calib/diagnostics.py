@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from ..host.corrector import Corrector
-from ..host.imageio import atomic_output, write_image
+from ..host.imageio import output_file, write_image
 from .edges import detect_edges, to_gray_float
 from .refine import group_points
 from .search import SearchConfig, VoteEngine, subsample
@@ -79,7 +79,7 @@ def save_diagnostics(image, est, out_dir, config: SearchConfig = SearchConfig(),
     ax.set_title(f"votes against k1 at centre ({est.xc:.1f}, {est.yc:.1f})")
     ax.legend(loc="best", fontsize=8)
     fig.tight_layout()
-    with atomic_output(out / "votes_k1.png") as tmp:
+    with output_file(out / "votes_k1.png") as tmp:
         fig.savefig(tmp)
     plt.close(fig)
     written.append(out / "votes_k1.png")

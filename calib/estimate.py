@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import math
+import os
 import time
 from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
+from ..host.imageio import read_image
 from ..host.model import DivisionModel
 from .edges import detect_edges
 from .refine import refine, robust_cost
@@ -169,7 +171,8 @@ def estimate(image, centre="search", config: SearchConfig = SearchConfig(), engi
 
     Parameters
     ----------
-    image : ndarray, HxW or HxWxC (BGR), uint8, uint16 or float
+    image : ndarray, HxW or HxWxC (BGR), uint8, uint16 or float; or a path
+        An image file is read as :func:`~zoomcorr.host.imageio.read_image` does.
     centre : {"search", "fixed"}
         Search the centre in the central 10 % window, or fix it at the image centre.
     config : SearchConfig
@@ -183,6 +186,8 @@ def estimate(image, centre="search", config: SearchConfig = SearchConfig(), engi
     Estimate
     """
     t0 = time.perf_counter()
+    if isinstance(image, (str, os.PathLike)):
+        image = read_image(image)
     image = np.asarray(image)
     h0, w0 = image.shape[:2]
     factor = -(-max(h0, w0) // MAX_SIDE)

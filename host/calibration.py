@@ -24,11 +24,67 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 from .errors import InputError
-from .imageio import atomic_output, check_output_path
+from .imageio import output_file
 from .zoomlaw import PAPER_FRAME_SIZE, PAPER_LAW, ZoomLaw
 
 SCHEMA = "zoomcorr.calibration"
 SCHEMA_VERSION = 2
+
+
+@dataclass(frozen=True)
+class FrameView:
+    """Frames that show the calibrated frame's ``crop`` (x, y, w, h), resampled to ``size``.
+
+    Calling it on a model of the calibrated frame gives the model of these
+    frames: centre shifted by the crop's corner, then everything scaled by
+    ``size / crop size`` (:meth:`DivisionModel.scaled`).
+    """
+
+    size: tuple
+    crop: tuple
+
+    @classmethod
+    def of(cls, calibrated, size=None, crop=None):
+        w0, h0 = (int(v) for v in calibrated)
+        w, h = (w0, h0) if size is None else (int(v) for v in size)
+        if w < 2 or h < 2:
+            raise InputError(f"frame size must be at least 2x2, got {w}x{h}")
+        if crop is None:
+            box = (0.0, 0.0, float(w0), float(h0))
+        elif isinstance(crop, str):
+            if crop not in ("center", "centre"):
+                raise InputError(f"crop must be X,Y,W,H or 'center', got {crop!r}")
+            cw, ch = (w0, w0 * h / w) if w / h >= w0 / h0 else (h0 * w / h, h0)
+            box = ((w0 - cw) / 2, (h0 - ch) / 2, float(cw), float(ch))
+        else:
+            try:
+                box = tuple(float(v) for v in crop)
+            except (TypeError, ValueError):
+                box = ()
+            if len(box) != 4:
+                raise InputError(f"crop must be (x, y, w, h) of the calibrated frame, got {crop!r}")
+            x, y, cw, ch = box
+            if not (cw >= 2 and ch >= 2 and x >= 0 and y >= 0 and x + cw <= w0 + 1e-9 and y + ch <= h0 + 1e-9):
+                raise InputError(f"crop {x:g},{y:g},{cw:g},{ch:g} does not lie inside the calibrated "
+                                 f"{w0}x{h0} frame")
+        x, y, cw, ch = box
+        if abs((h / ch) / (w / cw) - 1) > 1.5 / min(h, ch):
+            what = "the calibration's" if crop is None else f"the crop {cw:g}x{ch:g} of the calibration's"
+            hint = "; give the part of the calibrated frame the video shows (--crop X,Y,W,H or --crop center)" \
+                if crop is None else ""
+            raise InputError(f"frames of {w}x{h} are not {what} {w0}x{h0} frame at another scale "
+                             f"(aspect {w / h:.4f}, expected {cw / ch:.4f}){hint}")
+        return cls((w, h), box)
+
+    @property
+    def identity(self):
+        return self.crop[:2] == (0.0, 0.0) and self.size == tuple(int(v) for v in self.crop[2:])
+
+    def __call__(self, model):
+        if self.identity:
+            return model
+        x, y, cw, ch = self.crop
+        return model.cropped(x, y).scaled(self.size[0] / cw, self.size[1] / ch)
 
 
 @dataclass
@@ -106,16 +162,11 @@ class Calibration:
 
     def save(self, path):
         """Write the file atomically (temporary file in the same folder, then rename)."""
-        p = Path(path)
-        if not p.parent.resolve().is_dir():
-            raise InputError(f"output folder {str(p.parent)!r} does not exist")
         data = self.to_dict()
         data["provenance"].setdefault("created", datetime.now(timezone.utc).isoformat(timespec="seconds"))
-        with atomic_output(p) as tmp:
-            with open(tmp, "w") as fh:
-                json.dump(data, fh, indent=2)
-                fh.write("\n")
-        return p
+        with output_file(path, suffixes=(".json",)) as tmp:
+            tmp.write_text(json.dumps(data, indent=2) + "\n")
+        return Path(path)
 
     def remap_maps(self, focal_mm, size=None, strict=False):
         """``cv2.remap`` maps of the correction at ``focal_mm``, for OpenCV users.
@@ -145,18 +196,25 @@ class Calibration:
         src = np.where(np.isfinite(src), src, -1.0)
         return (src[:, 0].reshape(h, w).astype(np.float32), src[:, 1].reshape(h, w).astype(np.float32))
 
-    def model_at(self, focal_mm, size=None, strict=False):
-        """The :class:`DivisionModel` at ``focal_mm`` for frames of ``size`` (default: the calibration's)."""
-        model = self.at(focal_mm, strict=strict)
-        w0, h0 = self.frame_size
-        if size is None or tuple(size) == (w0, h0):
-            return model, (w0, h0)
-        w, h = (int(v) for v in size)
-        s = w / w0
-        if w < 2 or h < 2 or abs(h / h0 - s) > 1.5 / min(h0, h):
-            raise InputError(f"size {w}x{h} is not the calibration's {w0}x{h0} frame at another scale; "
-                             "expected the same aspect ratio")
-        return model.scaled(s), (w, h)
+    def model_at(self, focal_mm, size=None, strict=False, crop=None):
+        """The :class:`DivisionModel` at ``focal_mm`` for frames of ``size`` (see :meth:`frames`)."""
+        view = self.frames(size, crop)
+        return view(self.at(focal_mm, strict=strict)), view.size
+
+    def frames(self, size=None, crop=None):
+        """How the calibration applies to frames of another size: a :class:`FrameView`.
+
+        Parameters
+        ----------
+        size : (int, int), optional
+            The frames' (width, height); the calibration's by default.
+        crop : (x, y, w, h) or "center", optional
+            The part of the calibrated frame the frames show, in calibrated
+            pixels; "center" is the largest centred part with the frames'
+            aspect. Without it, the frames must be the whole calibrated frame
+            at some scale (same aspect ratio).
+        """
+        return FrameView.of(self.frame_size, size, crop)
 
     def export_opencv(self, path, focal_mm, strict=False):
         """Write an OpenCV FileStorage YAML whose K and D approximate the correction at ``focal_mm``.
@@ -178,7 +236,6 @@ class Calibration:
         import cv2
         import numpy as np
 
-        p = check_output_path(path, suffixes=(".yaml", ".yml", ".xml"))
         model = self.at(focal_mm, strict=strict)
         w, h = self.frame_size
         f = float(max(w, h))
@@ -194,7 +251,7 @@ class Calibration:
         ox, oy = self.remap_maps(focal_mm, strict=strict)
         ok = (ox >= 0) & (ox <= w - 1) & (oy >= 0) & (oy <= h - 1)
         err = float(np.max(np.hypot(mx - ox, my - oy)[ok])) if ok.any() else float("nan")
-        with atomic_output(p) as tmp:
+        with output_file(path, suffixes=(".yaml", ".yml", ".xml")) as tmp:
             fs = cv2.FileStorage(str(tmp), cv2.FILE_STORAGE_WRITE)
             fs.write("image_width", int(w))
             fs.write("image_height", int(h))

@@ -41,10 +41,24 @@ def read_image(path):
     return img
 
 
+#: The first bytes of the image formats read_image reads.
+_IMAGE_MAGIC = (b"\x89PNG\r\n\x1a\n", b"\xff\xd8\xff", b"II*\x00", b"MM\x00*", b"BM")
+
+
+def is_image_file(path):
+    """Whether ``path`` is a file that starts like a PNG, JPEG, TIFF or BMP (by content, not name)."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(8)
+    except OSError:
+        return False
+    return head.startswith(_IMAGE_MAGIC)
+
+
 def check_output_path(path, *inputs, suffixes=IMAGE_SUFFIXES):
     """Check that ``path`` can be written and is none of ``inputs``; return it as a Path."""
     p = Path(path)
-    if p.suffix.lower() not in suffixes:
+    if suffixes is not None and p.suffix.lower() not in suffixes:
         raise InputError(f"output {str(p)!r} must end in one of {', '.join(suffixes)}")
     if not p.parent.resolve().is_dir():
         raise InputError(f"output folder {str(p.parent)!r} does not exist")
@@ -77,6 +91,19 @@ def atomic_output(path):
         raise
 
 
+@contextlib.contextmanager
+def output_file(path, *inputs, suffixes=IMAGE_SUFFIXES):
+    """Check an output path (:func:`check_output_path`), then write it atomically (:func:`atomic_output`).
+
+    The one way every zoomcorr writer makes a file: yields the temporary path
+    to write; on success it is renamed to ``path`` with the umask's mode; on
+    failure ``path`` is left as it was. ``suffixes=None`` accepts any name.
+    """
+    p = check_output_path(path, *inputs, suffixes=suffixes)
+    with atomic_output(p) as tmp:
+        yield tmp
+
+
 def write_image(path, img, *, inputs=()):
     """Write ``img`` to ``path`` atomically (temporary file, then rename).
 
@@ -95,7 +122,7 @@ def write_image(path, img, *, inputs=()):
     ok, buf = cv2.imencode(p.suffix, img)
     if not ok:
         raise InputError(f"cannot encode a {img.dtype} {img.shape} image as {p.suffix}")
-    with atomic_output(p) as tmp:
+    with output_file(p, *inputs) as tmp:
         try:
             _write_bytes(tmp, buf)
         except OSError as exc:

@@ -334,6 +334,10 @@ class DivisionModel:
                               f"of k1 = {self.k1:.6g}, k2 = {self.k2:.6g}")
         return self.centre + s * d
 
+    def cropped(self, x0, y0):
+        """The same lens on the part of the frame whose top-left pixel is ``(x0, y0)``."""
+        return DivisionModel(self.k1, self.xc - x0, self.yc - y0, self.k2)
+
     def scaled(self, sx, sy=None):
         """The same lens on the frame resampled by ``sx`` (and ``sy``, default ``sx``): pixel
         centres map as ``x' + 0.5 = s (x + 0.5)``, k1 scales by ``1 / s^2``, k2 by ``1 / s^4``.

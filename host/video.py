@@ -1,193 +1,381 @@
-"""Correcting video: a focal length per frame, the zoom law, one corrector plan.
+"""Video in and out through FFmpeg's libraries (PyAV): the ends of the ``correct`` pipeline.
 
-The focal log is a CSV with a header naming its two columns: ``frame`` (or
-``time_s``) and ``focal_mm``. Focal lengths between entries are interpolated
-linearly; before the first and after the last entry the nearest is held.
+:class:`VideoSource` opens whatever FFmpeg opens (files of any container,
+MPEG-TS, ``rtsp://``, ``udp://``, ``srt://`` ...), decodes the first video
+stream frame by frame and hands on the packets of the other streams (audio,
+data such as KLV, subtitles) untouched. :class:`VideoSink` encodes the
+corrected frames, by default in the input's codec family (H.264 stays H.264,
+HEVC stays HEVC) at a high quality, with the input frames' timestamps (so
+variable frame rates survive), and copies the other streams' packets and the
+container's metadata. :func:`correct_video` joins them with
+:mod:`~zoomcorr.host.pipeline`.
 """
 
 from __future__ import annotations
 
-import csv
-import math
 import sys
-import time
+from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
 
-from .corrector import Corrector
 from .errors import InputError
-from .geometry import Geometry
-from .imageio import atomic_output
+from .focal import focal_source
+from .imageio import check_output_path, output_file
+from .pipeline import Frame, FrameCorrection, Progress, run_pipeline
 
-VIDEO_SUFFIXES = {".mp4": "mp4v", ".avi": "MJPG", ".mkv": "mp4v", ".mov": "mp4v"}
+#: The encoder of a decoded codec family, when the output keeps the input's.
+ENCODERS = {"h264": "libx264", "hevc": "libx265", "av1": "libsvtav1", "vp9": "libvpx-vp9", "vp8": "libvpx",
+            "mpeg4": "mpeg4", "mjpeg": "mjpeg", "mpeg2video": "mpeg2video", "prores": "prores_ks",
+            "ffv1": "ffv1", "rawvideo": "rawvideo", "dnxhd": "dnxhd"}
+#: Default constant rate factor of encoders that take one (visually lossless for x264/x265).
+DEFAULT_CRF = {"libx264": 18, "libx265": 20, "libsvtav1": 28, "libvpx-vp9": 24, "libvpx": 10}
+NETWORK_SCHEMES = ("rtsp://", "rtsps://", "rtmp://", "udp://", "srt://", "tcp://", "http://", "https://",
+                   "rtp://")
 
 
-def read_focal_log(path):
-    """Read a focal log: returns ``(key, values, focal_mm)``, key "frame" or "time_s".
-
-    Rows must be numeric, keys strictly increasing, focal lengths finite and
-    positive; a bad row raises :class:`InputError` naming its line.
-    """
-    p = Path(path)
+def _av():
     try:
-        lines = p.read_text().splitlines()
-    except OSError as exc:
-        raise InputError(f"cannot read focal log {str(p)!r}: {exc.strerror or exc}") from None
-    rows = list(csv.reader(lines))
-    if not rows:
-        raise InputError(f"focal log {str(p)!r} is empty")
-    header = [h.strip().lower() for h in rows[0]]
-    key = "frame" if "frame" in header else "time_s" if "time_s" in header else None
-    if key is None or "focal_mm" not in header:
-        raise InputError(f"focal log {str(p)!r} needs a header with 'frame' or 'time_s', and 'focal_mm'; got {rows[0]}")
-    ki, fi = header.index(key), header.index("focal_mm")
-    keys, focals = [], []
-    for n, row in enumerate(rows[1:], start=2):
-        if not row or all(not c.strip() for c in row):
-            continue
+        import av
+    except ImportError:  # pragma: no cover - a core dependency
+        raise InputError("video needs PyAV (pip install av)") from None
+    return av
+
+
+def is_url(name):
+    return str(name).lower().startswith(NETWORK_SCHEMES)
+
+
+class VideoSource:
+    """Decode the first video stream of ``url`` (a path or a network URL) frame by frame.
+
+    Iterating yields :class:`~zoomcorr.host.pipeline.Frame` objects (BGR
+    uint8; uint16 for sources deeper than 8 bits; gray for gray sources) and
+    the other streams' packets, in demuxing order. A packet that does not
+    decode is skipped and counted (``decode_errors``).
+    """
+
+    def __init__(self, url, timeout=10.0):
+        av = _av()
+        name = str(url)
+        if not is_url(name) and not Path(name).is_file():
+            raise InputError(f"video {name!r} does not exist or is not a file")
         try:
-            k, f = float(row[ki]), float(row[fi])
-        except (IndexError, ValueError):
-            raise InputError(f"focal log {p.name} line {n}: expected numbers in {key!r} and 'focal_mm', got {row}") from None
-        if not (math.isfinite(k) and math.isfinite(f) and f > 0):
-            raise InputError(f"focal log {p.name} line {n}: need finite values and focal_mm > 0, got {row}")
-        if keys and k <= keys[-1]:
-            raise InputError(f"focal log {p.name} line {n}: {key} {k:g} does not increase (previous {keys[-1]:g})")
-        keys.append(k)
-        focals.append(f)
-    if not keys:
-        raise InputError(f"focal log {str(p)!r} has no rows")
-    return key, np.array(keys), np.array(focals)
+            self.container = av.open(name, timeout=timeout)
+        except (av.error.FFmpegError, ValueError, OSError) as exc:
+            raise InputError(f"{name!r} could not be opened as a video by FFmpeg: {exc}") from None
+        self.name = name
+        if not self.container.streams.video:
+            self.container.close()
+            raise InputError(f"{name!r} has no video stream")
+        self.video = self.container.streams.video[0]
+        self.video.thread_type = "AUTO"
+        cc = self.video.codec_context
+        self.width, self.height = cc.width, cc.height
+        if self.width < 2 or self.height < 2:
+            self.container.close()
+            raise InputError(f"{name!r}: its video stream has no usable frame size ({self.width}x{self.height})")
+        fmt = self.video.format
+        deep = fmt is not None and max((c.bits for c in fmt.components), default=8) > 8
+        gray = fmt is not None and fmt.name.startswith("gray")
+        self.pix_fmt = ("gray16le" if deep else "gray") if gray else ("bgr48le" if deep else "bgr24")
+        self.others = [s for s in self.container.streams
+                       if s is not self.video and s.type in ("audio", "data", "subtitle")]
+        rate = self.video.average_rate or self.video.guessed_rate
+        self.rate = Fraction(rate) if rate else None
+        self.duration_s = (float(self.container.duration) / 1e6 if self.container.duration else None)
+        n = self.video.frames
+        if not n and self.duration_s and self.rate:
+            n = int(round(self.duration_s * float(self.rate)))
+        self.frames_hint = int(n or 0)
+        self.decode_errors = 0
+
+    def __iter__(self):
+        av = _av()
+        index, start = 0, None
+        tb = self.video.time_base
+        for packet in self.container.demux(self.video, *self.others):
+            if packet.stream is not self.video:
+                if packet.dts is not None:
+                    yield packet
+                continue
+            try:
+                frames = packet.decode()
+            except av.error.InvalidDataError:
+                self.decode_errors += 1
+                continue
+            for f in frames:
+                pts = f.pts if f.pts is not None else f.best_effort_timestamp
+                if pts is None:
+                    t = index / float(self.rate or 25)
+                else:
+                    t = float(pts * tb)
+                start = t if start is None else start
+                yield Frame(index, t - start, f.to_ndarray(format=self.pix_fmt), pts, tb)
+                index += 1
+        # frames the decoder still holds
+        try:
+            for f in self.video.codec_context.decode(None):
+                pts = f.pts if f.pts is not None else f.best_effort_timestamp
+                t = float(pts * tb) if pts is not None else index / float(self.rate or 25)
+                yield Frame(index, t - (start or 0.0), f.to_ndarray(format=self.pix_fmt), pts, tb)
+                index += 1
+        except (av.error.EOFError, av.error.InvalidDataError):
+            pass
+
+    def close(self):
+        self.container.close()
 
 
-def focal_per_frame(log, n_frames, fps):
-    """Focal length (mm) of frames 0..n_frames-1 from a focal log (see :func:`read_focal_log`)."""
-    key, keys, focals = log
-    t = np.arange(n_frames, dtype=np.float64)
-    if key == "time_s":
-        t = t / fps
-    return np.interp(t, keys, focals)
+def choose_encoder(source_codec, codec=None):
+    """The encoder name for ``codec`` (an encoder or a family, e.g. "h264"), or the input's family."""
+    av = _av()
+    wanted = codec or ENCODERS.get(source_codec, "libx264")
+    for name in (ENCODERS.get(wanted, wanted), wanted):
+        try:
+            c = av.codec.Codec(name, "w")
+        except (av.error.FFmpegError, ValueError):
+            continue
+        if c.type != "video":
+            raise InputError(f"codec {wanted!r} is not a video encoder")
+        return c.name
+    if codec:
+        raise InputError(f"FFmpeg has no encoder {codec!r} (e.g. libx264, libx265, libsvtav1, mpeg4)")
+    return "libx264"
 
 
-def correct_stream(frames, focals, calibration, fit="same", fill=0):
-    """Correct an iterable of frames, one focal length each (the Python API of ``correct VIDEO``).
+class VideoSink:
+    """Encode corrected frames into ``path`` (a file), copying the source's other streams.
 
     Parameters
     ----------
-    frames : iterable of ndarray
-        All of the calibration's frame size, one dtype and channel count.
-    focals : iterable of float
-        Focal length (mm) of each frame.
-    calibration : Calibration
-    fit : {"same", "full", "crop"} or Geometry
-        With "full" or "crop", one geometry for the whole sequence, covering
-        (or valid for) the law over the calibrated focal range.
-
-    Yields
-    ------
-    ndarray
-        The corrected frames, all of one size.
+    path : Path
+        Where to write (the container from its suffix).
+    source : VideoSource
+        Timing, codec family, other streams and metadata come from it.
+    size : (int, int)
+        Corrected frame (width, height).
+    pix_fmt : str
+        Pixel format of the corrected arrays (as the source decoded them).
+    codec, crf, bitrate, preset : optional
+        Encoder (or family), constant rate factor, bit rate (bit/s), preset.
+    suffix : str
+        The container's name suffix (``path`` may be a temporary name).
     """
-    corr = None
-    w, h = calibration.frame_size
-    for frame, f in zip(frames, focals):
-        if corr is None:
-            if frame.shape[1] != w or frame.shape[0] != h:
-                raise InputError(f"video frames are {frame.shape[1]}x{frame.shape[0]}, "
-                                 f"the calibration is for {w}x{h}")
-            geom = fit
-            if fit in ("full", "crop"):
-                lo, hi = calibration.law.focal_range_mm
-                models = [calibration.law.at(x) for x in np.geomspace(lo, hi, 48)]
-                geom = Geometry.full(models, w, h) if fit == "full" else Geometry.crop(models, w, h)
-            corr = Corrector(frame.shape, frame.dtype, fit=geom, fill=fill)
-        yield corr(np.ascontiguousarray(frame), calibration.at(f))
+
+    def __init__(self, path, source, size, pix_fmt, codec=None, crf=None, bitrate=None, preset=None,
+                 log=sys.stderr):
+        av = _av()
+        self.log = log
+        try:
+            self.out = av.open(str(path), "w")
+        except (av.error.FFmpegError, ValueError) as exc:
+            raise InputError(f"FFmpeg has no container for {Path(path).suffix!r} ({exc}); "
+                             f"expected e.g. .mp4, .mkv, .mov, .ts, .avi") from None
+        try:
+            self._setup(source, size, pix_fmt, codec, crf, bitrate, preset)
+        except BaseException:
+            self.out.close()
+            raise
+
+    def _setup(self, source, size, pix_fmt, codec, crf, bitrate, preset):
+        av = _av()
+        src = source.video
+        self.encoder = choose_encoder(src.codec_context.name, codec)
+        w, h = size
+        vs = self.out.add_stream(self.encoder, rate=source.rate or Fraction(25))
+        enc_formats = [f.name for f in (av.codec.Codec(self.encoder, "w").video_formats or [])]
+        want = src.codec_context.pix_fmt
+        vs.pix_fmt = want if (not enc_formats or want in enc_formats) else enc_formats[0]
+        # subsampled chroma needs even sizes: the odd last row or column is dropped
+        sub = av.VideoFormat(vs.pix_fmt)
+        self.crop = (w - w % 2, h - h % 2) if sub.name.startswith(("yuv420", "yuv422", "nv12", "yuvj4")) else (w, h)
+        vs.width, vs.height = self.crop
+        vs.time_base = src.time_base
+        vs.codec_context.time_base = src.time_base
+        opts = {}
+        if preset:
+            opts["preset"] = preset
+        if bitrate:
+            vs.bit_rate = int(bitrate)
+        elif crf is not None or self.encoder in DEFAULT_CRF:
+            if self.encoder not in DEFAULT_CRF:
+                raise InputError(f"--crf applies to {', '.join(DEFAULT_CRF)}; encoder {self.encoder} "
+                                 "takes --bitrate")
+            opts["crf"] = str(crf if crf is not None else DEFAULT_CRF[self.encoder])
+        else:
+            # no rate factor: the input's bit rate, or 0.1 bit per pixel at 25 frames/s
+            vs.bit_rate = int(src.bit_rate or source.container.bit_rate or 2.5 * w * h)
+        if self.encoder in ("libx264", "libx265"):
+            opts.setdefault("preset", "fast")
+        vs.codec_context.options = opts
+        self.video = vs
+        self.pix_fmt = pix_fmt
+        self.out.metadata.update({k: v for k, v in source.container.metadata.items()
+                                  if k not in ("encoder", "major_brand", "minor_version", "compatible_brands")})
+        supported = self.out.supported_codecs
+        trust = src.codec_context.name in supported or vs.codec_context.name in supported
+        self.copies, self.skipped = {}, []
+        for s in source.others:
+            name = s.codec_context.name if s.codec_context is not None else getattr(s, "name", None) or "?"
+            if trust and name not in supported:
+                self.skipped.append(f"#{s.index} {s.type} ({name})")
+                continue
+            try:
+                o = self.out.add_stream_from_template(s)
+            except (av.error.FFmpegError, ValueError, TypeError) as exc:
+                self.skipped.append(f"#{s.index} {s.type} ({name}: {exc})")
+                continue
+            o.metadata.update(s.metadata)
+            self.copies[s.index] = o
+        if self.skipped:
+            print(f"zoomcorr: warning: the output container {self.out.format.name} cannot hold stream(s) "
+                  f"{', '.join(self.skipped)}; not copied", file=self.log)
+        self.last_pts = None
+
+    def write(self, frame, image):
+        av = _av()
+        w, h = self.crop
+        if image.shape[1] != w or image.shape[0] != h:
+            image = np.ascontiguousarray(image[:h, :w])
+        vf = av.VideoFrame.from_ndarray(image, format=self.pix_fmt)
+        pts = frame.pts
+        if pts is None or (self.last_pts is not None and pts <= self.last_pts):
+            # no (or a repeated) timestamp: the next tick after the last one
+            step = int(round(1 / (float(self.video.time_base) * float(self.video.average_rate or 25))))
+            pts = (self.last_pts + max(step, 1)) if self.last_pts is not None else 0
+        self.last_pts = pts
+        vf.pts = pts
+        vf.time_base = self.video.time_base
+        for packet in self.video.encode(vf):
+            self.out.mux(packet)
+
+    def passthrough(self, packet):
+        o = self.copies.get(packet.stream_index)
+        if o is not None:
+            packet.stream = o
+            self.out.mux(packet)
+
+    def close(self):
+        try:
+            for packet in self.video.encode(None):
+                self.out.mux(packet)
+        finally:
+            self.out.close()
 
 
-def correct_video(src, dst, calibration, focal=None, focal_log=None, fit="same", progress=True,
+def correct_video(src, dst, params, focal=None, focal_log=None, *, fit="same", size=None, crop=None, fill=0,
+                  codec=None, crf=None, bitrate=None, preset=None, strict=False, progress=True,
                   log=sys.stderr):
-    """Correct a video file; every input frame gets an output frame.
+    """Correct a video (a file or a network stream) into a file, streaming.
 
-    The output is written to a temporary file beside ``dst`` and renamed when
-    complete: an interruption leaves no partial file under ``dst``.
+    Decoding, correction and encoding run overlapped, one frame at a time:
+    memory does not grow with the video's length. The output is written to
+    a temporary file beside ``dst`` and renamed when complete, so an
+    interruption leaves nothing under ``dst``.
+
+    Parameters
+    ----------
+    src : str or Path
+        Anything FFmpeg opens: a file (by content, whatever its name) or an
+        ``rtsp://``, ``udp://``, ``srt://`` ... URL.
+    dst : str or Path
+        Output file; its suffix picks the container.
+    params : Calibration or DivisionModel
+    focal, focal_log :
+        With a calibration, exactly one: a focal length (mm) for every frame,
+        or a CSV / DJI SRT log (a path or a :class:`~zoomcorr.host.focal.FocalLog`).
+    fit, size, crop, fill, strict :
+        As :class:`~zoomcorr.host.pipeline.FrameCorrection`.
+    codec, crf, bitrate, preset :
+        Encoder choice (default: the input's codec family) and quality.
+    progress : bool
+        A progress bar on stderr (only when it is a terminal); warnings are
+        printed to ``log`` either way.
 
     Returns
     -------
     dict
-        frames, seconds, frames_per_s (of the whole loop, decoding and
-        encoding included), focal range used.
+        frames, seconds, frames_per_s (the whole loop), codec, copied and
+        skipped streams, decode errors, focal range used, warnings.
     """
-    import cv2
+    from .calibration import Calibration
 
-    src, dst = Path(src), Path(dst)
-    if (focal is None) == (focal_log is None):
-        raise InputError("give exactly one of a fixed focal length and a focal log")
-    if dst.suffix.lower() not in VIDEO_SUFFIXES:
-        raise InputError(f"output {str(dst)!r} must end in one of {', '.join(VIDEO_SUFFIXES)}")
-    if src.resolve() == dst.resolve():
-        raise InputError(f"output {str(dst)!r} is the input; choose another name")
-    if not dst.parent.resolve().is_dir():
-        raise InputError(f"output folder {str(dst.parent)!r} does not exist")
-    if not src.is_file():
-        raise InputError(f"video {str(src)!r} does not exist or is not a file")
-    cap = cv2.VideoCapture(str(src))
-    if not cap.isOpened():
-        raise InputError(f"video {str(src)!r} could not be opened (unreadable or not a video)")
-    repeated = []
+    dst = Path(dst)
+    check_output_path(dst, *([] if is_url(src) else [src]), suffixes=None)
+    focal_src = focal_source(focal, focal_log, strict=strict) if isinstance(params, Calibration) else None
+    if not isinstance(params, Calibration) and (focal is not None or focal_log is not None):
+        raise InputError("fixed parameters need no focal length; a focal length or log goes with a calibration")
+    source = VideoSource(src)
     try:
-        fps = cap.get(cv2.CAP_PROP_FPS) or 25.0
-        n_hint = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
-        frames, misses = [], 0
-        # A frame that does not decode, before the container's frame count is
-        # reached, is replaced by the previous one (and reported), so that
-        # every input frame has an output frame; 25 bad frames in a row end it.
-        while True:
-            ok, frame = cap.read()
-            if ok:
-                frames.append(frame)
-                misses = 0
-                continue
-            if len(frames) >= n_hint or not frames:
-                break
-            misses += 1
-            if misses > 25:
-                break
-            repeated.append(len(frames))
-            frames.append(frames[-1])
+        stage = FrameCorrection(params, focal_src, (source.width, source.height), crop=crop, fit=fit, size=size,
+                                fill=fill, strict=strict)
+        bar = Progress(source.frames_hint, enabled=progress, file=log)
+        with output_file(dst, suffixes=None) as tmp:
+            sink = VideoSink(tmp, source, stage.output_size, source.pix_fmt, codec=codec, crf=crf,
+                             bitrate=bitrate, preset=preset, log=log)
+            try:
+                n = run_pipeline(source, stage, sink, progress=bar)
+            finally:
+                sink.close()
+                seconds = bar.close()
+            if n == 0:
+                raise InputError(f"video {str(src)!r} has no decodable frame")
     finally:
-        cap.release()
-    if not frames:
-        raise InputError(f"video {str(src)!r} has no decodable frame")
-    if repeated and progress:
-        print(f"warning: {len(repeated)} frame(s) did not decode and repeat the previous one: "
-              f"{repeated[:10]}{' ...' if len(repeated) > 10 else ''}", file=log)
-    n = len(frames)
-    if focal_log is not None:
-        focals = focal_per_frame(read_focal_log(focal_log), n, fps)
-    else:
-        focals = np.full(n, float(focal))
-    t0 = time.perf_counter()
-    written = 0
-    with atomic_output(dst) as tmp:
-        writer = None
+        source.close()
+    warnings = stage.warnings()
+    if source.decode_errors:
+        warnings.append(f"{source.decode_errors} packet(s) of the video did not decode and were skipped")
+    for line in warnings:
+        print(f"zoomcorr: warning: {line}", file=log)
+    return {"frames": n, "frames_in_header": source.frames_hint, "seconds": seconds,
+            "frames_per_s": n / max(seconds, 1e-9), "codec": sink.encoder,
+            "size": list(sink.crop), "copied_streams": len(sink.copies), "skipped_streams": sink.skipped,
+            "decode_errors": source.decode_errors,
+            "focal_mm": [float(v) for v in stage.focal_used] if stage.calibration is not None else None,
+            "warnings": warnings}
+
+
+def write_video(path, frames, fps=25, codec="libx264", audio_hz=None, crf=18, metadata=None):
+    """Write ``frames`` (BGR uint8 arrays) as a video, with a sine tone if ``audio_hz`` (for samples and tests)."""
+    av = _av()
+    frames = list(frames)
+    h, w = frames[0].shape[:2]
+    with output_file(path, suffixes=None) as tmp:
+        out = av.open(str(tmp), "w")
         try:
-            for i, out in enumerate(correct_stream(frames, focals, calibration, fit=fit)):
-                if writer is None:
-                    fourcc = cv2.VideoWriter_fourcc(*VIDEO_SUFFIXES[dst.suffix.lower()])
-                    writer = cv2.VideoWriter(str(tmp), fourcc, fps, (out.shape[1], out.shape[0]))
-                    if not writer.isOpened():
-                        raise InputError(f"cannot write video {str(dst)!r} (codec for {dst.suffix} unavailable)")
-                writer.write(out)
-                written += 1
-                if progress and (i % 10 == 0 or i == n - 1):
-                    rate = (i + 1) / max(time.perf_counter() - t0, 1e-9)
-                    print(f"\rcorrecting frame {i + 1}/{n} ({rate:.1f} frames/s)", end="", file=log, flush=True)
+            vs = out.add_stream(codec, rate=Fraction(fps).limit_denominator(1001))
+            vs.width, vs.height, vs.pix_fmt = w, h, "yuv420p"
+            if codec in DEFAULT_CRF:
+                vs.codec_context.options = {"crf": str(crf)}
+            if metadata:
+                out.metadata.update(metadata)
+            a = None
+            if audio_hz:
+                a = out.add_stream("aac", rate=48000)
+                a.layout = "mono"
+            for i, img in enumerate(frames):
+                vf = av.VideoFrame.from_ndarray(img, format="bgr24")
+                vf.pts = i
+                vf.time_base = Fraction(1) / vs.codec_context.framerate if vs.codec_context.framerate \
+                    else Fraction(1, fps)
+                for p in vs.encode(vf):
+                    out.mux(p)
+            for p in vs.encode(None):
+                out.mux(p)
+            if a is not None:
+                n = int(round(len(frames) / fps * 48000))
+                t = np.arange(n) / 48000
+                tone = (0.3 * np.sin(2 * np.pi * audio_hz * t)).astype(np.float32)
+                for k in range(0, n, 1024):
+                    chunk = tone[k:k + 1024].reshape(1, -1)
+                    af = av.AudioFrame.from_ndarray(chunk, format="flt", layout="mono")
+                    af.sample_rate = 48000
+                    af.pts = k
+                    for p in a.encode(af):
+                        out.mux(p)
+                for p in a.encode(None):
+                    out.mux(p)
         finally:
-            if writer is not None:
-                writer.release()
-        if progress:
-            print(file=log)
-    seconds = time.perf_counter() - t0
-    return {"frames": written, "frames_in_header": n_hint, "repeated_frames": repeated, "seconds": seconds,
-            "frames_per_s": written / seconds, "focal_mm": [float(focals.min()), float(focals.max())]}
+            out.close()
+    return Path(path)

@@ -83,11 +83,12 @@ def environment(queue=None):
 
 def write_json(path, data):
     """Write JSON atomically (temporary file, then rename)."""
+    from ..host.imageio import output_file
+
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".part")
-    tmp.write_text(json.dumps(data, indent=2) + "\n")
-    os.replace(tmp, path)
+    with output_file(path, suffixes=(".json",)) as tmp:
+        tmp.write_text(json.dumps(data, indent=2) + "\n")
     return path
 
 
@@ -95,10 +96,11 @@ def save_figure(fig, path, dpi=90):
     """Save a matplotlib figure atomically as PNG and close it."""
     import matplotlib.pyplot as plt
 
+    from ..host.imageio import output_file
+
     path = Path(path)
-    tmp = path.with_name(path.name + ".part.png")
-    fig.savefig(tmp, dpi=dpi)
-    os.replace(tmp, path)
+    with output_file(path, suffixes=(".png",)) as tmp:
+        fig.savefig(tmp, dpi=dpi)
     plt.close(fig)
     return path
 

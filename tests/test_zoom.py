@@ -14,7 +14,6 @@ from zoomcorr.calib.calibrate import calibrate_templates
 from zoomcorr.calib.synth import chessboard, render_distorted
 from zoomcorr.calib.zoomfit import fit_zoom_law
 from zoomcorr.host.calibration import SCHEMA_VERSION, Calibration
-from zoomcorr.host.video import correct_stream, focal_per_frame, read_focal_log
 from zoomcorr.host.zoomlaw import PAPER_LAW, PAPER_TEMPLATE_FOCALS_MM
 
 EXE = str(Path(sys.executable).parent / "zoomcorr")
@@ -113,22 +112,6 @@ def test_malformed_json(tmp_path):
         Calibration.load(p)
 
 
-def test_focal_log(tmp_path):
-    p = tmp_path / "log.csv"
-    p.write_text("frame,focal_mm\n0,4\n10,14\n\n20,24\n")
-    log = read_focal_log(p)
-    np.testing.assert_allclose(focal_per_frame(log, 25, 25.0)[[0, 5, 10, 15, 20, 24]], [4, 9, 14, 19, 24, 24])
-    p.write_text("time_s,focal_mm\n0,4\n1,8\n")
-    np.testing.assert_allclose(focal_per_frame(read_focal_log(p), 26, 25.0)[[0, 25]], [4, 8])
-    for text, match in [("frame,focal_mm\n0,4\n0,5\n", "does not increase"),
-                        ("frame,focal_mm\n0,4\nx,5\n", "line 3"),
-                        ("a,b\n1,2\n", "needs a header"),
-                        ("frame,focal_mm\n0,-4\n", "focal_mm > 0")]:
-        p.write_text(text)
-        with pytest.raises(InputError, match=match):
-            read_focal_log(p)
-
-
 def board(x, y):
     return chessboard(x, y, square=32, origin=(7, 5), angle_deg=2)
 
@@ -146,36 +129,6 @@ def test_calibrate_from_templates_refuses_blank_ones():
         assert abs(cal.at(f).k1 - PAPER_LAW.at(f).k1) < 4e-8
     with pytest.raises(InputError, match="only 1 of 2"):
         calibrate_templates(templates[1:3], progress=False)
-
-
-def test_correct_stream_and_video(tmp_path):
-    cal = Calibration.paper_camera()
-    rng = np.random.default_rng(0)
-    frames = [cv2.GaussianBlur((rng.random((576, 720, 3)) * 255).astype(np.uint8), (0, 0), 2) for _ in range(6)]
-    focals = [4.0, 8.0, 12.0, 20.0, 35.0, 50.0]
-    out = list(correct_stream(frames, focals, cal, fit="crop"))
-    assert len(out) == 6 and len({o.shape for o in out}) == 1
-    src = tmp_path / "in.avi"
-    wr = cv2.VideoWriter(str(src), cv2.VideoWriter_fourcc(*"MJPG"), 25, (720, 576))
-    for fr in frames:
-        wr.write(fr)
-    wr.release()
-    log = tmp_path / "log.csv"
-    log.write_text("frame,focal_mm\n0,4\n5,50\n")
-    cal.save(tmp_path / "lens.json")
-    r = subprocess.run([EXE, "correct", str(src), "-o", str(tmp_path / "out.avi"), "--calib",
-                        str(tmp_path / "lens.json"), "--focal-log", str(log)], capture_output=True, text=True,
-                       timeout=300)
-    assert r.returncode == 0, r.stderr
-    cap = cv2.VideoCapture(str(tmp_path / "out.avi"))
-    n = 0
-    while cap.read()[0]:
-        n += 1
-    assert n == 6
-    assert not [p for p in tmp_path.iterdir() if ".part" in p.name]
-    r = subprocess.run([EXE, "correct", str(src), "-o", str(src), "--calib", str(tmp_path / "lens.json"),
-                        "--focal", "5"], capture_output=True, text=True, timeout=300)
-    assert r.returncode == 2 and "is the input" in r.stderr
 
 
 def test_cli_calibrate(tmp_path):

@@ -11,6 +11,7 @@ import json
 import re
 import sys
 import time
+import warnings
 
 import numpy as np
 
@@ -66,59 +67,103 @@ def cmd_info(args):
     return 0
 
 
-def _model_for_image(args, w, h):
+def _crop(text):
+    if text.strip().lower() in ("center", "centre"):
+        return "center"
+    try:
+        box = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        box = ()
+    if len(box) != 4:
+        raise argparse.ArgumentTypeError(f"expected X,Y,W,H (px of the calibrated frame) or 'center', got {text!r}")
+    return box
+
+
+def _params(args, w, h):
+    """(Calibration or DivisionModel, focal source or None) from --calib/--focal/--focal-log or --k1/--k2/--center."""
+    from .host.focal import focal_source
     from .host.model import DivisionModel
 
+    given = [f"--{n}" for n in ("k1", "k2", "center") if getattr(args, n) is not None]
     if args.calib is not None:
-        given = [f"--{n}" for n in ("k1", "k2", "center") if getattr(args, n) is not None]
         if given:
             raise InputError(f"{', '.join(given)} and --calib both give the parameters; use one or the other")
-        if args.focal is None:
-            raise InputError("with --calib, give --focal F (mm) for an image")
-        return _load_calibration(args.calib, w, h).at(args.focal, strict=args.strict)
+        from .host.calibration import Calibration
+
+        return Calibration.load(args.calib), focal_source(args.focal, args.focal_log, strict=args.strict)
     if args.k1 is None:
-        raise InputError("give --k1 [--k2] (and optionally --center), or --calib with --focal")
+        raise InputError("give --k1 [--k2] [--center], or --calib with --focal or --focal-log")
+    focal_given = [n for n, v in (("--focal", args.focal), ("--focal-log", args.focal_log)) if v is not None]
+    if focal_given or args.crop is not None:
+        what = ", ".join(focal_given + (["--crop"] if args.crop is not None else []))
+        raise InputError(f"{what} needs --calib; with --k1 the parameters are those of the frames as given")
     xc, yc = args.center if args.center is not None else ((w - 1) / 2, (h - 1) / 2)
-    return DivisionModel(args.k1, xc, yc, args.k2 or 0.0)
-
-
-def _load_calibration(path, w=None, h=None):
-    from .host.calibration import Calibration
-
-    cal = Calibration.load(path)
-    if w is not None and tuple(cal.frame_size) != (w, h):
-        raise InputError(f"calibration {path} is for {cal.frame_size[0]}x{cal.frame_size[1]} frames, "
-                         f"the input is {w}x{h}")
-    return cal
+    return DivisionModel(args.k1, xc, yc, args.k2 or 0.0), None
 
 
 def cmd_correct(args):
     from pathlib import Path
 
+    from .host.calibration import Calibration
     from .host.corrector import Corrector
-    from .host.imageio import check_output_path, read_image, write_image
-    from .host.video import VIDEO_SUFFIXES, correct_video
+    from .host.geometry import Geometry
+    from .host.imageio import IMAGE_SUFFIXES, check_output_path, is_image_file, read_image, write_image
+    from .host.video import correct_video, is_url
 
-    if Path(args.input).suffix.lower() in VIDEO_SUFFIXES:
-        if args.calib is None or (args.focal is None) == (args.focal_log is None):
-            raise InputError("a video needs --calib lens.json and one of --focal F or --focal-log LOG.csv")
-        cal = _load_calibration(args.calib)
-        stats = correct_video(args.input, args.output, cal, focal=args.focal, focal_log=args.focal_log,
-                              fit=args.fit, progress=not args.quiet)
-        print(f"{args.input} -> {args.output}: {stats['frames']} frames, {stats['frames_per_s']:.1f} frames/s "
-              f"(decode + correct + encode), focal {stats['focal_mm'][0]:g}-{stats['focal_mm'][1]:g} mm")
+    named_image = Path(args.input).suffix.lower() in IMAGE_SUFFIXES
+    if is_url(args.input) or (Path(args.input).is_file() and not named_image and not is_image_file(args.input)):
+        # a video (or a stream): anything FFmpeg opens that is not an image
+        size = (0, 0)
+        if args.calib is None and args.center is None:   # the default centre needs the frame size
+            from .host.video import VideoSource
+
+            src = VideoSource(args.input)
+            size = (src.width, src.height)
+            src.close()
+        params, focal = _params(args, *size)
+        stats = correct_video(args.input, args.output, params, focal_log=focal, fit=args.fit, size=args.size,
+                              crop=args.crop, fill=args.fill, codec=args.codec, crf=args.crf,
+                              bitrate=args.bitrate, preset=args.preset, strict=args.strict,
+                              progress=not args.quiet)
+        focal_txt = (f", focal {stats['focal_mm'][0]:g}-{stats['focal_mm'][1]:g} mm" if stats["focal_mm"] else "")
+        print(f"{args.input} -> {args.output}: {stats['frames']} frames {stats['size'][0]}x{stats['size'][1]} "
+              f"{stats['codec']}, {stats['copied_streams']} other stream(s) copied, "
+              f"{stats['frames_per_s']:.1f} frames/s (decode + correct + encode){focal_txt}")
         return 0
     check_output_path(args.output, args.input)
     img = read_image(args.input)
     h, w = img.shape[:2]
-    model = _model_for_image(args, w, h)
+    params, focal = _params(args, w, h)
+    if isinstance(params, Calibration):
+        if args.focal is None:
+            raise InputError("an image needs --focal F (mm) with --calib (--focal-log is for videos)")
+        model, _ = params.model_at(args.focal, (w, h), strict=args.strict, crop=args.crop)
+    else:
+        model = params
+    fit = args.fit
+    if args.size is not None:
+        if fit == "same":
+            raise InputError("--size needs --fit full or --fit crop (--fit same keeps the input's size)")
+        fit = (Geometry.full if fit == "full" else Geometry.crop)(model, w, h, size=args.size)
     t0 = time.perf_counter()
-    corr = Corrector(img.shape, img.dtype, fit=args.fit, fill=args.fill)
+    corr = Corrector(img.shape, img.dtype, fit=fit, fill=args.fill)
     out = corr(img, model)
     seconds = time.perf_counter() - t0
     write_image(args.output, out, inputs=[args.input])
     print(f"{args.input}: {w}x{h} -> {args.output}: {out.shape[1]}x{out.shape[0]} "
           f"({model}, fit={args.fit}, {seconds * 1e3:.1f} ms with the plan's build)")
+    return 0
+
+
+def cmd_pipe(args):
+    from .host.pipeline import correct_pipe
+
+    w, h = args.size
+    params, focal = _params(args, w, h)
+    n = correct_pipe(sys.stdin.buffer, sys.stdout.buffer, w, h, params, pix_fmt=args.pix_fmt, focal=focal,
+                     fps=args.fps, crop=args.crop, fit=args.fit, fill=args.fill, strict=args.strict)
+    if not args.quiet:
+        print(f"zoomcorr pipe: {n} frames {w}x{h} {args.pix_fmt}", file=sys.stderr)
     return 0
 
 
@@ -186,6 +231,31 @@ def _size(text):
     if w < 2 or h < 2:
         raise argparse.ArgumentTypeError(f"frame size must be at least 2x2, got {text!r}")
     return w, h
+
+
+def _bitrate(text):
+    m = re.fullmatch(r"\s*(\d+(?:\.\d+)?)\s*([kKmM]?)\s*", text)
+    if not m:
+        raise argparse.ArgumentTypeError(f"expected a bit rate such as 8M, 2500k or 800000, got {text!r}")
+    return int(float(m.group(1)) * {"": 1, "k": 1e3, "m": 1e6}[m.group(2).lower()])
+
+
+def _add_params(p):
+    """The options that give the distortion parameters (correct, pipe)."""
+    p.add_argument("--k1", type=float, help="distortion coefficient, px^-2 (negative: barrel)")
+    p.add_argument("--k2", type=float, help="second coefficient, px^-4 (default 0: the one-parameter model)")
+    p.add_argument("--center", type=_pair, metavar="X,Y",
+                   help="distortion centre in px (pixel (0,0) = centre of the top-left pixel); default: frame centre")
+    p.add_argument("--calib", metavar="LENS.json", help="calibration file (zoom law)")
+    p.add_argument("--focal", type=float, metavar="MM", help="focal length of the image or of every frame")
+    p.add_argument("--focal-log", metavar="LOG",
+                   help="focal length per frame or time: CSV (frame or time_s, focal_mm) or DJI SRT (focal_len)")
+    p.add_argument("--crop", type=_crop, metavar="X,Y,W,H|center",
+                   help="the part of the calibrated frame the input shows (then scaled to the input size)")
+    p.add_argument("--strict", action="store_true",
+                   help="refuse focal lengths outside the calibrated range, and frames the focal log does not cover")
+    p.add_argument("--fill", type=_fill, default=0.0, metavar="V[,V,V]",
+                   help="value of pixels with no source (default 0)")
 
 
 def _check_json_output(path):
@@ -302,29 +372,47 @@ def build_parser():
                        description="List OpenCL platforms and devices, and the one zoomcorr chooses.")
     p.set_defaults(func=cmd_info)
 
-    p = sub.add_parser("correct", help="undistort an image or a video",
-                       description="Undistort an image (PNG, JPEG, TIFF) with the division model "
-                                   "x_u = c + (x_d - c) / (1 + k1 r_d^2 + k2 r_d^4), given --k1 [--k2] "
-                                   "[--center], or "
-                                   "--calib with --focal; or a video (MP4, AVI, MKV, MOV) with --calib and "
-                                   "--focal or --focal-log (CSV: frame or time_s, focal_mm).")
-    p.add_argument("input", metavar="IMAGE|VIDEO", help="distorted image or video")
-    p.add_argument("-o", "--output", required=True, metavar="OUT", help="corrected image (written atomically)")
-    p.add_argument("--k1", type=float, help="distortion coefficient, px^-2 (negative: barrel)")
-    p.add_argument("--k2", type=float, help="second coefficient, px^-4 (default 0: the one-parameter model)")
-    p.add_argument("--center", type=_pair, metavar="X,Y",
-                   help="distortion centre in px (pixel (0,0) = centre of the top-left pixel); default: image centre")
+    p = sub.add_parser("correct", help="undistort an image or a video (file or stream)",
+                       description="Undistort an image (PNG, JPEG, TIFF, BMP) or a video with the division "
+                                   "model x_u = c + (x_d - c) / (1 + k1 r_d^2 + k2 r_d^4): given --k1 [--k2] "
+                                   "[--center], or --calib with --focal (or, for a video, --focal-log: CSV "
+                                   "with frame or time_s and focal_mm, or DJI SRT telemetry). The input's kind "
+                                   "is told by its content; a video is anything FFmpeg opens (files, .ts, "
+                                   "rtsp://, udp://, srt:// ...). Videos stream: decode, correct and encode "
+                                   "overlap, one frame at a time; the output keeps the input's codec family, "
+                                   "timestamps, audio, data streams and metadata.")
+    p.add_argument("input", metavar="IMAGE|VIDEO|URL", help="distorted image, video file or stream URL")
+    p.add_argument("-o", "--output", required=True, metavar="OUT",
+                   help="corrected image or video (written to a temporary file, then renamed)")
+    _add_params(p)
     p.add_argument("--fit", choices=["same", "full", "crop"], default="same",
                    help="output geometry: input size unchanged, canvas of every source pixel, "
                         "or largest valid rectangle scaled to the input size (default: same)")
-    p.add_argument("--fill", type=_fill, default=0.0, metavar="V[,V,V]",
-                   help="value of pixels with no source (default 0)")
-    p.add_argument("--calib", metavar="LENS.json", help="calibration file (zoom law)")
-    p.add_argument("--focal", type=float, metavar="MM", help="focal length of the image or of every frame")
-    p.add_argument("--focal-log", metavar="LOG.csv", help="focal length per frame or time, for a video")
-    p.add_argument("--strict", action="store_true", help="refuse focal lengths outside the calibrated range")
-    p.add_argument("-q", "--quiet", action="store_true", help="no progress indicator")
+    p.add_argument("--size", type=_size, metavar="WxH", help="output size with --fit full or crop")
+    p.add_argument("--codec", help="video encoder or family (libx264, h264, hevc, libsvtav1, mpeg4 ...; "
+                                   "default: the input's family)")
+    p.add_argument("--crf", type=float, help="constant rate factor (x264 default 18, x265 20)")
+    p.add_argument("--bitrate", type=_bitrate, metavar="B", help="video bit rate, e.g. 8M or 2500k (instead of --crf)")
+    p.add_argument("--preset", help="encoder preset (x264/x265 default: fast)")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_correct)
+
+    p = sub.add_parser("pipe", help="raw frames on stdin -> corrected raw frames on stdout",
+                       description="Correct raw frames read from stdin and write them to stdout, nothing else "
+                                   "(messages go to stderr): it sits between two FFmpeg processes, e.g. "
+                                   "ffmpeg -i in.mp4 -f rawvideo -pix_fmt bgr24 - | zoomcorr pipe --size "
+                                   "1920x1080 --calib lens.json --focal 8 | ffmpeg -f rawvideo -pix_fmt "
+                                   "bgr24 -s 1920x1080 -r 25 -i - out.mp4")
+    p.add_argument("--size", type=_size, required=True, metavar="WxH", help="frame size")
+    p.add_argument("--pix-fmt", default="bgr24", choices=["bgr24", "rgb24", "gray", "bgra", "rgba", "gray16le",
+                                                          "bgr48le"], help="raw pixel format (default bgr24)")
+    p.add_argument("--fps", type=float, help="frame rate, for a focal log keyed by time")
+    _add_params(p)
+    p.add_argument("--fit", choices=["same", "crop"], default="same",
+                   help="same: input geometry; crop: largest valid rectangle over the calibrated range, "
+                        "scaled to the frame size")
+    p.add_argument("-q", "--quiet", action="store_true", help="no summary line on stderr")
+    p.set_defaults(func=cmd_pipe)
 
     p = sub.add_parser("calibrate", help="calibrate a zoom lens from templates at several focal lengths",
                        description="Estimate the parameters on each template (chessboards, parallel lines), "
@@ -409,6 +497,11 @@ def build_parser():
     return parser
 
 
+def _one_line_warning(message, category, filename, lineno, file=None, line=None):
+    """Warnings as one clean line on stderr (``--debug`` shows Python's own form)."""
+    print(f"zoomcorr: warning: {str(message).splitlines()[0]}", file=file or sys.stderr)
+
+
 def main(argv=None):
     parser = build_parser()
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -421,6 +514,8 @@ def main(argv=None):
         args.rest = [a for a in rest if a not in ("--search", "--")]
     else:
         args = parser.parse_args(argv)
+    if not args.debug:
+        warnings.showwarning = _one_line_warning
     try:
         return args.func(args)
     except KeyboardInterrupt:

@@ -25,7 +25,7 @@ import numpy as np
 
 from .host.calibration import Calibration
 from .host.corrector import Corrector
-from .host.imageio import atomic_output, read_image, write_image
+from .host.imageio import output_file, read_image, write_image
 from .host.zoomlaw import PAPER_LAW, PAPER_TEMPLATE_FOCALS_MM
 
 #: The IPOL 2014 method's estimate for the sample photo (zoomcorr/data/README.md).
@@ -116,20 +116,10 @@ def flight_views(photo, focals, size):
     return truths, frames
 
 
-def write_video(path, frames, fps=25.0):
-    import cv2
-
-    with atomic_output(path) as tmp:
-        wr = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps, (frames[0].shape[1], frames[0].shape[0]))
-        for fr in frames:
-            wr.write(fr)
-        wr.release()
-
-
 def run_demo(out_dir="demo-out", log=sys.stderr):
     """The whole main job; returns the summary written to ``summary.json``."""
     from .calib.calibrate import calibrate_templates, plot_law
-    from .host.video import correct_video
+    from .host.video import correct_video, write_video
 
     t_start = time.perf_counter()
     out = Path(out_dir)
@@ -157,13 +147,14 @@ def run_demo(out_dir="demo-out", log=sys.stderr):
     photo = read_image(sample_path("aero1.jpg"))
     focals = flight_focals()
     truths, frames = flight_views(photo, focals, size)
-    write_video(out / "flight_distorted.mp4", frames)
-    with atomic_output(out / "focal_log.csv") as tmp:
+    write_video(out / "flight_distorted.mp4", frames, fps=25, audio_hz=220,
+                metadata={"title": "zoomcorr demo: synthetic zoom flight over a real aerial photo"})
+    with output_file(out / "focal_log.csv", suffixes=None) as tmp:
         tmp.write_text("frame,focal_mm\n" + "".join(f"{i},{f:.4f}\n" for i, f in enumerate(focals)))
 
     # 5. correction: the video path end to end, and per-frame error in memory
     video = correct_video(out / "flight_distorted.mp4", out / "flight_corrected.mp4", Calibration.load(out / "lens.json"),
-                          focal_log=out / "focal_log.csv", log=log)
+                          focal_log=out / "focal_log.csv", progress=False, log=log)
     corr = Corrector(frames[0].shape, np.uint8)
     errors, geom_err, times = [], [], []
     margin = 8
@@ -209,6 +200,6 @@ def run_demo(out_dir="demo-out", log=sys.stderr):
                     "focal_log.csv", "summary.json"],
         "seconds": round(time.perf_counter() - t_start, 1),
     }
-    with atomic_output(out / "summary.json") as tmp:
+    with output_file(out / "summary.json", suffixes=None) as tmp:
         tmp.write_text(json.dumps(summary, indent=2) + "\n")
     return summary

@@ -1,0 +1,218 @@
+"""Focal-length sources: which focal length each video frame was taken at.
+
+Three kinds, one interface (:meth:`FocalSource.at`):
+
+- :class:`ConstantFocal`: one focal length for every frame;
+- :class:`FocalLog` from a CSV with a header naming ``frame`` (or ``time_s``)
+  and ``focal_mm``;
+- :class:`FocalLog` from DJI-style ``.SRT`` telemetry: subtitle blocks whose
+  text holds ``[focal_len: 24.00]``, keyed by the block's start time.
+
+A log is matched to frames by frame index (``frame``) or by the frame's time
+from the start of the video (``time_s``, SRT). Between entries the focal
+length is interpolated linearly; outside the log the nearest entry is held,
+and the frames this happens to are counted (:meth:`FocalLog.uncovered`) so
+that the caller can warn with the uncovered span, or refuse it (``strict``).
+The SRT ``focal_len`` value is used as written: the calibration must use the
+same convention (calibrate from frames of the same camera's telemetry).
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import re
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError
+from .pixels import check_finite_number
+
+
+class FocalSource:
+    """Interface: ``at(index, time_s) -> focal_mm`` for frame ``index`` shown at ``time_s``."""
+
+    def at(self, index, time_s):
+        raise NotImplementedError
+
+    def uncovered(self):
+        """A one-line account of frames outside the source's span, or None."""
+        return None
+
+
+class ConstantFocal(FocalSource):
+    """The same focal length (mm) for every frame."""
+
+    def __init__(self, focal_mm):
+        self.focal_mm = check_finite_number("focal length (mm)", focal_mm)
+        if self.focal_mm <= 0:
+            raise InputError(f"focal length must be > 0 mm, got {focal_mm!r}")
+
+    def at(self, index, time_s):
+        return self.focal_mm
+
+    def __repr__(self):
+        return f"ConstantFocal({self.focal_mm:g} mm)"
+
+
+class FocalLog(FocalSource):
+    """Focal lengths at increasing frame indices or times, interpolated between them.
+
+    Parameters
+    ----------
+    key : {"frame", "time_s"}
+        What ``keys`` count.
+    keys, focal_mm : sequences of float
+        Strictly increasing keys, positive focal lengths.
+    name : str
+        The log's name in messages.
+    end : float, optional
+        Where the log's coverage ends (for SRT, the last block's end time);
+        the last key by default.
+    strict : bool
+        Raise :class:`InputError` for the first frame outside the log instead
+        of holding the nearest entry.
+    """
+
+    def __init__(self, key, keys, focal_mm, name="focal log", end=None, strict=False):
+        if key not in ("frame", "time_s"):
+            raise InputError(f"focal log key must be 'frame' or 'time_s', got {key!r}")
+        self.key, self.name, self.strict = key, name, strict
+        self.keys = np.asarray(keys, np.float64)
+        self.focal_mm = np.asarray(focal_mm, np.float64)
+        if self.keys.size == 0 or self.keys.shape != self.focal_mm.shape:
+            raise InputError(f"{name} needs as many keys as focal lengths, and at least one")
+        self.end = float(self.keys[-1] if end is None else end)
+        self._outside = []      # (index, time_s) of frames outside the log
+        self._n_outside = 0
+
+    @property
+    def span(self):
+        """(first, last) key the log covers."""
+        return float(self.keys[0]), self.end
+
+    def at(self, index, time_s):
+        t = float(index if self.key == "frame" else time_s)
+        lo, hi = self.span
+        # half a frame of slack at each end: a log sampled once per frame covers its frames
+        if not lo - 1e-6 <= t <= hi + (0.5 if self.key == "frame" else 1e-3):
+            if self.strict:
+                raise InputError(f"frame {index} ({time_s:.3f} s) lies outside {self.name}, which covers "
+                                 f"{self._describe(lo)}-{self._describe(hi)} (strict: refused)")
+            self._n_outside += 1
+            if len(self._outside) < 2:
+                self._outside.append((index, time_s))
+            else:
+                self._outside[1] = (index, time_s)
+        return float(np.interp(t, self.keys, self.focal_mm))
+
+    def _describe(self, v):
+        return f"frame {v:g}" if self.key == "frame" else f"{v:.3f} s"
+
+    def uncovered(self):
+        if not self._n_outside:
+            return None
+        (i0, t0), (i1, t1) = self._outside[0], self._outside[-1]
+        lo, hi = self.span
+        return (f"{self._n_outside} frame(s) lie outside {self.name}, which covers {self._describe(lo)} to "
+                f"{self._describe(hi)}: frames {i0}-{i1} ({t0:.3f}-{t1:.3f} s) held the nearest entry "
+                f"(--strict refuses this)")
+
+    def __repr__(self):
+        return f"FocalLog({self.name}, {self.keys.size} entries by {self.key})"
+
+
+def read_focal_log(path, strict=False):
+    """A :class:`FocalLog` from a CSV or a DJI-style SRT file, told apart by content.
+
+    Raises :class:`InputError` naming the line of a malformed entry.
+    """
+    p = Path(path)
+    try:
+        text = p.read_text(errors="replace")
+    except OSError as exc:
+        raise InputError(f"cannot read focal log {str(p)!r}: {exc.strerror or exc}") from None
+    text = text.lstrip("\ufeff")
+    if _SRT_TIME.search(text[:2000]):
+        return _read_srt(text, p, strict)
+    return _read_csv(text, p, strict)
+
+
+def _read_csv(text, p, strict):
+    rows = list(csv.reader(text.splitlines()))
+    if not rows:
+        raise InputError(f"focal log {str(p)!r} is empty")
+    header = [h.strip().lower() for h in rows[0]]
+    key = "frame" if "frame" in header else "time_s" if "time_s" in header else None
+    if key is None or "focal_mm" not in header:
+        raise InputError(f"focal log {str(p)!r} needs a header with 'frame' or 'time_s', and 'focal_mm' "
+                         f"(or SRT telemetry with focal_len); got {rows[0]}")
+    ki, fi = header.index(key), header.index("focal_mm")
+    entries = []
+    for n, row in enumerate(rows[1:], start=2):
+        if not row or all(not c.strip() for c in row):
+            continue
+        try:
+            entries.append((n, float(row[ki]), float(row[fi])))
+        except (IndexError, ValueError):
+            raise InputError(f"focal log {p.name} line {n}: expected numbers in {key!r} and 'focal_mm', "
+                             f"got {row}") from None
+    keys, focals = _check_entries(entries, p, key)
+    return FocalLog(key, keys, focals, name=f"focal log {p.name}", strict=strict)
+
+
+_SRT_TIME = re.compile(r"(\d+):(\d\d):(\d\d)[,.](\d{1,3})\s*-->\s*(\d+):(\d\d):(\d\d)[,.](\d{1,3})")
+_FOCAL_LEN = re.compile(r"focal_len\s*[:=]\s*([-+]?[0-9]*\.?[0-9]+(?:[eE][-+]?\d+)?)")
+
+
+def _seconds(h, m, s, ms):
+    return int(h) * 3600 + int(m) * 60 + int(s) + int(ms.ljust(3, "0")) / 1000
+
+
+def _read_srt(text, p, strict):
+    """DJI-style SRT: each block's start time and its ``focal_len`` value."""
+    entries, end = [], None
+    lines = text.splitlines()
+    block_start = None
+    for n, line in enumerate(lines, start=1):
+        m = _SRT_TIME.search(line)
+        if m:
+            g = m.groups()
+            block_start = (n, _seconds(*g[:4]))
+            end = _seconds(*g[4:])
+            continue
+        f = _FOCAL_LEN.search(line)
+        if f and block_start is not None:
+            entries.append((n, block_start[1], float(f.group(1))))
+            block_start = None
+    if not entries:
+        raise InputError(f"focal log {p.name}: SRT telemetry without any 'focal_len' field")
+    keys, focals = _check_entries(entries, p, "time_s")
+    return FocalLog("time_s", keys, focals, name=f"telemetry {p.name}", end=max(end, keys[-1]), strict=strict)
+
+
+def _check_entries(entries, p, key):
+    if not entries:
+        raise InputError(f"focal log {str(p)!r} has no rows")
+    keys, focals = [], []
+    for n, k, f in entries:
+        if not (math.isfinite(k) and math.isfinite(f) and f > 0):
+            raise InputError(f"focal log {p.name} line {n}: need finite values and a focal length > 0, "
+                             f"got {key} {k:g}, focal {f:g}")
+        if keys and k <= keys[-1]:
+            raise InputError(f"focal log {p.name} line {n}: {key} {k:g} does not increase "
+                             f"(previous {keys[-1]:g})")
+        keys.append(k)
+        focals.append(f)
+    return keys, focals
+
+
+def focal_source(focal=None, focal_log=None, strict=False):
+    """The focal source of exactly one of a constant ``focal`` (mm) and a ``focal_log`` path."""
+    if (focal is None) == (focal_log is None):
+        raise InputError("give exactly one of a fixed focal length (--focal F) and a focal log "
+                         "(--focal-log LOG.csv|.SRT)")
+    if isinstance(focal_log, FocalSource):
+        return focal_log
+    return ConstantFocal(focal) if focal is not None else read_focal_log(focal_log, strict=strict)

@@ -1,0 +1,418 @@
+"""Streaming correction: source -> correction -> sink, one frame at a time, overlapped.
+
+A pipeline has three stages, each in its own thread, joined by bounded
+queues, so that memory does not grow with the length of the video and the
+slowest stage sets the rate:
+
+- a **source** is an iterable of :class:`Frame` objects (and of other items,
+  such as a container's audio packets, that travel through untouched);
+- the **correction** (:class:`FrameCorrection`) turns a frame into its
+  corrected image: the focal source gives the frame's focal length, the
+  calibration (or a fixed model) its parameters, one :class:`Corrector`
+  plan the pixels;
+- a **sink** has ``write(frame, image)`` and ``passthrough(item)``.
+
+:func:`run_pipeline` runs the three; the ``correct`` (video) and ``pipe``
+commands, the batch corrector and the GStreamer element are built on it.
+:class:`RawSource` and :class:`RawSink` are the raw-frame ends of ``pipe``.
+"""
+
+from __future__ import annotations
+
+import queue
+import sys
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from .corrector import Corrector
+from .errors import InputError
+from .focal import ConstantFocal, FocalLog, FocalSource
+from .geometry import Geometry
+from .model import DivisionModel
+
+#: Raw pixel formats of ``pipe``: channels and dtype.
+PIX_FMTS = {"gray": (1, np.uint8), "bgr24": (3, np.uint8), "rgb24": (3, np.uint8), "bgra": (4, np.uint8),
+            "rgba": (4, np.uint8), "gray16le": (1, np.dtype("<u2")), "bgr48le": (3, np.dtype("<u2"))}
+
+
+@dataclass
+class Frame:
+    """One decoded frame: its index, its time (s from the first frame) and its pixels.
+
+    ``pts`` and ``time_base`` are the container's timestamp, kept for the sink.
+    """
+
+    index: int
+    time_s: float
+    image: np.ndarray
+    pts: int = None
+    time_base: object = None
+
+
+class FrameCorrection:
+    """The correction stage: ``stage(frame) -> corrected image``.
+
+    Parameters
+    ----------
+    params : Calibration or DivisionModel
+        A zoom calibration (the model follows the focal length) or one fixed
+        model of the frames as they come.
+    focal : FocalSource, optional
+        Needed with a calibration.
+    frame_size : (int, int)
+        The frames' (width, height).
+    crop : (x, y, w, h) or "center", optional
+        The part of the calibrated frame that the frames show (see
+        :meth:`Calibration.frames`).
+    fit : {"same", "full", "crop"}
+        Output geometry; "full" and "crop" are fixed for the whole sequence
+        (over the calibrated focal range, or the fixed model).
+    size : (int, int), optional
+        Output (width, height) with ``fit`` "full" or "crop".
+    fill : float or sequence
+    strict : bool
+        Refuse focal lengths outside the calibrated range instead of
+        holding the nearest end (and counting them, see :meth:`warnings`).
+    """
+
+    def __init__(self, params, focal=None, frame_size=None, *, crop=None, fit="same", size=None, fill=0,
+                 strict=False):
+        from .calibration import Calibration
+
+        if fit not in ("same", "full", "crop"):
+            raise InputError(f"fit must be 'same', 'full' or 'crop', got {fit!r}")
+        if size is not None and fit == "same":
+            raise InputError("an output size needs fit 'full' or 'crop' (fit 'same' keeps the input's size)")
+        if frame_size is None:
+            raise InputError("FrameCorrection needs the frames' size (width, height)")
+        self.frame_size = tuple(int(v) for v in frame_size)
+        self.fit, self.size, self.fill, self.strict = fit, size, fill, strict
+        self.calibration = params if isinstance(params, Calibration) else None
+        if self.calibration is not None:
+            if focal is None:
+                raise InputError("a calibration needs a focal length source (--focal or --focal-log)")
+            self.focal = focal if isinstance(focal, FocalSource) else ConstantFocal(focal)
+            self.view = self.calibration.frames(self.frame_size, crop)
+            self.fixed = None
+        elif isinstance(params, DivisionModel):
+            if crop is not None:
+                raise InputError("--crop applies to a calibration's frame; with fixed parameters give "
+                                 "them for the frames as they are")
+            self.fixed = params.check_domain(*self.frame_size)
+            self.focal = None
+        else:
+            raise InputError(f"params must be a Calibration or a DivisionModel, got {type(params).__name__}")
+        self.geometry = self._geometry()
+        self.output_size = (self.geometry.width, self.geometry.height) if self.geometry is not None \
+            else self.frame_size
+        self.corrector = None
+        self.focal_used = [np.inf, -np.inf]
+        self._outside = [0, np.inf, -np.inf, None, None]   # count, lowest, highest focal, first/last index
+
+    def _geometry(self):
+        if self.fit == "same":
+            return None
+        w, h = self.frame_size
+        if self.fixed is not None:
+            models = [self.fixed]
+        else:
+            lo, hi = self.calibration.law.focal_range_mm
+            models = [self.view(self.calibration.at(f)) for f in np.geomspace(lo, hi, 48)]
+        make = Geometry.full if self.fit == "full" else Geometry.crop
+        return make(models, w, h, size=self.size)
+
+    def model(self, index, time_s):
+        """The model of frame ``index`` shown at ``time_s``."""
+        if self.fixed is not None:
+            return self.fixed
+        f = self.focal.at(index, time_s)
+        lo, hi = self.calibration.law.focal_range_mm
+        if not lo <= f <= hi:
+            if self.strict:
+                raise InputError(f"frame {index}: focal length {f:g} mm is outside the calibrated range "
+                                 f"{lo:g}-{hi:g} mm (strict: refused)")
+            o = self._outside
+            o[0] += 1
+            o[1], o[2] = min(o[1], f), max(o[2], f)
+            o[3] = index if o[3] is None else o[3]
+            o[4] = index
+            f = min(max(f, lo), hi)
+        self.focal_used = [min(self.focal_used[0], f), max(self.focal_used[1], f)]
+        return self.view(self.calibration.at(f))
+
+    def __call__(self, frame):
+        img = frame.image
+        if self.corrector is None:
+            w, h = self.frame_size
+            if img.shape[1] != w or img.shape[0] != h:
+                raise InputError(f"frames are {img.shape[1]}x{img.shape[0]}, expected {w}x{h}")
+            self.corrector = Corrector(img.shape, img.dtype, fit=self.geometry or "same", fill=self.fill)
+        return self.corrector(np.ascontiguousarray(img), self.model(frame.index, frame.time_s))
+
+    def warnings(self):
+        """One line per thing the user should know about the run (focal range, log coverage)."""
+        lines = []
+        n, lo_f, hi_f, first, last = self._outside
+        if n:
+            lo, hi = self.calibration.law.focal_range_mm
+            lines.append(f"{n} frame(s) ({first}-{last}) had focal lengths {lo_f:g}-{hi_f:g} mm, outside the "
+                         f"calibrated range {lo:g}-{hi:g} mm: the nearest end was used (--strict refuses)")
+        if self.focal is not None and self.focal.uncovered():
+            lines.append(self.focal.uncovered())
+        return lines
+
+
+class _Stop(Exception):
+    """Another stage failed: this one stops."""
+
+
+def _put(q, item, stop):
+    while True:
+        if stop.is_set():
+            raise _Stop
+        try:
+            q.put(item, timeout=0.1)
+            return
+        except queue.Full:
+            continue
+
+
+def _get(q, stop):
+    while True:
+        if stop.is_set():
+            raise _Stop
+        try:
+            return q.get(timeout=0.1)
+        except queue.Empty:
+            continue
+
+
+_END = object()
+
+
+def run_pipeline(source, correct, sink, depth=4, progress=None):
+    """Run source -> correct -> sink with the stages overlapped in threads.
+
+    Parameters
+    ----------
+    source : iterable
+        :class:`Frame` objects, and other items to pass through in order.
+    correct : callable
+        ``correct(frame) -> image``.
+    sink : object
+        ``sink.write(frame, image)`` for frames, ``sink.passthrough(item)``
+        for the rest; called from the calling thread.
+    depth : int
+        Items each queue holds: with the three stages' own, at most
+        ``2 * depth + 3`` frames exist at a time.
+    progress : callable, optional
+        ``progress(frames_done)`` after each frame is written.
+
+    Returns
+    -------
+    int
+        Frames written. The first error of any stage is raised here, after
+        the other stages have stopped.
+    """
+    decoded, corrected = queue.Queue(depth), queue.Queue(depth)
+    stop = threading.Event()
+    errors = []
+
+    def guarded(fn):
+        def run():
+            try:
+                fn()
+            except _Stop:
+                pass
+            except BaseException as exc:  # handed to the calling thread
+                errors.append(exc)
+                stop.set()
+        return run
+
+    def read():
+        for item in source:
+            _put(decoded, item, stop)
+        _put(decoded, _END, stop)
+
+    def work():
+        while True:
+            item = _get(decoded, stop)
+            if item is _END:
+                break
+            _put(corrected, (item, correct(item)) if isinstance(item, Frame) else (item, None), stop)
+        _put(corrected, _END, stop)
+
+    threads = [threading.Thread(target=guarded(fn), name=f"zoomcorr-{fn.__name__}", daemon=True)
+               for fn in (read, work)]
+    for t in threads:
+        t.start()
+    written = 0
+    try:
+        while True:
+            try:
+                got = _get(corrected, stop)
+            except _Stop:
+                break
+            if got is _END:
+                break
+            item, image = got
+            if image is None:
+                sink.passthrough(item)
+                continue
+            sink.write(item, image)
+            written += 1
+            if progress is not None:
+                progress(written)
+    except BaseException:
+        stop.set()
+        raise
+    finally:
+        stop.set() if errors else None
+        for t in threads:
+            t.join(timeout=30)
+    if errors:
+        raise errors[0]
+    return written
+
+
+class Progress:
+    """A progress bar on stderr (tqdm): true rate and ETA; silent when stderr is not a terminal."""
+
+    def __init__(self, total=None, enabled=True, desc="correcting", file=None):
+        from tqdm import tqdm
+
+        file = file or sys.stderr
+        self.t0 = time.perf_counter()
+        self.bar = tqdm(total=total or None, unit="frame", desc=desc, file=file, dynamic_ncols=True,
+                        disable=(None if enabled else True), mininterval=0.5)
+        self.done = 0
+
+    def __call__(self, n):
+        self.bar.update(n - self.done)
+        self.done = n
+
+    def close(self):
+        self.bar.close()
+        return time.perf_counter() - self.t0
+
+
+class RawSource:
+    """Raw frames of one size and pixel format, read from a binary stream (``pipe``'s stdin)."""
+
+    def __init__(self, stream, width, height, pix_fmt="bgr24", fps=None):
+        if pix_fmt not in PIX_FMTS:
+            raise InputError(f"pixel format {pix_fmt!r} is not one of {', '.join(PIX_FMTS)}")
+        if width < 2 or height < 2:
+            raise InputError(f"frame size must be at least 2x2, got {width}x{height}")
+        channels, dtype = PIX_FMTS[pix_fmt]
+        self.stream, self.fps = stream, fps
+        self.shape = (height, width) if channels == 1 else (height, width, channels)
+        self.dtype = np.dtype(dtype)
+        self.nbytes = int(np.prod(self.shape)) * self.dtype.itemsize
+
+    def __iter__(self):
+        index = 0
+        while True:
+            buf = bytearray(self.nbytes)
+            view, got = memoryview(buf), 0
+            while got < self.nbytes:
+                n = self.stream.readinto(view[got:])
+                if not n:
+                    break
+                got += n
+            if got == 0:
+                return
+            if got < self.nbytes:
+                raise InputError(f"input ended inside frame {index}: {got} of {self.nbytes} bytes "
+                                 f"(frame size or pixel format wrong?)")
+            image = np.frombuffer(buf, self.dtype).reshape(self.shape)
+            yield Frame(index, index / self.fps if self.fps else float("nan"), image)
+            index += 1
+
+
+class RawSink:
+    """Corrected frames as raw bytes on a binary stream (``pipe``'s stdout), nothing else."""
+
+    def __init__(self, stream):
+        self.stream = stream
+
+    def write(self, frame, image):
+        try:
+            self.stream.write(np.ascontiguousarray(image).data)
+        except BrokenPipeError:
+            raise InputError(f"the output pipe was closed after {frame.index} frame(s)") from None
+
+    def passthrough(self, item):  # raw streams carry nothing else
+        pass
+
+    def close(self):
+        try:
+            self.stream.flush()
+        except BrokenPipeError:
+            pass
+
+
+def correct_pipe(stdin, stdout, width, height, params, pix_fmt="bgr24", focal=None, fps=None, crop=None,
+                 fit="same", fill=0, strict=False, log=sys.stderr):
+    """Correct raw frames from ``stdin`` to ``stdout`` (the ``pipe`` command); returns frames done.
+
+    The output frames have the input's size and format: ``fit`` is "same"
+    or "crop" (the largest valid rectangle over the sequence, scaled to
+    the input size).
+    """
+    if fit not in ("same", "crop"):
+        raise InputError(f"pipe keeps the frame size: fit must be 'same' or 'crop', got {fit!r}")
+    if isinstance(focal, FocalLog) and focal.key == "time_s" and not fps:
+        raise InputError(f"{focal.name} is keyed by time: give --fps for the raw frames")
+    source = RawSource(stdin, width, height, pix_fmt, fps)
+    stage = FrameCorrection(params, focal, (width, height), crop=crop, fit=fit, fill=fill, strict=strict)
+    sink = RawSink(stdout)
+    try:
+        n = run_pipeline(source, stage, sink)
+    finally:
+        sink.close()
+    for line in stage.warnings():
+        print(f"zoomcorr: warning: {line}", file=log)
+    return n
+
+
+def correct_stream(frames, focals, calibration, fit="same", fill=0, size=None, crop=None):
+    """Correct an iterable of frames, one focal length each (in the calling thread).
+
+    Parameters
+    ----------
+    frames : iterable of ndarray
+        All of one size, dtype and channel count.
+    focals : iterable of float
+        Focal length (mm) of each frame.
+    calibration : Calibration
+    fit : {"same", "full", "crop"}
+        With "full" or "crop", one geometry for the whole sequence, covering
+        (or valid for) the law over the calibrated focal range.
+    size, crop :
+        As :class:`FrameCorrection`.
+
+    Yields
+    ------
+    ndarray
+        The corrected frames, all of one size.
+    """
+    stage = None
+    for i, (image, f) in enumerate(zip(frames, focals)):
+        if stage is None:
+            stage = FrameCorrection(calibration, _Focals(), (image.shape[1], image.shape[0]), crop=crop,
+                                    fit=fit, size=size, fill=fill)
+        stage.focal.current = f
+        yield stage(Frame(i, float("nan"), image))
+
+
+class _Focals(FocalSource):
+    """The focal length the caller just set (for :func:`correct_stream`)."""
+
+    current = None
+
+    def at(self, index, time_s):
+        return self.current

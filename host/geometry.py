@@ -136,7 +136,8 @@ class Geometry:
         if w * h > MAX_FULL_AREA_RATIO * width * height:
             raise InputError(
                 f"the full canvas would be {w}x{h} pixels, over {MAX_FULL_AREA_RATIO}x the "
-                f"{width}x{height} input; pass size=(w, h) to scale it, or use fit='crop'")
+                f"{width}x{height} input; give an output size (size=(w, h); --size WxH on the command line) "
+                "or use fit='crop'")
         return cls(w, h, float(x0), float(y0))
 
     @classmethod

@@ -23,6 +23,7 @@ import queue
 import sys
 import threading
 import time
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -32,6 +33,7 @@ from .errors import InputError
 from .focal import ConstantFocal, FocalLog, FocalSource
 from .geometry import Geometry
 from .model import DivisionModel
+from .zoomlaw import FocalRangeWarning
 
 #: Raw pixel formats of ``pipe``: channels and dtype.
 PIX_FMTS = {"gray": (1, np.uint8), "bgr24": (3, np.uint8), "rgb24": (3, np.uint8), "bgra": (4, np.uint8),
@@ -407,6 +409,9 @@ def correct_stream(frames, focals, calibration, fit="same", fill=0, size=None, c
                                     fit=fit, size=size, fill=fill)
         stage.focal.current = f
         yield stage(Frame(i, float("nan"), image))
+    if stage is not None:
+        for line in stage.warnings():
+            warnings.warn(line, FocalRangeWarning, stacklevel=2)
 
 
 class _Focals(FocalSource):

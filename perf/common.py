@@ -11,7 +11,23 @@ from pathlib import Path
 
 import numpy as np
 
-RESULTS = Path(os.environ.get("ZOOMCORR_RESULTS", Path.cwd() / "perf" / "results"))
+#: Where results go by default: $ZOOMCORR_RESULTS, else perf/results of the checkout the
+#: command runs in, else ./zoomcorr-results (``-o DIR`` chooses another folder).
+RESULTS = Path(os.environ.get("ZOOMCORR_RESULTS") or (
+    Path.cwd() / "perf" / "results" if (Path.cwd() / "perf").is_dir() else Path.cwd() / "zoomcorr-results"))
+
+
+def output_path(value, name):
+    """A benchmark's JSON path from ``-o``: a ``.json`` file as given, else ``name`` in that folder."""
+    p = Path(value) if value else RESULTS
+    return p if p.suffix.lower() == ".json" else p / name
+
+
+def add_output(ap, name):
+    """``-o/--output DIR|FILE.json`` (default: ``name`` in :data:`RESULTS`); the plot goes beside the JSON."""
+    ap.add_argument("-o", "--output", default=str(RESULTS / name), metavar="DIR|FILE.json",
+                    type=lambda v: output_path(v, name),
+                    help=f"results folder, or the JSON file (default {RESULTS / name}); the PNG goes beside it")
 
 
 def median_time(fn, repeats=20, warmup=3, min_seconds=0.0):
@@ -113,11 +129,11 @@ def finish_figure(fig, ax, title, path, legend_size=8):
     return save_figure(fig, path)
 
 
-def lensfun_parser(doc, output):
+def lensfun_parser(doc, name):
     """The argument parser of a benchmark over lensfun's database: ``--db`` and ``-o``."""
     import argparse
 
     ap = argparse.ArgumentParser(description=doc.splitlines()[0])
     ap.add_argument("--db", help="lensfun XML file or folder (default: the system's)")
-    ap.add_argument("-o", "--output", default=output)
+    add_output(ap, name)
     return ap

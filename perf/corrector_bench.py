@@ -17,6 +17,9 @@ uint8), the median time per frame after warm-up of:
 - ``cv_initmap_remap``: ``cv2.initUndistortRectifyMap`` + ``cv2.remap`` per
   frame, and ``cv_undistort``: ``cv2.undistort`` per frame (what an OpenCV
   user must do when the zoom changes);
+- ``ffmpeg_lenscorrection``: FFmpeg's own ``lenscorrection`` filter (bilinear),
+  on the same frames in an FFmpeg process (see :func:`ffmpeg_lenscorrection`),
+  what a user of FFmpeg's filters would otherwise choose;
 - ``numpy_twin``: the NumPy reference (720x576 only, it is slow).
 
 All of a case's contenders are timed in interleaved rounds (each round calls
@@ -41,7 +44,7 @@ import dataclasses
 from ..host.corrector import Corrector
 from ..host.model import DivisionModel
 from ..host.reference import undistort_reference
-from .common import RESULTS, environment, interleaved_times, median_time, save_figure, write_json
+from .common import add_output, environment, interleaved_times, median_time, save_figure, write_json
 
 SIZES = {"720x576": (720, 576), "1920x1080": (1920, 1080), "3840x2160": (3840, 2160)}
 
@@ -164,10 +167,73 @@ def bench_case(w, h, channels, repeats, with_twin):
            "cv_remap_16sc2": (cv16, 1), "cv_remap_32fc1": (cv32, 1),
            "cv_initmap_remap": (cv_init, 1), "cv_undistort": (cv_und, 1)}
     res = interleaved_times(fns, rounds=repeats)
+    peer = ffmpeg_lenscorrection(frames, m0, n_frames=16 if repeats < 10 else 64)
+    if peer is not None:
+        res["ffmpeg_lenscorrection"] = peer
     if with_twin:
         t = median_time(lambda: undistort_reference(*nxt()), repeats=3, warmup=1)
         res["numpy_twin"] = {"ms": t * 1e3, "fps": 1.0 / t}
     return res
+
+
+def ffmpeg_exe():
+    """An FFmpeg binary: imageio-ffmpeg's (pip), else the system's; None if neither."""
+    import shutil
+
+    try:
+        import imageio_ffmpeg
+        return imageio_ffmpeg.get_ffmpeg_exe()
+    except (ImportError, RuntimeError):
+        return shutil.which("ffmpeg")
+
+
+def ffmpeg_lenscorrection(frames, model, n_frames=64, runs=3):
+    """FFmpeg's ``lenscorrection`` filter (k1, bilinear) on the same frames, per frame.
+
+    FFmpeg runs as its own process on a raw file of the frames (planar, the
+    filter's own formats, so no conversion is inserted), once with the
+    filter and once with ``null``; the filter's cost per frame is the
+    difference of the median wall times over ``n_frames`` frames. Its k1 is
+    the first-order match of the division model's (``-k1`` times the squared
+    half-diagonal; the filter's model is polynomial), so the work is
+    comparable, not the pixels. Returns None without an FFmpeg binary.
+    """
+    import statistics
+    import subprocess
+    import tempfile
+    import time
+
+    exe = ffmpeg_exe()
+    if exe is None:
+        return None
+    h, w = frames[0].shape[:2]
+    gray = frames[0].ndim == 2
+    fmt = "gray" if gray else "gbrp"
+    planar = [f if gray else np.ascontiguousarray(f[..., [1, 0, 2]].transpose(2, 0, 1)) for f in frames]
+    k1 = -model.k1 * (w * w + h * h) / 4
+    lc = (f"lenscorrection=cx={(model.xc + 0.5) / w:.6f}:cy={(model.yc + 0.5) / h:.6f}:k1={k1:.6f}:k2=0"
+          ":i=bilinear")
+    loops = -(-n_frames // len(frames))
+    with tempfile.TemporaryDirectory() as tmp:
+        raw = Path(tmp) / "frames.raw"
+        raw.write_bytes(b"".join(p.tobytes() for p in planar))
+
+        def wall(vf):
+            cmd = [exe, "-v", "error", "-nostdin", "-f", "rawvideo", "-pix_fmt", fmt, "-s", f"{w}x{h}",
+                   "-stream_loop", str(loops - 1), "-i", str(raw), "-vf", vf, "-f", "null", "-"]
+            t0 = time.perf_counter()
+            subprocess.run(cmd, check=True, capture_output=True, timeout=600)
+            return time.perf_counter() - t0
+
+        times = {"null": [], "lens": []}
+        for _ in range(runs):
+            times["null"].append(wall("null"))
+            times["lens"].append(wall(lc))
+    frames_done = loops * len(frames)
+    t_null, t_lens = statistics.median(times["null"]), statistics.median(times["lens"])
+    per = max(t_lens - t_null, 1e-9) / frames_done
+    return {"ms": per * 1e3, "fps": 1.0 / per, "ms_whole_process": t_lens / frames_done * 1e3,
+            "filter": lc, "pix_fmt": fmt}
 
 
 def plot(results, path):
@@ -177,12 +243,13 @@ def plot(results, path):
 
     keys = ["zoomcorr", "zoomcorr_k2", "zoomcorr_nogather", "zoomcorr_batch", "zoomcorr_device",
             "cv_remap_16sc2", "cv_remap_32fc1",
-            "cv_initmap_remap", "cv_undistort"]
+            "cv_initmap_remap", "cv_undistort", "ffmpeg_lenscorrection"]
     cases = list(results)
     fig, ax = plt.subplots(figsize=(11, 4.5))
     width = 0.8 / len(keys)
     for i, k in enumerate(keys):
-        ax.bar(np.arange(len(cases)) + i * width, [results[c][k]["fps"] for c in cases], width, label=k)
+        ax.bar(np.arange(len(cases)) + i * width, [results[c].get(k, {"fps": 0})["fps"] for c in cases], width,
+               label=k)
     ax.set_xticks(np.arange(len(cases)) + 0.4 - width / 2)
     ax.set_xticklabels(cases, fontsize=8)
     ax.set_yscale("log")
@@ -200,7 +267,7 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="720x576 only, few repetitions (a smoke run)")
     ap.add_argument("--sizes", default=None, help="comma-separated, e.g. 720x576,1920x1080")
     ap.add_argument("--repeats", type=int, default=None)
-    ap.add_argument("-o", "--output", default=str(RESULTS / "corrector.json"))
+    add_output(ap, "corrector.json")
     args = ap.parse_args(argv)
     cv2.setNumThreads(os.cpu_count() or 1)
     sizes = args.sizes.split(",") if args.sizes else (["720x576"] if args.quick else list(SIZES))
@@ -218,7 +285,8 @@ def main(argv=None):
             print(f"{key:16s} zoomcorr {r['zoomcorr']['ms']:7.3f} ms ({r['zoomcorr']['fps']:7.1f} fps) | "
                   f"remap16 {r['cv_remap_16sc2']['ms']:7.3f} | initmap+remap {r['cv_initmap_remap']['ms']:7.3f}"
                   f" | device-only {r['zoomcorr_device']['ms']:7.3f} | batch {r['zoomcorr_batch']['ms']:7.3f}"
-                  f" | k2 {r['zoomcorr_k2']['ms']:7.3f} | no gathers {r['zoomcorr_nogather']['ms']:7.3f}",
+                  f" | k2 {r['zoomcorr_k2']['ms']:7.3f} | no gathers {r['zoomcorr_nogather']['ms']:7.3f}"
+                  f" | ffmpeg lenscorrection {r.get('ffmpeg_lenscorrection', {}).get('ms', float('nan')):7.3f}",
                   flush=True)
     ratios = {k: {"vs_remap_16sc2": v["cv_remap_16sc2"]["ms"] / v["zoomcorr"]["ms"],
                   "vs_remap_32fc1": v["cv_remap_32fc1"]["ms"] / v["zoomcorr"]["ms"],
@@ -226,7 +294,10 @@ def main(argv=None):
                   "vs_undistort": v["cv_undistort"]["ms"] / v["zoomcorr"]["ms"],
                   "k2_cost": v["zoomcorr_k2"]["ms"] / v["zoomcorr"]["ms"],
                   "k2_vs_remap_16sc2": v["cv_remap_16sc2"]["ms"] / v["zoomcorr_k2"]["ms"],
-                  "gathers_gain": v["zoomcorr_nogather"]["ms"] / v["zoomcorr"]["ms"]} for k, v in results.items()}
+                  "gathers_gain": v["zoomcorr_nogather"]["ms"] / v["zoomcorr"]["ms"],
+                  "vs_ffmpeg_lenscorrection": (v["ffmpeg_lenscorrection"]["ms"] / v["zoomcorr"]["ms"]
+                                               if "ffmpeg_lenscorrection" in v else None)}
+              for k, v in results.items()}
     corr = Corrector((8, 8), np.uint8)
     env = environment(corr.queue)
     env["kernel_config"] = {"uint8": corr.config.to_dict(), "avx512_gathers": corr.build_info()["gathers"]}

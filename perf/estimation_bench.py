@@ -41,7 +41,7 @@ from ..calib.importers import (
 from ..calib.refine import straightness_residuals
 from ..calib.synth import chessboard
 from ..host.errors import InputError
-from .common import RESULTS, finish_figure, lensfun_parser, write_json
+from .common import finish_figure, lensfun_parser, write_json
 
 SIZES = {"1920x1080": (1920, 1080), "3840x2160": (3840, 2160)}
 
@@ -234,7 +234,7 @@ def plot(rows, path):
 
 
 def main(argv=None):
-    ap = lensfun_parser(__doc__, str(RESULTS / "estimation.json"))
+    ap = lensfun_parser(__doc__, "estimation.json")
     ap.add_argument("--lenses", type=int, default=12, help="zoom lenses at 1080p (default 12)")
     ap.add_argument("--lenses-4k", type=int, default=4, help="of them, how many also at 4K (default 4)")
     ap.add_argument("--quick", action="store_true", help="2 lenses, 1080p only")

@@ -41,7 +41,7 @@ from ..calib.importers import (
 )
 from ..calib.zoomfit import _poly, fit_zoom_law
 from ..host.errors import InputError
-from .common import RESULTS, finish_figure, lensfun_parser, write_json
+from .common import finish_figure, lensfun_parser, write_json
 
 W, H = 720, 576
 KINDS = ("table", "quadratic_f", "rational", "inverse", "auto", "kf_hermite", "lensfun", "floor")
@@ -119,12 +119,13 @@ def plot(summary, path, title):
 
 
 def main(argv=None):
-    ap = lensfun_parser(__doc__, None)
+    ap = lensfun_parser(__doc__, "lensfun.json")
     ap.add_argument("--max-lenses", type=int, default=0, help="stop after this many lenses (0: all)")
     ap.add_argument("--model", choices=["best", "k1"], default="best",
                     help="the conversion: k2 where it fits better (default), or k1 alone")
     args = ap.parse_args(argv)
-    output = args.output or str(RESULTS / ("lensfun.json" if args.model == "best" else "lensfun_k1.json"))
+    output = args.output if args.model == "best" or args.output.name != "lensfun.json" \
+        else args.output.with_name("lensfun_k1.json")
     try:
         lenses = lensfun_lenses(args.db)
     except InputError as exc:

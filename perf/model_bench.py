@@ -24,7 +24,7 @@ import numpy as np
 
 from ..calib.importers import lensfun_lenses, lensfun_model_for
 from ..host.errors import InputError
-from .common import RESULTS, finish_figure, lensfun_parser, write_json
+from .common import finish_figure, lensfun_parser, write_json
 
 SIZES = ((720, 576), (1920, 1080), (3840, 2160))
 
@@ -48,7 +48,7 @@ def plot(table, path):
 
 
 def main(argv=None):
-    ap = lensfun_parser(__doc__, str(RESULTS / "model.json"))
+    ap = lensfun_parser(__doc__, "model.json")
     ap.add_argument("--max-profiles", type=int, default=0, help="stop after this many profiles (0: all)")
     args = ap.parse_args(argv)
     try:

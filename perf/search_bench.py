@@ -34,7 +34,7 @@ from ..calib.estimate import checkpoint_rmse, estimate
 from ..calib.synth import chessboard, distort_image, render_distorted
 from ..host.imageio import read_image
 from ..host.model import DivisionModel
-from .common import RESULTS, environment, save_figure, write_json
+from .common import add_output, environment, save_figure, write_json
 
 W, H = 640, 480
 IPOL = {  # the IPOL 2014 method's estimates (shared/data/ipol-lens-distortion/README.md)
@@ -232,7 +232,7 @@ def main(argv=None):
                     help="folder holding data/ipol-lens-distortion (default: ../shared from the current "
                          "folder, the repository's root under `make bench`; skipped if absent)")
     ap.add_argument("--time-only", action="store_true", help=argparse.SUPPRESS)
-    ap.add_argument("-o", "--output", default=str(RESULTS / "search.json"))
+    add_output(ap, "search.json")
     args = ap.parse_args(argv)
     if args.time_only:
         print(json.dumps(time_search_here()))

@@ -18,7 +18,7 @@ import numpy as np
 
 from ..host.calibration import Calibration
 from ..host.corrector import Corrector
-from .common import RESULTS, environment, write_json
+from .common import add_output, environment, write_json
 
 
 def rss_mib():
@@ -34,7 +34,7 @@ def rss_mib():
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=10_000)
-    ap.add_argument("-o", "--output", default=str(RESULTS / "soak.json"))
+    add_output(ap, "soak.json")
     args = ap.parse_args(argv)
     cal = Calibration.paper_camera()
     w, h = cal.frame_size

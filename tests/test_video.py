@@ -389,3 +389,16 @@ def test_estimate_takes_a_path(tmp_path):
     assert abs(est.k1 - PAPER_LAW.at(8).k1) < 0.1 * abs(PAPER_LAW.at(8).k1)
     with pytest.raises(InputError, match="does not exist"):
         estimate(str(tmp_path / "none.png"))
+
+
+def test_video_bench_quick_writes_into_the_folder_given(tmp_path):
+    r = subprocess.run([EXE, "bench", "--video", "--quick", "-o", str(tmp_path / "res")], capture_output=True,
+                       text=True, timeout=600, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    import json
+    data = json.loads((tmp_path / "res" / "video.json").read_text())
+    assert {"decode", "decode_encode", "zoomcorr"} <= set(data["loops"])
+    assert all(v["fps"] > 0 for v in data["loops"].values())
+    assert [m["frames"] for m in data["memory"]] == [100, 1000]
+    assert (tmp_path / "res" / "video.png").stat().st_size > 1000
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["res"]      # nothing else in the current folder

@@ -348,6 +348,8 @@ def cmd_estimate(args):
 def cmd_bench(args):
     if args.search:
         from .perf.search_bench import main as bench_main
+    elif args.video:
+        from .perf.video_bench import main as bench_main
     else:
         from .perf.corrector_bench import main as bench_main
     return bench_main(args.rest)
@@ -485,6 +487,8 @@ def build_parser():
                                    "benchmark (perf/search_bench.py). Other options go to the benchmark; "
                                    "'zoomcorr bench -- --help' lists them.")
     p.add_argument("--search", action="store_true", help="run the search benchmark instead")
+    p.add_argument("--video", action="store_true",
+                   help="run the video-loop benchmark instead (decode + correct + encode, memory)")
     p.add_argument("rest", nargs=argparse.REMAINDER, help="options of the benchmark (e.g. --quick)")
     p.set_defaults(func=cmd_bench)
 
@@ -510,8 +514,9 @@ def main(argv=None):
     if cmd_at is not None and argv[cmd_at] == "bench" and "-h" not in argv[cmd_at + 1:2 + cmd_at] \
             and "--help" not in argv[cmd_at + 1:2 + cmd_at]:
         rest = argv[cmd_at + 1:]
-        args = parser.parse_args(argv[:cmd_at + 1] + (["--search"] if "--search" in rest else []))
-        args.rest = [a for a in rest if a not in ("--search", "--")]
+        picks = [a for a in ("--search", "--video") if a in rest]
+        args = parser.parse_args(argv[:cmd_at + 1] + picks)
+        args.rest = [a for a in rest if a not in ("--search", "--video", "--")]
     else:
         args = parser.parse_args(argv)
     if not args.debug:

@@ -37,8 +37,7 @@ class FocalSource:
         raise NotImplementedError
 
     def uncovered(self):
-        """A one-line account of frames outside the source's span, or None."""
-        return None
+        """A one-line account of frames outside the source's span, or None (a constant covers all)."""
 
 
 class ConstantFocal(FocalSource):

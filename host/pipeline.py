@@ -35,6 +35,10 @@ from .geometry import Geometry
 from .model import DivisionModel
 from .zoomlaw import FocalRangeWarning
 
+#: Planar 4:2:0 formats corrected plane by plane (no colour conversion): dtype, bits, range.
+PLANAR_420 = {"yuv420p": (np.uint8, 8, "limited"), "yuvj420p": (np.uint8, 8, "full"),
+              "yuv420p10le": (np.dtype("<u2"), 10, "limited")}
+
 #: Raw pixel formats of ``pipe``: channels and dtype.
 PIX_FMTS = {"gray": (1, np.uint8), "bgr24": (3, np.uint8), "rgb24": (3, np.uint8), "bgra": (4, np.uint8),
             "rgba": (4, np.uint8), "gray16le": (1, np.dtype("<u2")), "bgr48le": (3, np.dtype("<u2"))}
@@ -44,7 +48,8 @@ PIX_FMTS = {"gray": (1, np.uint8), "bgr24": (3, np.uint8), "rgb24": (3, np.uint8
 class Frame:
     """One decoded frame: its index, its time (s from the first frame) and its pixels.
 
-    ``pts`` and ``time_base`` are the container's timestamp, kept for the sink.
+    ``pts`` and ``time_base`` are the container's timestamp, kept for the sink, and
+    ``color`` its colour tags.
     """
 
     index: int
@@ -52,6 +57,7 @@ class Frame:
     image: np.ndarray
     pts: int = None
     time_base: object = None
+    color: tuple = None     # (colorspace, color_range, color_primaries, color_trc) of a decoded frame
 
 
 class FrameCorrection:
@@ -75,13 +81,20 @@ class FrameCorrection:
     size : (int, int), optional
         Output (width, height) with ``fit`` "full" or "crop".
     fill : float or sequence
+        One value, or B, G, R (for 4:2:0 frames converted to Y, Cb, Cr by BT.601).
     strict : bool
         Refuse focal lengths outside the calibrated range instead of
         holding the nearest end (and counting them, see :meth:`warnings`).
+    pix_fmt : str, optional
+        A key of :data:`PLANAR_420` when the frames are 4:2:0 planes stacked
+        as PyAV stores them (``(H * 3 // 2, W)``: Y, then Cb, then Cr): each
+        plane is corrected at its own resolution (chroma with the model at
+        half scale), with no conversion to BGR and back. Else (default) the
+        frames are arrays the :class:`Corrector` takes as they are.
     """
 
     def __init__(self, params, focal=None, frame_size=None, *, crop=None, fit="same", size=None, fill=0,
-                 strict=False):
+                 strict=False, pix_fmt=None):
         from .calibration import Calibration
 
         if fit not in ("same", "full", "crop"):
@@ -92,6 +105,9 @@ class FrameCorrection:
             raise InputError("FrameCorrection needs the frames' size (width, height)")
         self.frame_size = tuple(int(v) for v in frame_size)
         self.fit, self.size, self.fill, self.strict = fit, size, fill, strict
+        if pix_fmt is not None and pix_fmt not in PLANAR_420:
+            raise InputError(f"planar pixel format must be one of {', '.join(PLANAR_420)}, got {pix_fmt!r}")
+        self.planar = pix_fmt
         self.calibration = params if isinstance(params, Calibration) else None
         if self.calibration is not None:
             if focal is None:
@@ -110,7 +126,10 @@ class FrameCorrection:
         self.geometry = self._geometry()
         self.output_size = (self.geometry.width, self.geometry.height) if self.geometry is not None \
             else self.frame_size
+        if self.planar and (self.fit == "full" or any(v % 2 for v in self.frame_size + self.output_size)):
+            raise InputError("4:2:0 planes need even frame and output sizes and fit 'same' or 'crop'")
         self.corrector = None
+        self._planes = None
         self.focal_used = [np.inf, -np.inf]
         self._outside = [0, np.inf, -np.inf, None, None]   # count, lowest, highest focal, first/last index
 
@@ -147,12 +166,43 @@ class FrameCorrection:
 
     def __call__(self, frame):
         img = frame.image
+        if self.planar:
+            return self._correct_planes(img, self.model(frame.index, frame.time_s))
         if self.corrector is None:
             w, h = self.frame_size
             if img.shape[1] != w or img.shape[0] != h:
                 raise InputError(f"frames are {img.shape[1]}x{img.shape[0]}, expected {w}x{h}")
             self.corrector = Corrector(img.shape, img.dtype, fit=self.geometry or "same", fill=self.fill)
         return self.corrector(np.ascontiguousarray(img), self.model(frame.index, frame.time_s))
+
+    def _correct_planes(self, img, model):
+        """Y at full size, Cb and Cr at half size with the model at half scale, into one stacked array."""
+        w, h = self.frame_size
+        ow, oh = self.output_size
+        dtype, bits, rng = PLANAR_420[self.planar]
+        if img.shape != (h * 3 // 2, w) or img.dtype != np.dtype(dtype):
+            raise InputError(f"{self.planar} frames must be {np.dtype(dtype)} ({h * 3 // 2}, {w}), "
+                             f"got {img.dtype} {img.shape}")
+        if self._planes is None:
+            y, cb, cr = ycbcr_fill(self.fill, rng, bits)
+            g = self.geometry
+            # an output chroma sample (i + 0.5) / 2 below luma sample i: the luma geometry, halved
+            gc = None if g is None else Geometry(ow // 2, oh // 2, g.x0 / 2 + 0.25 * (g.sx - 1),
+                                                 g.y0 / 2 + 0.25 * (g.sy - 1), g.sx, g.sy)
+            self._planes = (Corrector((h, w), dtype, fit=g or "same", fill=y),
+                            Corrector((h // 2, w // 2), dtype, fit=gc or "same", fill=cb),
+                            Corrector((h // 2, w // 2), dtype, fit=gc or "same", fill=cr))
+        out = np.empty((oh * 3 // 2, ow), dtype)
+        q, qo = h * w // 4, oh * ow // 4
+        flat_in, flat_out = img.reshape(-1), out.reshape(-1)
+        planes_in = (img[:h], flat_in[h * w:h * w + q].reshape(h // 2, w // 2),
+                     flat_in[h * w + q:].reshape(h // 2, w // 2))
+        planes_out = (out[:oh], flat_out[oh * ow:oh * ow + qo].reshape(oh // 2, ow // 2),
+                      flat_out[oh * ow + qo:].reshape(oh // 2, ow // 2))
+        half = model.scaled(0.5)
+        for corr, src, dst, m in zip(self._planes, planes_in, planes_out, (model, half, half)):
+            corr(src, m, out=dst)
+        return out
 
     def warnings(self):
         """One line per thing the user should know about the run (focal range, log coverage)."""
@@ -165,6 +215,22 @@ class FrameCorrection:
         if self.focal is not None and self.focal.uncovered():
             lines.append(self.focal.uncovered())
         return lines
+
+
+def ycbcr_fill(fill, rng="limited", bits=8):
+    """A fill given as one value or B, G, R, as (Y, Cb, Cr) of BT.601 ``rng`` range at ``bits`` bits."""
+    v = np.asarray(fill, np.float64).ravel()
+    if v.size not in (1, 3) or not np.all(np.isfinite(v)):
+        raise InputError(f"fill must be one finite number or three (B, G, R), got {fill!r}")
+    b, g, r = (np.repeat(v, 3) if v.size == 1 else v) / 255.0
+    luma = 0.299 * r + 0.587 * g + 0.114 * b
+    cb, cr = (b - luma) / 1.772, (r - luma) / 1.402
+    if rng == "full":
+        ycc = (255 * luma, 128 + 255 * cb, 128 + 255 * cr)
+    else:
+        ycc = (16 + 219 * luma, 128 + 224 * cb, 128 + 224 * cr)
+    scale = 2 ** (bits - 8)
+    return tuple(float(np.clip(round(c * scale), 0, 2 ** bits - 1)) for c in ycc)
 
 
 class _Stop(Exception):
@@ -229,7 +295,7 @@ def run_pipeline(source, correct, sink, depth=4, progress=None):
                 fn()
             except _Stop:
                 pass
-            except BaseException as exc:  # handed to the calling thread
+            except BaseException as exc:  # noqa: BLE001 - any error, Ctrl-C too, is re-raised by the caller
                 errors.append(exc)
                 stop.set()
         return run
@@ -305,13 +371,19 @@ class RawSource:
     """Raw frames of one size and pixel format, read from a binary stream (``pipe``'s stdin)."""
 
     def __init__(self, stream, width, height, pix_fmt="bgr24", fps=None):
-        if pix_fmt not in PIX_FMTS:
-            raise InputError(f"pixel format {pix_fmt!r} is not one of {', '.join(PIX_FMTS)}")
+        if pix_fmt not in PIX_FMTS and pix_fmt not in PLANAR_420:
+            raise InputError(f"pixel format {pix_fmt!r} is not one of {', '.join([*PIX_FMTS, *PLANAR_420])}")
         if width < 2 or height < 2:
             raise InputError(f"frame size must be at least 2x2, got {width}x{height}")
-        channels, dtype = PIX_FMTS[pix_fmt]
+        if pix_fmt in PLANAR_420:
+            if width % 2 or height % 2:
+                raise InputError(f"{pix_fmt} frames need an even size, got {width}x{height}")
+            dtype = PLANAR_420[pix_fmt][0]
+            self.shape = (height * 3 // 2, width)
+        else:
+            channels, dtype = PIX_FMTS[pix_fmt]
+            self.shape = (height, width) if channels == 1 else (height, width, channels)
         self.stream, self.fps = stream, fps
-        self.shape = (height, width) if channels == 1 else (height, width, channels)
         self.dtype = np.dtype(dtype)
         self.nbytes = int(np.prod(self.shape)) * self.dtype.itemsize
 
@@ -370,7 +442,8 @@ def correct_pipe(stdin, stdout, width, height, params, pix_fmt="bgr24", focal=No
     if isinstance(focal, FocalLog) and focal.key == "time_s" and not fps:
         raise InputError(f"{focal.name} is keyed by time: give --fps for the raw frames")
     source = RawSource(stdin, width, height, pix_fmt, fps)
-    stage = FrameCorrection(params, focal, (width, height), crop=crop, fit=fit, fill=fill, strict=strict)
+    stage = FrameCorrection(params, focal, (width, height), crop=crop, fit=fit, fill=fill, strict=strict,
+                            pix_fmt=pix_fmt if pix_fmt in PLANAR_420 else None)
     sink = RawSink(stdout)
     try:
         n = run_pipeline(source, stage, sink)

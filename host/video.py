@@ -22,7 +22,7 @@ import numpy as np
 from .errors import InputError
 from .focal import focal_source
 from .imageio import check_output_path, output_file
-from .pipeline import Frame, FrameCorrection, Progress, run_pipeline
+from .pipeline import PLANAR_420, Frame, FrameCorrection, Progress, run_pipeline
 
 #: The encoder of a decoded codec family, when the output keeps the input's.
 ENCODERS = {"h264": "libx264", "hevc": "libx265", "av1": "libsvtav1", "vp9": "libvpx-vp9", "vp8": "libvpx",
@@ -78,6 +78,10 @@ class VideoSource:
         fmt = self.video.format
         deep = fmt is not None and max((c.bits for c in fmt.components), default=8) > 8
         gray = fmt is not None and fmt.name.startswith("gray")
+        #: the decoder's own pixel format
+        self.native = cc.pix_fmt
+        #: the format frames are handed on in (set before iterating): packed BGR or gray by
+        #: default, or a 4:2:0 planar format (PLANAR_420) as decoded
         self.pix_fmt = ("gray16le" if deep else "gray") if gray else ("bgr48le" if deep else "bgr24")
         self.others = [s for s in self.container.streams
                        if s is not self.video and s.type in ("audio", "data", "subtitle")]
@@ -86,7 +90,7 @@ class VideoSource:
         self.duration_s = (float(self.container.duration) / 1e6 if self.container.duration else None)
         n = self.video.frames
         if not n and self.duration_s and self.rate:
-            n = int(round(self.duration_s * float(self.rate)))
+            n = round(self.duration_s * float(self.rate))
         self.frames_hint = int(n or 0)
         self.decode_errors = 0
 
@@ -111,17 +115,22 @@ class VideoSource:
                 else:
                     t = float(pts * tb)
                 start = t if start is None else start
-                yield Frame(index, t - start, f.to_ndarray(format=self.pix_fmt), pts, tb)
+                yield self._frame(f, index, t - start, pts)
                 index += 1
         # frames the decoder still holds
         try:
             for f in self.video.codec_context.decode(None):
                 pts = f.pts if f.pts is not None else f.best_effort_timestamp
                 t = float(pts * tb) if pts is not None else index / float(self.rate or 25)
-                yield Frame(index, t - (start or 0.0), f.to_ndarray(format=self.pix_fmt), pts, tb)
+                yield self._frame(f, index, t - (start or 0.0), pts)
                 index += 1
         except (av.error.EOFError, av.error.InvalidDataError):
             pass
+
+    def _frame(self, f, index, t, pts):
+        color = (f.colorspace, f.color_range, f.color_primaries, f.color_trc)
+        image = f.to_ndarray(format=self.pix_fmt)
+        return Frame(index, t, image, pts, self.video.time_base, color)
 
     def close(self):
         self.container.close()
@@ -236,13 +245,16 @@ class VideoSink:
     def write(self, frame, image):
         av = _av()
         w, h = self.crop
-        if image.shape[1] != w or image.shape[0] != h:
+        if self.pix_fmt not in PLANAR_420 and (image.shape[1] != w or image.shape[0] != h):
             image = np.ascontiguousarray(image[:h, :w])
         vf = av.VideoFrame.from_ndarray(image, format=self.pix_fmt)
+        if self.pix_fmt in PLANAR_420 and frame.color is not None:
+            # the planes were corrected as they were: their colour tags still hold
+            vf.colorspace, vf.color_range, vf.color_primaries, vf.color_trc = frame.color
         pts = frame.pts
         if pts is None or (self.last_pts is not None and pts <= self.last_pts):
             # no (or a repeated) timestamp: the next tick after the last one
-            step = int(round(1 / (float(self.video.time_base) * float(self.video.average_rate or 25))))
+            step = round(1 / (float(self.video.time_base) * float(self.video.average_rate or 25)))
             pts = (self.last_pts + max(step, 1)) if self.last_pts is not None else 0
         self.last_pts = pts
         vf.pts = pts
@@ -266,7 +278,7 @@ class VideoSink:
 
 def correct_video(src, dst, params, focal=None, focal_log=None, *, fit="same", size=None, crop=None, fill=0,
                   codec=None, crf=None, bitrate=None, preset=None, strict=False, progress=True,
-                  log=sys.stderr):
+                  planes=True, log=sys.stderr):
     """Correct a video (a file or a network stream) into a file, streaming.
 
     Decoding, correction and encoding run overlapped, one frame at a time:
@@ -292,6 +304,11 @@ def correct_video(src, dst, params, focal=None, focal_log=None, *, fit="same", s
     progress : bool
         A progress bar on stderr (only when it is a terminal); warnings are
         printed to ``log`` either way.
+    planes : bool
+        Correct 4:2:0 video (yuv420p, yuvj420p, yuv420p10le) plane by plane as
+        decoded, with ``fit`` "same" or "crop" and even sizes (default);
+        else, or with ``planes=False``, through packed BGR (a colour
+        conversion each way).
 
     Returns
     -------
@@ -308,8 +325,12 @@ def correct_video(src, dst, params, focal=None, focal_log=None, *, fit="same", s
         raise InputError("fixed parameters need no focal length; a focal length or log goes with a calibration")
     source = VideoSource(src)
     try:
+        even = all(v % 2 == 0 for v in (source.width, source.height) + tuple(size or ()))
+        if planes and source.native in PLANAR_420 and fit != "full" and even:
+            source.pix_fmt = source.native
         stage = FrameCorrection(params, focal_src, (source.width, source.height), crop=crop, fit=fit, size=size,
-                                fill=fill, strict=strict)
+                                fill=fill, strict=strict,
+                                pix_fmt=source.pix_fmt if source.pix_fmt in PLANAR_420 else None)
         bar = Progress(source.frames_hint, enabled=progress, file=log)
         with output_file(dst, suffixes=None) as tmp:
             sink = VideoSink(tmp, source, stage.output_size, source.pix_fmt, codec=codec, crf=crf,
@@ -329,7 +350,7 @@ def correct_video(src, dst, params, focal=None, focal_log=None, *, fit="same", s
     for line in warnings:
         print(f"zoomcorr: warning: {line}", file=log)
     return {"frames": n, "frames_in_header": source.frames_hint, "seconds": seconds,
-            "frames_per_s": n / max(seconds, 1e-9), "codec": sink.encoder,
+            "frames_per_s": n / max(seconds, 1e-9), "codec": sink.encoder, "corrected_as": source.pix_fmt,
             "size": list(sink.crop), "copied_streams": len(sink.copies), "skipped_streams": sink.skipped,
             "decode_errors": source.decode_errors,
             "focal_mm": [float(v) for v in stage.focal_used] if stage.calibration is not None else None,
@@ -364,7 +385,7 @@ def write_video(path, frames, fps=25, codec="libx264", audio_hz=None, crf=18, me
             for p in vs.encode(None):
                 out.mux(p)
             if a is not None:
-                n = int(round(len(frames) / fps * 48000))
+                n = round(len(frames) / fps * 48000)
                 t = np.arange(n) / 48000
                 tone = (0.3 * np.sin(2 * np.pi * audio_hz * t)).astype(np.float32)
                 for k in range(0, n, 1024):

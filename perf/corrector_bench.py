@@ -32,6 +32,7 @@ are cores. Run:
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -39,12 +40,17 @@ from pathlib import Path
 
 import numpy as np
 
-import dataclasses
-
 from ..host.corrector import Corrector
 from ..host.model import DivisionModel
 from ..host.reference import undistort_reference
-from .common import add_output, environment, interleaved_times, median_time, save_figure, write_json
+from .common import (
+    add_output,
+    environment,
+    interleaved_times,
+    median_time,
+    save_figure,
+    write_json,
+)
 
 SIZES = {"720x576": (720, 576), "1920x1080": (1920, 1080), "3840x2160": (3840, 2160)}
 

@@ -3,11 +3,14 @@
 On one H.264 + AAC clip made from the real aerial photo (panning and
 zooming over it), in interleaved rounds, the median wall time per frame of:
 
-- ``decode``: PyAV decoding to BGR arrays, nothing else;
+- ``decode``: PyAV decoding to arrays (the decoder's 4:2:0 planes), nothing else;
 - ``decode_encode``: the same pipeline with the correction replaced by a
   copy (decode -> encode, the audio copied), the floor any corrector pays;
 - ``zoomcorr``: ``correct_video`` with a calibration and a focal log (the
-  zoom changing on every frame), decode + correct + encode overlapped;
+  zoom changing on every frame), decode + correct + encode overlapped, the
+  4:2:0 planes corrected as decoded;
+- ``zoomcorr_bgr``: the same through packed BGR (``planes=False``: a colour
+  conversion each way, as an OpenCV-based loop does);
 - ``ffmpeg_transcode`` / ``ffmpeg_lenscorrection``: the FFmpeg binary
   re-encoding the same clip with the same encoder settings, without and
   with its own ``lenscorrection`` filter (fixed parameters: FFmpeg cannot
@@ -70,9 +73,9 @@ def make_clip(folder, w, h, n, fps=25):
     from ..host.video import write_video
 
     folder = Path(folder)
-    clip = write_video(folder / f"clip_{w}x{h}_{n}.mp4", flight_frames(w, h, min(n, 250)) * (-(-n // 250)),
-                       fps=fps, audio_hz=440) if n > 250 else \
-        write_video(folder / f"clip_{w}x{h}_{n}.mp4", flight_frames(w, h, n), fps=fps, audio_hz=440)
+    # long clips repeat a 250-frame flight (the frames are held in memory to be written)
+    frames = (flight_frames(w, h, min(n, 250)) * (-(-n // 250)))[:n]
+    clip = write_video(folder / f"clip_{w}x{h}_{n}.mp4", frames, fps=fps, audio_hz=440)
     Calibration.paper_camera().save(folder / "lens.json")
     log = folder / f"log_{n}.csv"
     log.write_text("time_s,focal_mm\n" + "".join(f"{t:.3f},{f:.3f}\n" for t, f in
@@ -80,11 +83,20 @@ def make_clip(folder, w, h, n, fps=25):
     return clip, folder / "lens.json", log
 
 
+def _native(src):
+    """Frames handed on in the decoder's own 4:2:0 format, as ``correct_video`` corrects them."""
+    from ..host.pipeline import PLANAR_420
+
+    if src.native in PLANAR_420:
+        src.pix_fmt = src.native
+    return src
+
+
 def _decode(clip):
     from ..host.pipeline import Frame
     from ..host.video import VideoSource
 
-    src = VideoSource(clip)
+    src = _native(VideoSource(clip))
     try:
         return sum(1 for item in src if isinstance(item, Frame))
     finally:
@@ -96,7 +108,7 @@ def _decode_encode(clip, out):
     from ..host.pipeline import run_pipeline
     from ..host.video import VideoSink, VideoSource
 
-    src = VideoSource(clip)
+    src = _native(VideoSource(clip))
     try:
         with output_file(out, suffixes=None) as tmp:
             sink = VideoSink(tmp, src, (src.width, src.height), src.pix_fmt, **ENCODER)
@@ -108,12 +120,12 @@ def _decode_encode(clip, out):
         src.close()
 
 
-def _zoomcorr(clip, out, lens, log, crop):
+def _zoomcorr(clip, out, lens, log, crop, planes=True):
     from ..host.calibration import Calibration
     from ..host.video import correct_video
 
     return correct_video(clip, out, Calibration.load(lens), focal_log=log, crop=crop, progress=False,
-                         **ENCODER)["frames"]
+                         planes=planes, **ENCODER)["frames"]
 
 
 def _ffmpeg(clip, out, vf=None):
@@ -142,7 +154,8 @@ def time_loops(clip, lens, log, n, rounds, folder):
     lc = f"lenscorrection=cx={(m.xc + 0.5) / w:.5f}:cy={(m.yc + 0.5) / h:.5f}:k1={k1:.5f}:i=bilinear"
     fns = {"decode": lambda: _decode(clip),
            "decode_encode": lambda: _decode_encode(clip, folder / "copy.mp4"),
-           "zoomcorr": lambda: _zoomcorr(clip, folder / "corrected.mp4", lens, log, crop)}
+           "zoomcorr": lambda: _zoomcorr(clip, folder / "corrected.mp4", lens, log, crop),
+           "zoomcorr_bgr": lambda: _zoomcorr(clip, folder / "corrected_bgr.mp4", lens, log, crop, planes=False)}
     if ffmpeg_exe():
         fns["ffmpeg_transcode"] = lambda: _ffmpeg(clip, folder / "ff.mp4")
         fns["ffmpeg_lenscorrection"] = lambda: _ffmpeg(clip, folder / "fflc.mp4", lc)
@@ -173,7 +186,7 @@ def peak_memory(clip, lens, log, out):
     # PYTHONSAFEPATH: the installed package, not a checkout's folders in the current directory
     env = dict(os.environ, PYTHONSAFEPATH="1")
     r = subprocess.run([sys.executable, "-c", _MEMORY_SCRIPT, str(clip), str(out), str(lens), str(log)],
-                       capture_output=True, text=True, timeout=3600, env=env)
+                       capture_output=True, text=True, timeout=3600, env=env, check=False)
     if r.returncode != 0:
         raise RuntimeError(f"memory run failed: {r.stderr.strip().splitlines()[-1:]}")
     frames, kib = r.stdout.split()[-2:]
@@ -188,7 +201,8 @@ def plot(data, path):
     fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 4), gridspec_kw={"width_ratios": [3, 1.4]})
     loops = data["loops"]
     names = list(loops)
-    ax.barh(names, [loops[k]["fps"] for k in names], color=["C7", "C7", "C0", "C3", "C3"][:len(names)])
+    colours = {"decode": "C7", "decode_encode": "C7", "zoomcorr": "C0", "zoomcorr_bgr": "C9"}
+    ax.barh(names, [loops[k]["fps"] for k in names], color=[colours.get(k, "C3") for k in names])
     ax.invert_yaxis()
     ax.set_xlabel("frames / s (median, whole clip)")
     ax.set_title(f"{data['clip']['size']} H.264 + AAC, {data['clip']['frames']} frames", fontsize=10)
@@ -234,6 +248,7 @@ def main(argv=None):
     from ..host.corrector import Corrector
 
     ratios = {"loop_vs_decode_encode": loops["zoomcorr"]["ms"] / loops["decode_encode"]["ms"],
+              "bgr_loop_vs_planes": loops["zoomcorr_bgr"]["ms"] / loops["zoomcorr"]["ms"],
               "memory_long_vs_short": memory[1]["peak_rss_mib"] / memory[0]["peak_rss_mib"]}
     if "ffmpeg_lenscorrection" in loops:
         ratios["ffmpeg_lenscorrection_vs_zoomcorr"] = loops["ffmpeg_lenscorrection"]["ms"] / loops["zoomcorr"]["ms"]

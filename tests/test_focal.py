@@ -2,9 +2,9 @@
 
 import numpy as np
 import pytest
+from zoomcorr.host.focal import ConstantFocal, FocalLog, focal_source, read_focal_log
 
 from zoomcorr import InputError
-from zoomcorr.host.focal import ConstantFocal, FocalLog, focal_source, read_focal_log
 
 # The shape of a DJI drone's .SRT telemetry (one block per frame, fields in brackets).
 DJI_SRT = """1

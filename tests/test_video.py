@@ -10,13 +10,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from zoomcorr import Corrector, DivisionModel, InputError
-from zoomcorr.demo import sample_path
 from zoomcorr.host.calibration import Calibration
 from zoomcorr.host.imageio import read_image
 from zoomcorr.host.pipeline import Frame, FrameCorrection, correct_stream, run_pipeline
 from zoomcorr.host.video import VideoSource, write_video
+
+from zoomcorr import Corrector, DivisionModel, InputError
+from zoomcorr.demo import sample_path
 
 av = pytest.importorskip("av")
 EXE = shutil.which("zoomcorr", path=str(Path(sys.executable).parent))
@@ -38,7 +38,7 @@ def run(*args, stdin=None, umask=None):
     def pre():
         if umask is not None:
             os.umask(umask)
-    return subprocess.run([EXE, *map(str, args)], capture_output=True, stdin=stdin, timeout=300,
+    return subprocess.run([EXE, *map(str, args)], capture_output=True, stdin=stdin, timeout=300, check=False,
                           preexec_fn=pre)
 
 
@@ -51,7 +51,7 @@ def views(n=N, w=W, h=H):
 @pytest.fixture(scope="module")
 def clip(tmp_path_factory):
     d = tmp_path_factory.mktemp("clip")
-    path = write_video(d / "clip.mp4", views(), fps=20, audio_hz=440, metadata={"title": "test flight"})
+    write_video(d / "clip.mp4", views(), fps=20, audio_hz=440, metadata={"title": "test flight"})
     Calibration.paper_camera().save(d / "lens.json")
     (d / "log.csv").write_text("time_s,focal_mm\n0,4\n1.95,40\n")
     return d
@@ -208,7 +208,7 @@ def test_pipe_gives_the_api_frames(clip, tmp_path):
     frames = np.frombuffer(raw, np.uint8).reshape(-1, H, W, 3)
     assert len(frames) == N
     r = subprocess.run([EXE, "pipe", "--size", f"{W}x{H}", "--calib", str(clip / "lens.json"), "--focal", "6.5",
-                        "-q"], input=raw, capture_output=True, timeout=300)
+                        "-q"], input=raw, capture_output=True, timeout=300, check=False)
     assert r.returncode == 0, r.stderr
     model = Calibration.paper_camera().model_at(6.5, (W, H))[0]
     corr = Corrector((H, W, 3), np.uint8)
@@ -217,10 +217,19 @@ def test_pipe_gives_the_api_frames(clip, tmp_path):
     # gray, fixed parameters
     gray = np.ascontiguousarray(frames[:3, :, :, 1])
     r = subprocess.run([EXE, "pipe", "--size", f"{W}x{H}", "--pix-fmt", "gray", "--k1", "-3e-6", "-q"],
-                       input=gray.tobytes(), capture_output=True, timeout=300)
+                       input=gray.tobytes(), capture_output=True, timeout=300, check=False)
     g = Corrector((H, W), np.uint8)
     m = DivisionModel(-3e-6, (W - 1) / 2, (H - 1) / 2)
     assert r.returncode == 0 and r.stdout == b"".join(g(f, m).tobytes() for f in gray)
+    # 4:2:0 planes, as FFmpeg's yuv420p raw output
+    raw = subprocess.run([ffmpeg(), "-v", "error", "-i", clip / "clip.mp4", "-frames:v", "3", "-f", "rawvideo",
+                          "-pix_fmt", "yuv420p", "-"], capture_output=True, check=True, timeout=120).stdout
+    r = subprocess.run([EXE, "pipe", "--size", f"{W}x{H}", "--pix-fmt", "yuv420p", "--k1", "-3e-6", "-q"],
+                       input=raw, capture_output=True, timeout=300, check=False)
+    stage = FrameCorrection(m, frame_size=(W, H), pix_fmt="yuv420p")
+    planes = np.frombuffer(raw, np.uint8).reshape(3, H * 3 // 2, W)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout == b"".join(stage(Frame(i, 0.0, p)).tobytes() for i, p in enumerate(planes))
 
 
 def test_pipe_between_two_ffmpeg_processes(clip, tmp_path):
@@ -230,7 +239,7 @@ def test_pipe_between_two_ffmpeg_processes(clip, tmp_path):
     cmd = (f"'{ff}' -v error -i '{clip / 'clip.mp4'}' -f rawvideo -pix_fmt bgr24 - | "
            f"'{EXE}' pipe --size {W}x{H} --calib '{clip / 'lens.json'}' --focal-log '{clip / 'log.csv'}' --fps 20 | "
            f"'{ff}' -v error -f rawvideo -pix_fmt bgr24 -s {W}x{H} -r 20 -i - -c:v libx264 -pix_fmt yuv420p '{out}'")
-    r = subprocess.run(["bash", "-o", "pipefail", "-c", cmd], capture_output=True, timeout=300)
+    r = subprocess.run(["bash", "-o", "pipefail", "-c", cmd], capture_output=True, timeout=300, check=False)
     assert r.returncode == 0, r.stderr
     assert len(probe(out)["pts"]) == N
     assert f"{N} frames" in r.stderr.decode()
@@ -247,7 +256,7 @@ def test_pipe_between_two_ffmpeg_processes(clip, tmp_path):
 def test_pipe_errors(clip, args, data, match):
     subs = {"lens": clip / "lens.json", "log": clip / "log.csv"}
     r = subprocess.run([EXE, "pipe", "--size", f"{W}x{H}", *[a.format(**subs) for a in args]], input=data,
-                       capture_output=True, timeout=120)
+                       capture_output=True, timeout=120, check=False)
     assert r.returncode == 2, r.stderr
     lines = r.stderr.decode().strip().splitlines()
     assert match in lines[-1] and "Traceback" not in r.stderr.decode()
@@ -376,9 +385,10 @@ def test_outputs_get_the_umask_mode(tmp_path):
 
 
 def test_estimate_takes_a_path(tmp_path):
-    from zoomcorr import estimate
     from zoomcorr.calib.synth import chessboard, render_distorted
     from zoomcorr.host.zoomlaw import PAPER_LAW
+
+    from zoomcorr import estimate
 
     def board(x, y):
         return chessboard(x, y, square=32, origin=(7, 5), angle_deg=2)
@@ -393,7 +403,7 @@ def test_estimate_takes_a_path(tmp_path):
 
 def test_video_bench_quick_writes_into_the_folder_given(tmp_path):
     r = subprocess.run([EXE, "bench", "--video", "--quick", "-o", str(tmp_path / "res")], capture_output=True,
-                       text=True, timeout=600, cwd=tmp_path)
+                       text=True, timeout=600, cwd=tmp_path, check=False)
     assert r.returncode == 0, r.stderr
     import json
     data = json.loads((tmp_path / "res" / "video.json").read_text())
@@ -402,3 +412,48 @@ def test_video_bench_quick_writes_into_the_folder_given(tmp_path):
     assert [m["frames"] for m in data["memory"]] == [100, 1000]
     assert (tmp_path / "res" / "video.png").stat().st_size > 1000
     assert sorted(p.name for p in tmp_path.iterdir()) == ["res"]      # nothing else in the current folder
+
+
+@pytest.mark.parametrize("fit", ["same", "crop"])
+def test_planar_420_is_corrected_plane_by_plane(fit):
+    import cv2
+    from zoomcorr.host.pipeline import ycbcr_fill
+
+    bgr = views(1, 720, 576)[0]
+    w, h = 720, 576
+    yuv = cv2.cvtColor(bgr, cv2.COLOR_BGR2YUV_I420)          # Y, then U, then V: PyAV's layout
+    model = DivisionModel(2.2e-7, 351.0, 290.0)              # pincushion: the corners have no source
+    stage = FrameCorrection(model, frame_size=(w, h), fit=fit, pix_fmt="yuv420p")
+    out = stage(Frame(0, 0.0, yuv))
+    assert out.shape == yuv.shape and out.dtype == np.uint8
+    if fit == "same":
+        np.testing.assert_array_equal(out[:h], Corrector((h, w), fill=16)(np.ascontiguousarray(yuv[:h]), model))
+        u = np.ascontiguousarray(yuv.reshape(-1)[h * w:h * w * 5 // 4].reshape(h // 2, w // 2))
+        got_u = out.reshape(-1)[h * w:h * w * 5 // 4].reshape(h // 2, w // 2)
+        np.testing.assert_array_equal(got_u, Corrector((h // 2, w // 2), fill=128)(u, model.scaled(0.5)))
+        assert tuple(out[0, 0:1]) == (16,) and out.reshape(-1)[h * w] == 128     # black, in limited range
+    # the planes agree with the packed BGR path, up to chroma resampling
+    want = Corrector(bgr.shape, fit=stage.geometry or "same")(bgr, model)
+    got = cv2.cvtColor(out, cv2.COLOR_YUV2BGR_I420)
+    assert np.abs(got.astype(int) - want)[16:-16, 16:-16].mean() < 2.5
+    assert ycbcr_fill(0) == (16, 128, 128) and ycbcr_fill(255) == (235, 128, 128)
+    assert ycbcr_fill(0, "full") == (0, 128, 128) and ycbcr_fill([0, 0, 0], bits=10) == (64, 512, 512)
+    with pytest.raises(InputError, match="even"):
+        FrameCorrection(model, frame_size=(721, 576), pix_fmt="yuv420p")
+
+
+def test_progress_bar_only_on_a_terminal():
+    import io
+    from zoomcorr.host.pipeline import Progress
+
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+
+    for stream, shown in ((Terminal(), True), (io.StringIO(), False)):
+        bar = Progress(total=50, file=stream)
+        for i in range(1, 51):
+            bar(i)
+        bar.close()
+        text = stream.getvalue()
+        assert ("50/50" in text and "frame/s" in text) == shown, text

@@ -17,7 +17,6 @@ import numpy as np
 
 from .host.errors import InputError, ZoomcorrError
 
-
 # argparse takes "-1e-6" for an option; let negative numbers in any notation
 # through as values (k1 is negative for barrel distortion).
 _NEGATIVE_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$")
@@ -107,7 +106,13 @@ def cmd_correct(args):
     from .host.calibration import Calibration
     from .host.corrector import Corrector
     from .host.geometry import Geometry
-    from .host.imageio import IMAGE_SUFFIXES, check_output_path, is_image_file, read_image, write_image
+    from .host.imageio import (
+        IMAGE_SUFFIXES,
+        check_output_path,
+        is_image_file,
+        read_image,
+        write_image,
+    )
     from .host.video import correct_video, is_url
 
     named_image = Path(args.input).suffix.lower() in IMAGE_SUFFIXES
@@ -407,7 +412,8 @@ def build_parser():
                                    "bgr24 -s 1920x1080 -r 25 -i - out.mp4")
     p.add_argument("--size", type=_size, required=True, metavar="WxH", help="frame size")
     p.add_argument("--pix-fmt", default="bgr24", choices=["bgr24", "rgb24", "gray", "bgra", "rgba", "gray16le",
-                                                          "bgr48le"], help="raw pixel format (default bgr24)")
+                                                          "bgr48le", "yuv420p", "yuvj420p", "yuv420p10le"],
+                   help="raw pixel format (default bgr24); 4:2:0 planes are corrected plane by plane")
     p.add_argument("--fps", type=float, help="frame rate, for a focal log keyed by time")
     _add_params(p)
     p.add_argument("--fit", choices=["same", "crop"], default="same",

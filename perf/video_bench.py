@@ -30,16 +30,14 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import statistics
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
 
-from .common import add_output, environment, save_figure, write_json
+from .common import add_output, environment, interleaved_times, save_figure, write_json
 
 ENCODER = {"codec": "libx264", "preset": "fast", "crf": 18}
 
@@ -159,15 +157,8 @@ def time_loops(clip, lens, log, n, rounds, folder):
     if ffmpeg_exe():
         fns["ffmpeg_transcode"] = lambda: _ffmpeg(clip, folder / "ff.mp4")
         fns["ffmpeg_lenscorrection"] = lambda: _ffmpeg(clip, folder / "fflc.mp4", lc)
-    times = {k: [] for k in fns}
-    names = list(fns)
-    for r in range(rounds):
-        for name in names[r % len(names):] + names[:r % len(names)]:
-            t0 = time.perf_counter()
-            fns[name]()
-            times[name].append(time.perf_counter() - t0)
-    return {k: {"ms": statistics.median(v) / n * 1e3, "fps": n / statistics.median(v), "runs": len(v)}
-            for k, v in times.items()}
+    # each run is a whole clip: no warm-up runs (the kernels are built and cached by then)
+    return interleaved_times({k: (fn, n) for k, fn in fns.items()}, rounds=rounds, warmup=0)
 
 
 # The peak (VmHWM) of the process's own address space: ru_maxrss would carry over the

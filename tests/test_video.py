@@ -457,3 +457,29 @@ def test_progress_bar_only_on_a_terminal():
         bar.close()
         text = stream.getvalue()
         assert ("50/50" in text and "frame/s" in text) == shown, text
+
+
+def test_network_input_over_http(clip, tmp_path):
+    """A URL goes to FFmpeg's network stack: an MPEG-TS stream served over HTTP."""
+    import functools
+    import http.server
+
+    ts = tmp_path / "live.ts"
+    subprocess.run([ffmpeg(), "-v", "error", "-y", "-i", clip / "clip.mp4", "-c", "copy", "-f", "mpegts", ts],
+                   check=True, timeout=120)
+    handler = functools.partial(http.server.SimpleHTTPRequestHandler, directory=str(tmp_path))
+    handler.log_message = lambda *a: None
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)
+    t = threading.Thread(target=server.serve_forever, daemon=True)
+    t.start()
+    try:
+        url = f"http://127.0.0.1:{server.server_address[1]}/live.ts"
+        r = run("correct", url, "-o", tmp_path / "out.mkv", "--calib", clip / "lens.json", "--focal", "9")
+        assert r.returncode == 0, r.stderr
+        r2 = run("correct", url.replace("live.ts", "missing.ts"), "-o", tmp_path / "x.mkv", "--k1", "-1e-6",
+                 "--center", "100,100")
+    finally:
+        server.shutdown()
+    got = probe(tmp_path / "out.mkv")
+    assert len(got["pts"]) == N and got["kinds"] == [("video", "h264"), ("audio", "aac")]
+    assert r2.returncode == 2 and "could not be opened as a video" in r2.stderr.decode()

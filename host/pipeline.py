@@ -164,7 +164,8 @@ class FrameCorrection:
         self.focal_used = [min(self.focal_used[0], f), max(self.focal_used[1], f)]
         return self.view(self.calibration.at(f))
 
-    def __call__(self, frame):
+    def __call__(self, frame, out=None):
+        """The corrected image of ``frame`` (written into ``out`` if given, an array of the output's shape)."""
         img = frame.image
         if self.planar:
             return self._correct_planes(img, self.model(frame.index, frame.time_s))
@@ -173,7 +174,7 @@ class FrameCorrection:
             if img.shape[1] != w or img.shape[0] != h:
                 raise InputError(f"frames are {img.shape[1]}x{img.shape[0]}, expected {w}x{h}")
             self.corrector = Corrector(img.shape, img.dtype, fit=self.geometry or "same", fill=self.fill)
-        return self.corrector(np.ascontiguousarray(img), self.model(frame.index, frame.time_s))
+        return self.corrector(np.ascontiguousarray(img), self.model(frame.index, frame.time_s), out=out)
 
     def _correct_planes(self, img, model):
         """Y at full size, Cb and Cr at half size with the model at half scale, into one stacked array."""

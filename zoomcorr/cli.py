@@ -355,9 +355,18 @@ def cmd_bench(args):
         from .perf.search_bench import main as bench_main
     elif args.video:
         from .perf.video_bench import main as bench_main
+    elif args.gst:
+        from .perf.gst_bench import main as bench_main
     else:
         from .perf.corrector_bench import main as bench_main
     return bench_main(args.rest)
+
+
+def cmd_gst_plugin_path(args):
+    from .gst import PLUGIN_PATH
+
+    print(PLUGIN_PATH)
+    return 0
 
 
 def cmd_demo(args):
@@ -495,8 +504,17 @@ def build_parser():
     p.add_argument("--search", action="store_true", help="run the search benchmark instead")
     p.add_argument("--video", action="store_true",
                    help="run the video-loop benchmark instead (decode + correct + encode, memory)")
+    p.add_argument("--gst", action="store_true",
+                   help="run the GStreamer element's benchmark instead (needs GStreamer, see README)")
     p.add_argument("rest", nargs=argparse.REMAINDER, help="options of the benchmark (e.g. --quick)")
     p.set_defaults(func=cmd_bench)
+
+    p = sub.add_parser("gst-plugin-path", help="print the folder to add to GST_PLUGIN_PATH (the element)",
+                       description="Print the folder holding zoomcorr's GStreamer element (python/zoomcorr_filter.py) "
+                                   "for GST_PLUGIN_PATH. The element needs Debian's python3-gst-1.0 and "
+                                   "gstreamer1.0-python3-plugin-loader, and zoomcorr importable by the system "
+                                   "Python (README: GStreamer).")
+    p.set_defaults(func=cmd_gst_plugin_path)
 
     p = sub.add_parser("demo", help="run the main job on the built-in sample",
                        description="Correct the built-in sample and write before/after pictures and a summary.")
@@ -520,9 +538,9 @@ def main(argv=None):
     if cmd_at is not None and argv[cmd_at] == "bench" and "-h" not in argv[cmd_at + 1:2 + cmd_at] \
             and "--help" not in argv[cmd_at + 1:2 + cmd_at]:
         rest = argv[cmd_at + 1:]
-        picks = [a for a in ("--search", "--video") if a in rest]
+        picks = [a for a in ("--search", "--video", "--gst") if a in rest]
         args = parser.parse_args(argv[:cmd_at + 1] + picks)
-        args.rest = [a for a in rest if a not in ("--search", "--video", "--")]
+        args.rest = [a for a in rest if a not in ("--search", "--video", "--gst", "--")]
     else:
         args = parser.parse_args(argv)
     if not args.debug:

@@ -1,0 +1,113 @@
+"""The GStreamer element, in gst-launch and between appsrc and appsink (skipped without GStreamer).
+
+GStreamer's Python plugin loader embeds Debian's system Python; the element
+imports zoomcorr from this test environment's site-packages through
+PYTHONPATH, which works when both are the same Python minor version (the
+compiled wheels match). Needs Debian's gstreamer1.0-tools,
+gstreamer1.0-plugins-base, python3-gst-1.0 and gstreamer1.0-python3-plugin-loader.
+"""
+
+import json
+import shutil
+import subprocess
+import sys
+import sysconfig
+from pathlib import Path
+
+import pytest
+from zoomcorr.host.calibration import Calibration
+
+from zoomcorr.gst import PLUGIN_PATH
+
+SYSTEM_PYTHON = "/usr/bin/python3"
+HERE = Path(__file__).resolve().parent
+
+
+def _why_not():
+    if shutil.which("gst-launch-1.0") is None or shutil.which("gst-inspect-1.0") is None:
+        return "GStreamer's tools are absent (apt-get install gstreamer1.0-tools gstreamer1.0-plugins-base)"
+    if not Path(SYSTEM_PYTHON).exists():
+        return f"no system Python at {SYSTEM_PYTHON}"
+    probe = subprocess.run([SYSTEM_PYTHON, "-c", ("import sys, gi; gi.require_version('GstBase', '1.0'); "
+                            "from gi.repository import GstBase; print(sys.version_info[1])")],
+                           capture_output=True, text=True, check=False)
+    if probe.returncode != 0:
+        return "GStreamer's Python bindings are absent (apt-get install python3-gst-1.0)"
+    if int(probe.stdout) != sys.version_info[1]:
+        return (f"the system Python is 3.{probe.stdout.strip()}, these tests' 3.{sys.version_info[1]}: the "
+                "element cannot import this environment's compiled packages")
+    if subprocess.run(["gst-inspect-1.0", "python"], capture_output=True, check=False).returncode != 0:
+        return "GStreamer's Python plugin loader is absent (apt-get install gstreamer1.0-python3-plugin-loader)"
+    return None
+
+
+WHY = _why_not()
+pytestmark = pytest.mark.skipif(WHY is not None, reason=WHY or "")
+
+
+@pytest.fixture
+def env(tmp_path):
+    import os
+    return dict(os.environ, GST_PLUGIN_PATH=str(PLUGIN_PATH), PYTHONPATH=sysconfig.get_paths()["purelib"],
+                GST_REGISTRY=str(tmp_path / "registry.bin"))
+
+
+def launch(env, pipeline):
+    return subprocess.run(["gst-launch-1.0", "-q", *pipeline.split()], capture_output=True, text=True, env=env,
+                          timeout=120, check=False)
+
+
+def test_inspect_lists_the_element_and_its_properties(env):
+    r = subprocess.run(["gst-inspect-1.0", "zoomcorr"], capture_output=True, text=True, env=env, timeout=120,
+                       check=False)
+    assert r.returncode == 0, r.stderr
+    for prop in ("calib", "focal-mm", "k1", "k2", "center-x", "center-y", "fit", "fill"):
+        assert f"  {prop} " in r.stdout, prop
+    assert "BGRx" in r.stdout and "GRAY8" in r.stdout
+    assert "changeable in NULL, READY, PAUSED or PLAYING state" in r.stdout
+    assert "CRITICAL" not in r.stderr, r.stderr
+
+
+@pytest.mark.parametrize("fmt", ["BGR", "RGB", "BGRx", "GRAY8"])
+def test_gst_launch_runs(env, fmt):
+    r = launch(env, f"videotestsrc num-buffers=20 ! video/x-raw,format={fmt},width=321,height=240 "
+                    "! zoomcorr k1=-2e-6 ! fakesink")
+    assert r.returncode == 0, r.stderr
+    assert "CRITICAL" not in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+
+@pytest.mark.parametrize("fmt, width, height", [("BGR", 360, 288), ("BGR", 362, 290), ("RGB", 360, 288),
+                                                ("BGRx", 360, 288), ("GRAY8", 362, 290)])
+def test_frames_equal_the_api_while_the_zoom_changes(env, tmp_path, fmt, width, height):
+    lens = tmp_path / "lens.json"
+    Calibration.paper_camera().save(lens)
+    r = subprocess.run([SYSTEM_PYTHON, str(HERE / "gst_frames.py"), str(lens), fmt, str(width), str(height)],
+                       capture_output=True, text=True, env=env, timeout=300, check=False)
+    assert r.returncode == 0, r.stderr
+    report = json.loads(r.stdout.strip().splitlines()[-1])
+    assert report["equal"] == [True] * 6, report
+    assert report["pts"] == [i * 40_000_000 for i in range(6)]        # timestamps untouched
+    assert "CRITICAL" not in r.stderr, r.stderr
+
+
+@pytest.mark.parametrize("props, message", [
+    ("calib=/nonexistent/lens.json focal-mm=5", "zoomcorr: cannot read calibration '/nonexistent/lens.json'"),
+    ("k1=0.9", "zoomcorr: k1 = 0.9 px^-2 is outside the model's domain"),
+    ("calib={lens}", "zoomcorr: with calib, set focal-mm"),
+    ("k1=-1e-6 fit=full", "zoomcorr: fit must be 'same' or 'crop'"),
+])
+def test_errors_are_posted_as_one_line(env, tmp_path, props, message):
+    lens = tmp_path / "lens.json"
+    Calibration.paper_camera().save(lens)
+    r = launch(env, "videotestsrc num-buffers=3 ! video/x-raw,format=BGR,width=360,height=288 "
+                    f"! zoomcorr {props.format(lens=lens)} ! fakesink")
+    assert r.returncode != 0
+    assert message in r.stderr, r.stderr
+    assert "Traceback" not in r.stderr
+
+
+def test_plugin_path_command(env):
+    exe = shutil.which("zoomcorr", path=str(Path(sys.executable).parent))
+    r = subprocess.run([exe, "gst-plugin-path"], capture_output=True, text=True, check=False)
+    assert r.returncode == 0 and Path(r.stdout.strip()) == PLUGIN_PATH
+    assert (PLUGIN_PATH / "python" / "zoomcorr_filter.py").is_file()

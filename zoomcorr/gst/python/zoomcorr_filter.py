@@ -1,0 +1,203 @@
+"""``zoomcorr``: a GStreamer video filter that undistorts each frame, the zoom changing while playing.
+
+Loaded by GStreamer's Python plugin loader (Debian: python3-gst-1.0 and
+gstreamer1.0-python3-plugin-loader) from ``$(zoomcorr gst-plugin-path)/python``.
+It is the correction stage of zoomcorr's video pipeline
+(:class:`zoomcorr.host.pipeline.FrameCorrection`) as a ``GstBase.BaseTransform``:
+one corrector built per caps, the frame's stride honoured, timestamps and
+other metadata untouched. ``focal-mm`` (and ``k1``, ``k2``, the centre) may
+change while playing; each frame uses the values set when it is corrected.
+"""
+
+import gi
+
+gi.require_version("Gst", "1.0")
+gi.require_version("GstBase", "1.0")
+gi.require_version("GstVideo", "1.0")
+
+from gi.repository import GLib, GObject, Gst, GstBase, GstVideo
+
+Gst.init_python() if hasattr(Gst, "init_python") else Gst.init(None)
+
+# isort: split
+import numpy as np
+from zoomcorr.host.errors import ZoomcorrError
+from zoomcorr.host.focal import FocalSource
+
+#: caps formats: channels of each
+FORMATS = {"BGR": 3, "RGB": 3, "BGRx": 4, "GRAY8": 1}
+CAPS = Gst.Caps.from_string(
+    f"video/x-raw,format={{{','.join(FORMATS)}}},width=[2,2147483647],height=[2,2147483647],"
+    "framerate=[0/1,2147483647/1]")
+RW = GObject.ParamFlags.READWRITE
+LIVE = RW | Gst.PARAM_MUTABLE_PLAYING
+
+
+class ZoomcorrFilter(GstBase.BaseTransform):
+    __gstmetadata__ = ("zoomcorr lens distortion correction", "Filter/Effect/Video",
+                       ("Undistorts frames with the division model; follows a zoom lens's focal length "
+                       "through a zoomcorr calibration"), "zoomcorr")
+    __gsttemplates__ = (Gst.PadTemplate.new("src", Gst.PadDirection.SRC, Gst.PadPresence.ALWAYS, CAPS),
+                        Gst.PadTemplate.new("sink", Gst.PadDirection.SINK, Gst.PadPresence.ALWAYS, CAPS))
+    __gproperties__ = {  # noqa: RUF012 - the class attribute PyGObject reads
+        "calib": (str, "calibration", "zoomcorr calibration file (lens.json); with focal-mm", None, RW),
+        "focal-mm": (float, "focal length", ("focal length of the frames (mm), with calib; may change "
+                     "while playing"), 0.0, 1e6, 0.0, LIVE),
+        "k1": (float, "k1", "distortion coefficient (px^-2), without calib", -1.0, 1.0, 0.0, LIVE),
+        "k2": (float, "k2", "second coefficient (px^-4), without calib", -1.0, 1.0, 0.0, LIVE),
+        "center-x": (float, "centre x", "distortion centre x (px), without calib; -1: frame centre",
+                     -1.0, 1e6, -1.0, LIVE),
+        "center-y": (float, "centre y", "distortion centre y (px), without calib; -1: frame centre",
+                     -1.0, 1e6, -1.0, LIVE),
+        "fit": (str, "fit", ("output geometry: same (default) or crop (largest valid rectangle, scaled to "
+                "the frame size)"), "same", RW),
+        "fill": (float, "fill", "value of pixels with no source", 0.0, 65535.0, 0.0, RW),
+        "strict": (bool, "strict", "refuse focal lengths outside the calibrated range", False, RW),
+    }
+
+    def __init__(self):
+        super().__init__()
+        self.props_ = {"calib": None, "focal-mm": 0.0, "k1": 0.0, "k2": 0.0, "center-x": -1.0,
+                       "center-y": -1.0, "fit": "same", "fill": 0.0, "strict": False}
+        self.calibration = None
+        self.stage = None
+        self.layout = None
+        self.frames = 0
+        _hand_over_floating(self)
+
+    # -- properties -------------------------------------------------------------
+    def do_get_property(self, prop):
+        return self.props_[prop.name]
+
+    def do_set_property(self, prop, value):
+        self.props_[prop.name] = value
+        if prop.name in ("calib", "fit", "fill", "strict"):
+            self.calibration = None
+            self.stage = None        # rebuilt (from the new settings) at the next frame
+
+    # -- negotiation ------------------------------------------------------------
+    def do_set_caps(self, incaps, outcaps):
+        info = GstVideo.VideoInfo.new_from_caps(incaps)
+        fmt = info.finfo.name
+        if fmt not in FORMATS:
+            return self._error(f"format {fmt} is not one of {', '.join(FORMATS)}")
+        self.layout = (info.width, info.height, FORMATS[fmt], info.stride[0])
+        self.stage = None
+        return True
+
+    # -- frames -----------------------------------------------------------------
+    def _stage(self):
+        from zoomcorr.host.calibration import Calibration
+        from zoomcorr.host.errors import InputError
+        from zoomcorr.host.model import DivisionModel
+        from zoomcorr.host.pipeline import FrameCorrection
+
+        w, h, _, _ = self.layout
+        p = self.props_
+        if p["fit"] not in ("same", "crop"):
+            raise InputError(f"fit must be 'same' or 'crop' (the element keeps the frame size), got {p['fit']!r}")
+        if p["calib"]:
+            if p["focal-mm"] <= 0:
+                raise InputError("with calib, set focal-mm (the frames' focal length, mm)")
+            if self.calibration is None:
+                self.calibration = Calibration.load(p["calib"])
+            return FrameCorrection(self.calibration, _Focal(self), (w, h), fit=p["fit"], fill=p["fill"],
+                                   strict=p["strict"])
+        xc = p["center-x"] if p["center-x"] >= 0 else (w - 1) / 2
+        yc = p["center-y"] if p["center-y"] >= 0 else (h - 1) / 2
+        return FrameCorrection(DivisionModel(p["k1"], xc, yc, p["k2"]), frame_size=(w, h), fit=p["fit"],
+                               fill=p["fill"])
+
+    def _fixed_key(self):
+        p = self.props_
+        return None if p["calib"] else (p["k1"], p["k2"], p["center-x"], p["center-y"])
+
+    def do_transform(self, inbuf, outbuf):
+        from zoomcorr.host.pipeline import Frame
+
+        try:
+            key = self._fixed_key()
+            if self.stage is None or key != getattr(self, "_key", None):
+                self.stage, self._key = self._stage(), key
+            w, h, cn, stride = self.layout
+            ok_in, src = inbuf.map(Gst.MapFlags.READ)
+            if not ok_in:
+                return self._flow_error("cannot map the input buffer")
+            try:
+                ok_out, dst = outbuf.map(Gst.MapFlags.WRITE)
+                if not ok_out:
+                    return self._flow_error("cannot map the output buffer")
+                try:
+                    frame = np.ascontiguousarray(_rows(src.data, w, h, cn, stride))  # a copy if rows are padded
+                    target = _rows(dst.data, w, h, cn, stride)
+                    outside = self.stage.warnings()
+                    if target.flags.c_contiguous:         # rows not padded: written in place
+                        self.stage(Frame(self.frames, float("nan"), frame), out=target)
+                    else:
+                        target[...] = self.stage(Frame(self.frames, float("nan"), frame))
+                    if not outside and self.stage.warnings():      # the first such frame: say it once
+                        self._warning(self.stage.warnings()[0])
+                finally:
+                    outbuf.unmap(dst)
+            finally:
+                inbuf.unmap(src)
+        except ZoomcorrError as exc:
+            return self._flow_error(str(exc).splitlines()[0])
+        self.frames += 1
+        return Gst.FlowReturn.OK
+
+    # -- errors -----------------------------------------------------------------
+    def _error(self, text):
+        err = GLib.Error.new_literal(Gst.StreamError.quark(), f"zoomcorr: {text}", Gst.StreamError.FAILED)
+        self.post_message(Gst.Message.new_error(self, err, text))
+        return False
+
+    def _warning(self, text):
+        err = GLib.Error.new_literal(Gst.StreamError.quark(), f"zoomcorr: {text}", Gst.StreamError.FAILED)
+        self.post_message(Gst.Message.new_warning(self, err, text))
+
+    def _flow_error(self, text):
+        self._error(text)
+        return Gst.FlowReturn.ERROR
+
+
+def _hand_over_floating(element):
+    """Give GStreamer's element factory the floating reference it expects from a new element.
+
+    The Python wrapper has sunk the new object's floating reference and keeps
+    it; the factory wants one to hand to the bin (else it warns "The created
+    element should be floating, this is probably caused by faulty bindings"
+    and the element's count is off by one). So one more reference is taken
+    and marked floating: the bin sinks that one, the wrapper keeps its own.
+    PyGObject has no force_floating, hence GObject's C functions.
+    """
+    import ctypes
+
+    lib = ctypes.CDLL("libgobject-2.0.so.0")
+    get = ctypes.pythonapi.PyCapsule_GetPointer
+    get.restype, get.argtypes = ctypes.c_void_p, [ctypes.py_object, ctypes.c_char_p]
+    ptr = ctypes.c_void_p(get(element.__gpointer__, None))
+    lib.g_object_ref.restype = ctypes.c_void_p
+    lib.g_object_ref(ptr)
+    lib.g_object_force_floating(ptr)
+
+
+class _Focal(FocalSource):
+    """The element's ``focal-mm`` property, as a focal source."""
+
+    def __init__(self, element):
+        self.element = element
+
+    def at(self, index, time_s):
+        return self.element.props_["focal-mm"]
+
+
+def _rows(buf, w, h, cn, stride):
+    """The ``h x w x cn`` pixels of a mapped buffer whose rows are ``stride`` bytes apart (a view)."""
+    a = np.frombuffer(buf, np.uint8, count=stride * (h - 1) + w * cn)
+    view = np.lib.stride_tricks.as_strided(a, (h, w, cn), (stride, cn, 1))
+    return view[:, :, 0] if cn == 1 else view
+
+
+GObject.type_register(ZoomcorrFilter)
+__gstelementfactory__ = ("zoomcorr", Gst.Rank.NONE, ZoomcorrFilter)

@@ -19,7 +19,8 @@ def main(kind, w, h, n, lens, settings):
     Gst.init(None)
     n = int(n)
     caps = f"video/x-raw,format=BGR,width={w},height={h},framerate=25/1"    # sync=false: as fast as it goes
-    middle = {"none": "", "zoomcorr": f"! zoomcorr name=f calib={lens} focal-mm=8 ",
+    crop = "" if int(w) * 4 == int(h) * 5 else "crop=center "     # the 5:4 calibration on 16:9 frames
+    middle = {"none": "", "zoomcorr": f"! zoomcorr name=f calib={lens} focal-mm=8 {crop}",
               "cameraundistort": "! cameraundistort name=f "}[kind]
     check = n == 1
     sink = "appsink name=sink sync=false" if check else "fakesink name=sink sync=false"
@@ -56,7 +57,7 @@ def main(kind, w, h, n, lens, settings):
     msg = pipe.get_bus().timed_pop_filtered(600 * Gst.SECOND, Gst.MessageType.EOS | Gst.MessageType.ERROR)
     pipe.set_state(Gst.State.NULL)
     if msg is None or msg.type == Gst.MessageType.ERROR:
-        raise SystemExit(f"{kind}: {msg.parse_error()[0].message if msg else 'timed out'}")
+        raise SystemExit(msg.parse_error()[0].message if msg else f"{kind}: timed out")
     skip = 20
     print((len(stamps) - 1 - skip) / (stamps[-1] - stamps[skip]))
 

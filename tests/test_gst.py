@@ -76,12 +76,14 @@ def test_gst_launch_runs(env, fmt):
     assert "CRITICAL" not in r.stderr and "Traceback" not in r.stderr, r.stderr
 
 
-@pytest.mark.parametrize("fmt, width, height", [("BGR", 360, 288), ("BGR", 362, 290), ("RGB", 360, 288),
-                                                ("BGRx", 360, 288), ("GRAY8", 362, 290)])
-def test_frames_equal_the_api_while_the_zoom_changes(env, tmp_path, fmt, width, height):
+@pytest.mark.parametrize("mode, fmt, width, height", [
+    ("calib", "BGR", 360, 288), ("calib", "BGR", 362, 290), ("calib", "RGB", 360, 288), ("calib", "BGRx", 360, 288),
+    ("calib", "GRAY8", 362, 290), ("fixed", "BGR", 362, 290), ("fixed", "GRAY8", 320, 240)])
+def test_frames_equal_the_api_while_the_zoom_changes(env, tmp_path, mode, fmt, width, height):
     lens = tmp_path / "lens.json"
     Calibration.paper_camera().save(lens)
-    r = subprocess.run([SYSTEM_PYTHON, str(HERE / "gst_frames.py"), str(lens), fmt, str(width), str(height)],
+    r = subprocess.run([SYSTEM_PYTHON, str(HERE / "gst_frames.py"), str(lens) if mode == "calib" else "fixed", fmt,
+                        str(width), str(height)],
                        capture_output=True, text=True, env=env, timeout=300, check=False)
     assert r.returncode == 0, r.stderr
     report = json.loads(r.stdout.strip().splitlines()[-1])
@@ -90,11 +92,24 @@ def test_frames_equal_the_api_while_the_zoom_changes(env, tmp_path, fmt, width, 
     assert "CRITICAL" not in r.stderr, r.stderr
 
 
+def test_crop_of_the_calibrated_frame(env, tmp_path):
+    """16:9 frames from the 5:4 calibrated sensor: refused without crop, corrected with crop=center."""
+    lens = tmp_path / "lens.json"
+    Calibration.paper_camera().save(lens)
+    caps = "video/x-raw,format=BGR,width=640,height=360"
+    r = launch(env, f"videotestsrc num-buffers=3 ! {caps} ! zoomcorr calib={lens} focal-mm=5 ! fakesink")
+    assert r.returncode != 0 and "--crop X,Y,W,H or --crop center" in r.stderr
+    r = launch(env, f"videotestsrc num-buffers=3 ! {caps} ! zoomcorr calib={lens} focal-mm=5 crop=center "
+                    "! fakesink")
+    assert r.returncode == 0, r.stderr
+
+
 @pytest.mark.parametrize("props, message", [
     ("calib=/nonexistent/lens.json focal-mm=5", "zoomcorr: cannot read calibration '/nonexistent/lens.json'"),
     ("k1=0.9", "zoomcorr: k1 = 0.9 px^-2 is outside the model's domain"),
     ("calib={lens}", "zoomcorr: with calib, set focal-mm"),
     ("k1=-1e-6 fit=full", "zoomcorr: fit must be 'same' or 'crop'"),
+    ("calib={lens} focal-mm=5 crop=1,2,3", "zoomcorr: crop must be X,Y,W,H"),
 ])
 def test_errors_are_posted_as_one_line(env, tmp_path, props, message):
     lens = tmp_path / "lens.json"

@@ -51,6 +51,8 @@ class ZoomcorrFilter(GstBase.BaseTransform):
                      -1.0, 1e6, -1.0, LIVE),
         "fit": (str, "fit", ("output geometry: same (default) or crop (largest valid rectangle, scaled to "
                 "the frame size)"), "same", RW),
+        "crop": (str, "crop", ("with calib: the part of the calibrated frame the frames show, X,Y,W,H or "
+                               "center (then scaled to the frame size)"), None, RW),
         "fill": (float, "fill", "value of pixels with no source", 0.0, 65535.0, 0.0, RW),
         "strict": (bool, "strict", "refuse focal lengths outside the calibrated range", False, RW),
     }
@@ -58,9 +60,10 @@ class ZoomcorrFilter(GstBase.BaseTransform):
     def __init__(self):
         super().__init__()
         self.props_ = {"calib": None, "focal-mm": 0.0, "k1": 0.0, "k2": 0.0, "center-x": -1.0,
-                       "center-y": -1.0, "fit": "same", "fill": 0.0, "strict": False}
+                       "center-y": -1.0, "fit": "same", "crop": None, "fill": 0.0, "strict": False}
         self.calibration = None
         self.stage = None
+        self._key = None
         self.layout = None
         self.frames = 0
         _hand_over_floating(self)
@@ -71,7 +74,7 @@ class ZoomcorrFilter(GstBase.BaseTransform):
 
     def do_set_property(self, prop, value):
         self.props_[prop.name] = value
-        if prop.name in ("calib", "fit", "fill", "strict"):
+        if prop.name in ("calib", "fit", "crop", "fill", "strict"):
             self.calibration = None
             self.stage = None        # rebuilt (from the new settings) at the next frame
 
@@ -101,8 +104,8 @@ class ZoomcorrFilter(GstBase.BaseTransform):
                 raise InputError("with calib, set focal-mm (the frames' focal length, mm)")
             if self.calibration is None:
                 self.calibration = Calibration.load(p["calib"])
-            return FrameCorrection(self.calibration, _Focal(self), (w, h), fit=p["fit"], fill=p["fill"],
-                                   strict=p["strict"])
+            return FrameCorrection(self.calibration, _Focal(self), (w, h), crop=_crop(p["crop"]), fit=p["fit"],
+                                   fill=p["fill"], strict=p["strict"])
         xc = p["center-x"] if p["center-x"] >= 0 else (w - 1) / 2
         yc = p["center-y"] if p["center-y"] >= 0 else (h - 1) / 2
         return FrameCorrection(DivisionModel(p["k1"], xc, yc, p["k2"]), frame_size=(w, h), fit=p["fit"],
@@ -117,7 +120,10 @@ class ZoomcorrFilter(GstBase.BaseTransform):
 
         try:
             key = self._fixed_key()
-            if self.stage is None or key != getattr(self, "_key", None):
+            if self.stage is not None and key != self._key and key is not None and self.props_["fit"] == "same":
+                self.stage.fixed = self._stage().fixed      # new parameters, the same corrector
+                self._key = key
+            if self.stage is None or key != self._key:
                 self.stage, self._key = self._stage(), key
             w, h, cn, stride = self.layout
             ok_in, src = inbuf.map(Gst.MapFlags.READ)
@@ -190,6 +196,23 @@ class _Focal(FocalSource):
 
     def at(self, index, time_s):
         return self.element.props_["focal-mm"]
+
+
+def _crop(text):
+    """The ``crop`` property as FrameCorrection takes it: None, "center" or (x, y, w, h)."""
+    from zoomcorr.host.errors import InputError
+
+    if not text:
+        return None
+    if text.strip().lower() in ("center", "centre"):
+        return "center"
+    try:
+        box = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        box = ()
+    if len(box) != 4:
+        raise InputError(f"crop must be X,Y,W,H (px of the calibrated frame) or 'center', got {text!r}")
+    return box
 
 
 def _rows(buf, w, h, cn, stride):

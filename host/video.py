@@ -55,7 +55,7 @@ class VideoSource:
     decode is skipped and counted (``decode_errors``).
     """
 
-    def __init__(self, url, timeout=10.0):
+    def __init__(self, url, timeout=10.0, threads=None):
         av = _av()
         name = str(url)
         if not is_url(name) and not Path(name).is_file():
@@ -70,6 +70,8 @@ class VideoSource:
             raise InputError(f"{name!r} has no video stream")
         self.video = self.container.streams.video[0]
         self.video.thread_type = "AUTO"
+        if threads:
+            self.video.codec_context.thread_count = int(threads)
         cc = self.video.codec_context
         self.width, self.height = cc.width, cc.height
         if self.width < 2 or self.height < 2:
@@ -168,12 +170,12 @@ class VideoSink:
         Pixel format of the corrected arrays (as the source decoded them).
     codec, crf, bitrate, preset : optional
         Encoder (or family), constant rate factor, bit rate (bit/s), preset.
-    suffix : str
-        The container's name suffix (``path`` may be a temporary name).
+    threads : int, optional
+        The encoder's threads (default: FFmpeg's choice, all cores).
     """
 
     def __init__(self, path, source, size, pix_fmt, codec=None, crf=None, bitrate=None, preset=None,
-                 log=sys.stderr):
+                 log=sys.stderr, threads=None):
         av = _av()
         self.log = log
         try:
@@ -182,12 +184,12 @@ class VideoSink:
             raise InputError(f"FFmpeg has no container for {Path(path).suffix!r} ({exc}); "
                              f"expected e.g. .mp4, .mkv, .mov, .ts, .avi") from None
         try:
-            self._setup(source, size, pix_fmt, codec, crf, bitrate, preset)
+            self._setup(source, size, pix_fmt, codec, crf, bitrate, preset, threads)
         except BaseException:
             self.out.close()
             raise
 
-    def _setup(self, source, size, pix_fmt, codec, crf, bitrate, preset):
+    def _setup(self, source, size, pix_fmt, codec, crf, bitrate, preset, threads):
         av = _av()
         src = source.video
         self.encoder = choose_encoder(src.codec_context.name, codec)
@@ -218,6 +220,8 @@ class VideoSink:
         if self.encoder in ("libx264", "libx265"):
             opts.setdefault("preset", "fast")
         vs.codec_context.options = opts
+        if threads:
+            vs.codec_context.thread_count = int(threads)
         self.video = vs
         self.pix_fmt = pix_fmt
         self.out.metadata.update({k: v for k, v in source.container.metadata.items()
@@ -278,7 +282,7 @@ class VideoSink:
 
 def correct_video(src, dst, params, focal=None, focal_log=None, *, fit="same", size=None, crop=None, fill=0,
                   codec=None, crf=None, bitrate=None, preset=None, strict=False, progress=True,
-                  planes=True, log=sys.stderr):
+                  planes=True, threads=None, on_frame=None, log=sys.stderr):
     """Correct a video (a file or a network stream) into a file, streaming.
 
     Decoding, correction and encoding run overlapped, one frame at a time:
@@ -309,6 +313,11 @@ def correct_video(src, dst, params, focal=None, focal_log=None, *, fit="same", s
         decoded, with ``fit`` "same" or "crop" and even sizes (default);
         else, or with ``planes=False``, through packed BGR (a colour
         conversion each way).
+    threads : int, optional
+        Decoder and encoder threads (default: FFmpeg's choice); the
+        corrector's follow the OpenCL device (``POCL_MAX_PTHREAD_COUNT``).
+    on_frame : callable, optional
+        ``on_frame(frames_done)`` after each frame is written.
 
     Returns
     -------
@@ -323,7 +332,7 @@ def correct_video(src, dst, params, focal=None, focal_log=None, *, fit="same", s
     focal_src = focal_source(focal, focal_log, strict=strict) if isinstance(params, Calibration) else None
     if not isinstance(params, Calibration) and (focal is not None or focal_log is not None):
         raise InputError("fixed parameters need no focal length; a focal length or log goes with a calibration")
-    source = VideoSource(src)
+    source = VideoSource(src, threads=threads)
     try:
         even = all(v % 2 == 0 for v in (source.width, source.height) + tuple(size or ()))
         if planes and source.native in PLANAR_420 and fit != "full" and even:
@@ -334,9 +343,14 @@ def correct_video(src, dst, params, focal=None, focal_log=None, *, fit="same", s
         bar = Progress(source.frames_hint, enabled=progress, file=log)
         with output_file(dst, suffixes=None) as tmp:
             sink = VideoSink(tmp, source, stage.output_size, source.pix_fmt, codec=codec, crf=crf,
-                             bitrate=bitrate, preset=preset, log=log)
+                             bitrate=bitrate, preset=preset, log=log, threads=threads)
+
+            def done(k):
+                bar(k)
+                if on_frame is not None:
+                    on_frame(k)
             try:
-                n = run_pipeline(source, stage, sink, progress=bar)
+                n = run_pipeline(source, stage, sink, progress=done)
             finally:
                 sink.close()
                 seconds = bar.close()

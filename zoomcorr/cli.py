@@ -362,6 +362,20 @@ def cmd_bench(args):
     return bench_main(args.rest)
 
 
+def cmd_batch(args):
+    from .batch import SOME_FAILED, SUMMARY, correct_many
+
+    options = {k: v for k, v in {"fit": args.fit, "crop": args.crop, "codec": args.codec, "crf": args.crf,
+                                 "bitrate": args.bitrate, "preset": args.preset, "strict": args.strict or None}.items()
+               if v is not None}
+    summary = correct_many(args.inputs, args.output, calib=args.calib, calib_map=args.calib_map, focal=args.focal,
+                           focal_logs=args.focal_logs, address=args.address, workers=args.workers,
+                           threads=args.threads, options=options, progress=not args.quiet)
+    print(f"{args.output}: {summary['done']} corrected, {summary['skipped']} already done, {summary['failed']} "
+          f"failed; {summary['frames']} frames in {summary['seconds']:.1f} s (summary: {SUMMARY})")
+    return 0 if summary["ok"] else SOME_FAILED
+
+
 def cmd_gst_plugin_path(args):
     from .gst import PLUGIN_PATH
 
@@ -508,6 +522,32 @@ def build_parser():
                    help="run the GStreamer element's benchmark instead (needs GStreamer, see README)")
     p.add_argument("rest", nargs=argparse.REMAINDER, help="options of the benchmark (e.g. --quick)")
     p.set_defaults(func=cmd_bench)
+
+    p = sub.add_parser("batch", help="correct many videos on Ray (this machine or a cluster)",
+                       description="Correct many videos in parallel on Ray: a local Ray on this machine's cores, "
+                                   "or a running cluster (--address). Each output keeps its input's name in "
+                                   "OUTDIR; a manifest there makes a rerun skip what is done and redo what "
+                                   "changed; a bad input fails alone. Exit 0 when every input is corrected or "
+                                   "already was, 3 when some failed (zoomcorr-batch.json says which and why).")
+    p.add_argument("inputs", nargs="+", metavar="INPUT", help="video files, or folders of them")
+    p.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="output folder (created)")
+    p.add_argument("--calib", metavar="LENS.json", help="one calibration for every video")
+    p.add_argument("--calib-map", metavar="MAP.csv", help="CSV with columns video, calib (one per video)")
+    p.add_argument("--focal", type=float, metavar="MM", help="one focal length for every frame")
+    p.add_argument("--focal-logs", metavar="DIR",
+                   help="folder of focal logs named after the videos (NAME.SRT or NAME.csv); default: beside each")
+    p.add_argument("--address", metavar="HOST:PORT", help="a running Ray cluster (default: a local Ray)")
+    p.add_argument("--workers", type=int, help="worker processes (default: CPUs / --threads)")
+    p.add_argument("--threads", type=int, default=1, help="threads per worker (default 1)")
+    p.add_argument("--fit", choices=["same", "full", "crop"])
+    p.add_argument("--crop", type=_crop, metavar="X,Y,W,H|center")
+    p.add_argument("--codec")
+    p.add_argument("--crf", type=float)
+    p.add_argument("--bitrate", type=_bitrate, metavar="B")
+    p.add_argument("--preset")
+    p.add_argument("--strict", action="store_true")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar (progress lines still go to a log)")
+    p.set_defaults(func=cmd_batch)
 
     p = sub.add_parser("gst-plugin-path", help="print the folder to add to GST_PLUGIN_PATH (the element)",
                        description="Print the folder holding zoomcorr's GStreamer element (python/zoomcorr_filter.py) "

@@ -1,0 +1,397 @@
+"""Batch correction of many videos on Ray, on this machine or on a cluster.
+
+:func:`correct_many` plans one job per input video: its output in the output
+folder, its calibration, and its focal source. The focal source is a
+constant, a log in a folder, or a sidecar log beside the video. Ray runs the
+jobs, one at a time per worker. A worker is an actor: a process with its
+OpenCL context and built programs kept from job to job, and its decoder,
+encoder and OpenCL threads pinned (``threads`` each), so that N workers on N
+cores do not oversubscribe them.
+
+Nothing is lost and nothing is done twice:
+
+- every output is written to a temporary file and renamed when complete, and
+  stale temporary files of a killed worker are removed;
+- the manifest (``zoomcorr-manifest.json`` in the output folder) records each
+  finished output with its input's size and modification time, the hash of
+  its calibration and focal log, and the options. A rerun skips what matches
+  and redoes what changed;
+- a bad input fails alone, with its reason, and a worker that dies is
+  restarted and its job retried (Ray's ``max_restarts`` / ``max_task_retries``);
+- ``zoomcorr-batch.json`` lists every input's outcome.
+
+Ray is an optional extra: ``pip install zoomcorr[cluster]``.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import json
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .host.errors import InputError
+
+MANIFEST = "zoomcorr-manifest.json"
+SUMMARY = "zoomcorr-batch.json"
+LOG_SUFFIXES = (".SRT", ".srt", ".csv")
+#: exit code of ``zoomcorr batch`` when some inputs failed (0: all done or skipped)
+SOME_FAILED = 3
+
+
+@dataclass
+class Job:
+    """One video to correct: where it is, where it goes, with what."""
+
+    input: str
+    output: str
+    calib: str
+    focal: float = None
+    focal_log: str = None
+    options: dict = field(default_factory=dict)
+    key: dict = field(default_factory=dict)     # what the manifest compares
+    kill_once: str = None                       # tests: a worker exits at frame 10 once
+
+
+def _sha256(path):
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def _inputs(items):
+    """Files from INPUT arguments: files as given, folders by their (non-hidden) files, sorted."""
+    out = []
+    for item in items:
+        p = Path(item)
+        if p.is_dir():
+            out += sorted(q for q in p.iterdir() if q.is_file() and not q.name.startswith(".")
+                          and q.suffix not in LOG_SUFFIXES)
+        else:
+            out.append(p)
+    return out
+
+
+def _calib_map(path):
+    """video name -> calibration path, from a CSV with columns ``video`` and ``calib``."""
+    p = Path(path)
+    try:
+        rows = list(csv.DictReader(p.read_text().splitlines()))
+    except OSError as exc:
+        raise InputError(f"cannot read calibration map {str(p)!r}: {exc.strerror or exc}") from None
+    table = {}
+    for n, row in enumerate(rows, start=2):
+        try:
+            video, cal = row["video"].strip(), row["calib"].strip()
+        except (KeyError, AttributeError):
+            raise InputError(f"calibration map {p.name} line {n}: expected columns video, calib; got {row}") from None
+        table[video] = str((p.parent / cal).resolve())
+    return table
+
+
+def _focal_log_for(video, focal_logs):
+    """The focal log of ``video``: in ``focal_logs`` by its stem, or beside it; None if none."""
+    places = [Path(focal_logs) / video.stem] if focal_logs else [video.with_suffix("")]
+    for base in places:
+        for suffix in LOG_SUFFIXES:
+            cand = base.with_name(base.name + suffix)
+            if cand.is_file():
+                return cand
+    return None
+
+
+def plan(inputs, outdir, calib=None, calib_map=None, focal=None, focal_logs=None, options=None):
+    """Jobs and up-front failures (``{input: reason}``) for ``inputs``."""
+    from .host.calibration import Calibration
+
+    if (calib is None) == (calib_map is None):
+        raise InputError("give exactly one of --calib lens.json and --calib-map MAP.csv")
+    if focal is not None and focal_logs is not None:
+        raise InputError("give at most one of --focal F and --focal-logs DIR (default: a log beside each video)")
+    outdir = Path(outdir).resolve()
+    table = _calib_map(calib_map) if calib_map else None
+    jobs, failed, names, hashes, checked = [], {}, {}, {}, {}
+    for video in _inputs(inputs):
+        name = str(video)
+        if not video.is_file():
+            failed[name] = "does not exist or is not a file"
+            continue
+        out = outdir / video.name
+        if out.name in names:
+            failed[name] = f"has the same name as {names[out.name]}; outputs would collide in {outdir}"
+            continue
+        if out.resolve() == video.resolve():
+            failed[name] = "is inside the output folder: choose another output folder"
+            continue
+        names[out.name] = name
+        cal = str(Path(calib).resolve()) if calib else table.get(video.name)
+        if cal is None:
+            failed[name] = f"has no row in the calibration map {Path(calib_map).name}"
+            continue
+        if cal not in checked:
+            try:
+                Calibration.load(cal)
+                checked[cal] = None
+            except InputError as exc:
+                checked[cal] = str(exc).splitlines()[0]
+        if checked[cal]:
+            failed[name] = checked[cal]
+            continue
+        log = None
+        if focal is None:
+            log = _focal_log_for(video, focal_logs)
+            if log is None:
+                where = Path(focal_logs) / video.stem if focal_logs else video.with_suffix("")
+                failed[name] = f"has no focal log ({where}{'|'.join(LOG_SUFFIXES)}) and no --focal was given"
+                continue
+        st = video.stat()
+        for f in (cal, log):
+            if f is not None and str(f) not in hashes:
+                hashes[str(f)] = _sha256(f)
+        key = {"size": st.st_size, "mtime_ns": st.st_mtime_ns, "calib_sha256": hashes[cal],
+               "focal": focal if log is None else hashes[str(log)], "options": dict(options or {})}
+        jobs.append(Job(str(video.resolve()), str(out), cal, focal, str(log) if log else None,
+                        dict(options or {}), key, os.environ.get("ZOOMCORR_TEST_KILL_ONCE")))
+    return jobs, failed
+
+
+def _read_manifest(outdir):
+    p = Path(outdir) / MANIFEST
+    if not p.exists():
+        return {}
+    try:
+        data = json.loads(p.read_text())
+        if not isinstance(data, dict) or not isinstance(data.get("outputs"), dict):
+            raise ValueError("no 'outputs' object")  # noqa: TRY004 - reported as the file's content
+    except (ValueError, OSError) as exc:
+        raise InputError(f"manifest {p} is unreadable ({exc}); move it away to redo everything") from None
+    return data["outputs"]
+
+
+def _write_json(path, data):
+    from .host.imageio import output_file
+
+    with output_file(path, suffixes=(".json",)) as tmp:
+        tmp.write_text(json.dumps(data, indent=2) + "\n")
+
+
+def _remove_stale_parts(jobs):
+    """Temporary files a killed worker left beside the outputs (never under the final names)."""
+    for job in jobs:
+        out = Path(job.output)
+        for p in out.parent.glob(f".{out.stem}.*.part{out.suffix}"):
+            p.unlink(missing_ok=True)
+
+
+class _Worker:
+    """A Ray actor: one process, its threads pinned, its OpenCL context and programs kept."""
+
+    def __init__(self, threads):
+        # before OpenCL and OpenCV start in this process
+        os.environ["POCL_MAX_PTHREAD_COUNT"] = str(threads)
+        os.environ["OMP_NUM_THREADS"] = str(threads)
+        import cv2
+        import numpy as np
+
+        from .host.corrector import Corrector
+
+        cv2.setNumThreads(threads)
+        self.threads = threads
+        Corrector((16, 16), np.uint8)       # the context and the program, built once per worker
+
+    def pid(self):
+        return os.getpid()
+
+    def run(self, job, progress):
+        import io
+
+        from .host.calibration import Calibration
+        from .host.video import correct_video
+
+        t0 = time.perf_counter()
+        log = io.StringIO()
+        sent = [0]
+
+        def on_frame(n):
+            if job.kill_once and n == 10 and not Path(job.kill_once).exists():
+                Path(job.kill_once).write_text(str(os.getpid()))
+                os._exit(1)                          # a worker dying mid-video (tests)
+            if n - sent[0] >= 25:
+                progress.add.remote(n - sent[0])
+                sent[0] = n
+        try:
+            stats = correct_video(job.input, job.output, Calibration.load(job.calib), focal=job.focal,
+                                  focal_log=job.focal_log, progress=False, threads=self.threads,
+                                  on_frame=on_frame, log=log, **job.options)
+        except Exception as exc:  # noqa: BLE001 - any failure is this input's, reported by name
+            progress.add.remote(-sent[0])
+            kind = "" if isinstance(exc, InputError) else f"{type(exc).__name__}: "
+            return {"status": "failed", "reason": kind + str(exc).splitlines()[0] if str(exc) else kind,
+                    "seconds": time.perf_counter() - t0}
+        progress.add.remote(stats["frames"] - sent[0])
+        return {"status": "done", "frames": stats["frames"], "seconds": time.perf_counter() - t0,
+                "codec": stats["codec"], "warnings": [line for line in log.getvalue().splitlines() if line],
+                "worker_pid": os.getpid()}
+
+
+class _Progress:
+    """A Ray actor counting frames done over all workers."""
+
+    def __init__(self):
+        self.frames = 0
+
+    def add(self, n):
+        self.frames += n
+
+    def get(self):
+        return self.frames
+
+
+def _start_ray(address, cpus):
+    try:
+        import ray
+    except ImportError:
+        raise InputError("batch correction needs Ray: pip install 'zoomcorr[cluster]' (or pip install ray)") \
+            from None
+    if not ray.is_initialized():
+        kwargs = {"include_dashboard": False, "log_to_driver": False, "configure_logging": False}
+        try:
+            if address:
+                ray.init(address=address, **kwargs)
+            else:
+                ray.init(num_cpus=cpus, **kwargs)
+        except (ConnectionError, RuntimeError, ValueError) as exc:
+            raise InputError(f"cannot start or join Ray{f' at {address}' if address else ''}: "
+                             f"{str(exc).splitlines()[0]}") from None
+    return ray
+
+
+def correct_many(inputs, outdir, *, calib=None, calib_map=None, focal=None, focal_logs=None, address=None,
+                 workers=None, threads=1, options=None, retries=2, progress=True, log=sys.stderr):
+    """Correct many videos with Ray; returns the summary written to ``outdir/zoomcorr-batch.json``.
+
+    Parameters
+    ----------
+    inputs : sequence of paths
+        Video files, or folders of them.
+    outdir : path
+        The output folder (created); each output keeps its input's name.
+    calib, calib_map :
+        Exactly one: a calibration for every video, or a CSV with columns
+        ``video`` (the file name) and ``calib`` (a path, relative to the CSV).
+    focal, focal_logs :
+        A focal length for every frame, or a folder of logs named after the
+        videos (``flight1.SRT`` / ``.csv`` for ``flight1.mp4``); by default
+        a log beside each video with its name.
+    address : str, optional
+        ``HOST:PORT`` of a running Ray cluster; by default a local Ray on
+        this machine's cores.
+    workers, threads : int
+        Worker processes (default: the cluster's CPUs / ``threads``) and the
+        threads of each (default 1).
+    options : dict
+        :func:`~zoomcorr.host.video.correct_video` options (fit, crop, codec,
+        crf, preset, strict, ...).
+    retries : int
+        Restarts of a dead worker, and retries of its job.
+
+    Returns
+    -------
+    dict
+        ``inputs``: every input's outcome (done, skipped, failed with its
+        reason), frames, seconds; totals; ``ok`` (no input failed).
+    """
+    t0 = time.perf_counter()
+    outdir = Path(outdir)
+    outdir.mkdir(parents=True, exist_ok=True)
+    jobs, failed = plan(inputs, outdir, calib, calib_map, focal, focal_logs, options)
+    if not jobs and not failed:
+        raise InputError("no input videos")
+    manifest = _read_manifest(outdir)
+    todo, outcome = [], {name: {"status": "failed", "reason": why} for name, why in failed.items()}
+    for job in jobs:
+        entry = manifest.get(Path(job.output).name)
+        if entry and entry.get("key") == job.key and Path(job.output).exists():
+            outcome[job.input] = {"status": "skipped", "output": job.output, "frames": entry.get("frames")}
+        else:
+            todo.append(job)
+    _remove_stale_parts(todo)
+    if todo:
+        _run(todo, outcome, manifest, outdir, address, workers, threads, retries, progress, log)
+    _remove_stale_parts(todo)
+    summary = {"inputs": outcome, "ok": all(o["status"] != "failed" for o in outcome.values()),
+               "done": sum(o["status"] == "done" for o in outcome.values()),
+               "skipped": sum(o["status"] == "skipped" for o in outcome.values()),
+               "failed": sum(o["status"] == "failed" for o in outcome.values()),
+               "frames": sum(o.get("frames") or 0 for o in outcome.values() if o["status"] == "done"),
+               "seconds": time.perf_counter() - t0}
+    _write_json(outdir / SUMMARY, summary)
+    return summary
+
+
+def _run(todo, outcome, manifest, outdir, address, workers, threads, retries, progress, log):
+    from .host.pipeline import Progress
+
+    ray = _start_ray(address, None if address else os.cpu_count())
+    cpus = int(ray.cluster_resources().get("CPU", 1))
+    n_workers = max(1, min(workers or cpus // max(threads, 1), len(todo)))
+    Worker = ray.remote(num_cpus=threads, max_restarts=retries, max_task_retries=retries)(_Worker)
+    counter = ray.remote(num_cpus=0)(_Progress).remote()
+    pool = [Worker.remote(threads) for _ in range(n_workers)]
+    total = sum(_frames_hint(job.input) for job in todo)
+    bar = Progress(total, enabled=progress, desc=f"{len(todo)} videos on {n_workers} workers", file=log)
+    queue, running, idle = list(todo), {}, list(range(n_workers))   # running: ref -> (worker, job)
+    last_line = time.perf_counter()
+    try:
+        while queue or running:
+            while queue and idle:
+                w, job = idle.pop(), queue.pop(0)
+                running[pool[w].run.remote(job, counter)] = (w, job)
+            ready, _ = ray.wait(list(running), num_returns=1, timeout=0.5)
+            for ref in ready:
+                w, job = running.pop(ref)
+                idle.append(w)
+                try:
+                    res = ray.get(ref)
+                except ray.exceptions.RayError as exc:
+                    res = {"status": "failed", "reason": f"worker lost after {retries} retries: "
+                                                         f"{str(exc).splitlines()[0]}"}
+                res["output"] = job.output
+                outcome[job.input] = res
+                if res["status"] == "done":
+                    manifest[Path(job.output).name] = {"input": job.input, "key": job.key, "frames": res["frames"],
+                                                       "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+                    _write_json(outdir / MANIFEST, {"schema": "zoomcorr.batch-manifest", "outputs": manifest})
+                else:
+                    print(f"zoomcorr: {job.input}: failed: {res['reason']}", file=log)
+            done = ray.get(counter.get.remote())
+            bar(done)
+            quiet_bar = not progress or not getattr(log, "isatty", lambda: False)()
+            if quiet_bar and (time.perf_counter() - last_line > 10 or not (queue or running)):
+                print(f"zoomcorr batch: {done}/{total or '?'} frames, "
+                      f"{sum(o['status'] == 'done' for o in outcome.values())} videos done", file=log)
+                last_line = time.perf_counter()
+    finally:
+        bar.close()
+        for w in pool:
+            ray.kill(w)
+        ray.kill(counter)
+
+
+def _frames_hint(path):
+    from .host.video import VideoSource
+
+    try:
+        src = VideoSource(path)
+    except InputError:
+        return 0
+    try:
+        return src.frames_hint
+    finally:
+        src.close()

@@ -96,38 +96,53 @@ class VideoSource:
         self.frames_hint = int(n or 0)
         self.decode_errors = 0
 
+    def segment(self, start_pts, end_pts, index0, origin_pts):
+        """Hand on only the frames with ``start_pts <= pts < end_pts`` (a keyframe-aligned part of the video).
+
+        ``start_pts`` must be a keyframe's (decoding starts there); frames are
+        numbered from ``index0`` and timed from ``origin_pts`` (the video's
+        first frame), as in the whole video; the other streams are left out.
+        """
+        self._segment = (start_pts, end_pts, index0, origin_pts)
+        self.others = []
+        return self
+
     def __iter__(self):
         av = _av()
-        index, start = 0, None
         tb = self.video.time_base
-        for packet in self.container.demux(self.video, *self.others):
-            if packet.stream is not self.video:
-                if packet.dts is not None:
-                    yield packet
-                continue
+        lo, hi, index, origin = getattr(self, "_segment", (None, None, 0, None))
+        if lo is not None:
+            self.container.seek(lo, stream=self.video, backward=True, any_frame=False)
+        start = None if origin is None else float(origin * tb)
+
+        def frames():
+            for packet in self.container.demux(self.video, *self.others):
+                if packet.stream is not self.video:
+                    if packet.dts is not None:
+                        yield packet
+                    continue
+                try:
+                    yield from packet.decode()
+                except av.error.InvalidDataError:
+                    self.decode_errors += 1
             try:
-                frames = packet.decode()
-            except av.error.InvalidDataError:
-                self.decode_errors += 1
+                yield from self.video.codec_context.decode(None)   # the frames the decoder still holds
+            except (av.error.EOFError, av.error.InvalidDataError):
+                pass
+
+        for f in frames():
+            if not isinstance(f, av.VideoFrame):
+                yield f
                 continue
-            for f in frames:
-                pts = f.pts if f.pts is not None else f.best_effort_timestamp
-                if pts is None:
-                    t = index / float(self.rate or 25)
-                else:
-                    t = float(pts * tb)
-                start = t if start is None else start
-                yield self._frame(f, index, t - start, pts)
-                index += 1
-        # frames the decoder still holds
-        try:
-            for f in self.video.codec_context.decode(None):
-                pts = f.pts if f.pts is not None else f.best_effort_timestamp
-                t = float(pts * tb) if pts is not None else index / float(self.rate or 25)
-                yield self._frame(f, index, t - (start or 0.0), pts)
-                index += 1
-        except (av.error.EOFError, av.error.InvalidDataError):
-            pass
+            pts = f.pts if f.pts is not None else f.best_effort_timestamp
+            if lo is not None and pts is not None and pts < lo:
+                continue                                  # before the segment (an open GOP's lead-in)
+            if hi is not None and pts is not None and pts >= hi:
+                break                                     # presentation order: the segment is complete
+            t = float(pts * tb) if pts is not None else index / float(self.rate or 25)
+            start = t if start is None else start
+            yield self._frame(f, index, t - start, pts)
+            index += 1
 
     def _frame(self, f, index, t, pts):
         color = (f.colorspace, f.color_range, f.color_primaries, f.color_trc)
@@ -282,7 +297,7 @@ class VideoSink:
 
 def correct_video(src, dst, params, focal=None, focal_log=None, *, fit="same", size=None, crop=None, fill=0,
                   codec=None, crf=None, bitrate=None, preset=None, strict=False, progress=True,
-                  planes=True, threads=None, on_frame=None, log=sys.stderr):
+                  planes=True, threads=None, on_frame=None, segment=None, log=sys.stderr):
     """Correct a video (a file or a network stream) into a file, streaming.
 
     Decoding, correction and encoding run overlapped, one frame at a time:
@@ -318,6 +333,10 @@ def correct_video(src, dst, params, focal=None, focal_log=None, *, fit="same", s
         corrector's follow the OpenCL device (``POCL_MAX_PTHREAD_COUNT``).
     on_frame : callable, optional
         ``on_frame(frames_done)`` after each frame is written.
+    segment : tuple, optional
+        ``(start_pts, end_pts, index0, origin_pts)``: correct only that
+        keyframe-aligned part, video only (see :meth:`VideoSource.segment`
+        and :func:`keyframe_segments`); :func:`join_segments` joins the parts.
 
     Returns
     -------
@@ -333,6 +352,8 @@ def correct_video(src, dst, params, focal=None, focal_log=None, *, fit="same", s
     if not isinstance(params, Calibration) and (focal is not None or focal_log is not None):
         raise InputError("fixed parameters need no focal length; a focal length or log goes with a calibration")
     source = VideoSource(src, threads=threads)
+    if segment is not None:
+        source.segment(*segment)
     try:
         even = all(v % 2 == 0 for v in (source.width, source.height) + tuple(size or ()))
         if planes and source.native in PLANAR_420 and fit != "full" and even:
@@ -371,8 +392,97 @@ def correct_video(src, dst, params, focal=None, focal_log=None, *, fit="same", s
             "warnings": warnings}
 
 
-def write_video(path, frames, fps=25, codec="libx264", audio_hz=None, crf=18, metadata=None):
-    """Write ``frames`` (BGR uint8 arrays) as a video, with a sine tone if ``audio_hz`` (for samples and tests)."""
+def keyframe_segments(path, seconds):
+    """Keyframe-aligned parts of about ``seconds`` each: ``[(start_pts, end_pts, index0, origin_pts)]``.
+
+    Reads the video's packets without decoding. A part starts at the first
+    keyframe at or after each multiple of ``seconds`` from the first frame;
+    the last part's ``end_pts`` is None. ``index0`` is the number of frames
+    shown before the part (frames are numbered as in the whole video).
+    Returns one part when the video is shorter than two.
+    """
+    av = _av()
+    with av.open(str(path)) as c:
+        v = c.streams.video[0]
+        tb = float(v.time_base)
+        pts, keys = [], []
+        for packet in c.demux(v):
+            if packet.pts is None:
+                continue
+            pts.append(packet.pts)
+            if packet.is_keyframe:
+                keys.append(packet.pts)
+    if not pts:
+        raise InputError(f"video {str(path)!r} has no video packets with timestamps")
+    pts.sort()
+    origin = pts[0]
+    bounds, k = [], 1
+    for key in sorted(keys):
+        if key > origin and (key - origin) * tb >= k * seconds:
+            bounds.append(key)
+            k = int((key - origin) * tb // seconds) + 1
+    if bounds and (pts[-1] - bounds[-1]) * tb < seconds / 2:
+        bounds.pop()                                      # no short tail part
+    import bisect
+
+    starts = [origin, *bounds]
+    return [(lo, hi, bisect.bisect_left(pts, lo), origin)
+            for lo, hi in zip(starts, [*bounds, None])]
+
+
+def join_segments(parts, original, dst):
+    """Join corrected parts (video only, in order) into ``dst``, copying ``original``'s other streams.
+
+    Packets are copied, not re-encoded, and written interleaved by time, so
+    memory does not grow with the length. Written atomically.
+    """
+    import heapq
+
+    av = _av()
+    with output_file(dst, original, suffixes=None) as tmp:
+        inp = av.open(str(original))
+        sources = [av.open(str(p)) for p in parts]
+        out = av.open(str(tmp), "w")
+        try:
+            vs = out.add_stream_from_template(sources[0].streams.video[0])
+            others = {}
+            supported = out.supported_codecs
+            for s in inp.streams:
+                if s.type in ("audio", "data", "subtitle") and s is not inp.streams.video[0]:
+                    name = s.codec_context.name if s.codec_context is not None else getattr(s, "name", "")
+                    if name in supported or vs.codec_context.name not in supported:
+                        others[s.index] = out.add_stream_from_template(s)
+            out.metadata.update({k: v for k, v in inp.metadata.items()
+                                 if k not in ("encoder", "major_brand", "minor_version", "compatible_brands")})
+
+            def video():
+                for src in sources:
+                    for packet in src.demux(src.streams.video[0]):
+                        if packet.dts is not None:
+                            yield float(packet.dts * packet.time_base), 0, packet, vs
+
+            def rest():
+                wanted = [inp.streams[i] for i in others]
+                for packet in (inp.demux(*wanted) if wanted else ()):
+                    if packet.dts is not None:
+                        yield float(packet.dts * packet.time_base), 1, packet, others[packet.stream_index]
+
+            for _, _, packet, stream in heapq.merge(video(), rest(), key=lambda t: (t[0], t[1])):
+                packet.stream = stream
+                out.mux(packet)
+        finally:
+            out.close()
+            inp.close()
+            for src in sources:
+                src.close()
+    return Path(dst)
+
+
+def write_video(path, frames, fps=25, codec="libx264", audio_hz=None, crf=18, metadata=None, gop=None):
+    """Write ``frames`` (BGR uint8 arrays) as a video, with a sine tone if ``audio_hz`` (for samples and tests).
+
+    ``gop``: frames between keyframes (the encoder's default if None).
+    """
     av = _av()
     frames = list(frames)
     h, w = frames[0].shape[:2]
@@ -383,6 +493,8 @@ def write_video(path, frames, fps=25, codec="libx264", audio_hz=None, crf=18, me
             vs.width, vs.height, vs.pix_fmt = w, h, "yuv420p"
             if codec in DEFAULT_CRF:
                 vs.codec_context.options = {"crf": str(crf)}
+            if gop:
+                vs.codec_context.gop_size = int(gop)
             if metadata:
                 out.metadata.update(metadata)
             a = None

@@ -55,6 +55,12 @@ class Job:
     options: dict = field(default_factory=dict)
     key: dict = field(default_factory=dict)     # what the manifest compares
     kill_once: str = None                       # tests: a worker exits at frame 10 once
+    segment: tuple = None                       # a part: (start_pts, end_pts, index0, origin_pts)
+    parts: list = None                          # a long video: its parts' jobs, joined into ``output``
+
+    def units(self):
+        """The jobs a worker runs for this video: itself, or its parts."""
+        return self.parts or [self]
 
 
 def _sha256(path):
@@ -65,14 +71,19 @@ def _sha256(path):
     return h.hexdigest()
 
 
+#: files a folder of flights holds beside its videos, not taken as inputs
+NOT_VIDEO = {".srt", ".csv", ".json", ".txt", ".md", ".yaml", ".yml", ".xml", ".png", ".jpg", ".jpeg", ".tif",
+             ".tiff", ".bmp", ".log"}
+
+
 def _inputs(items):
-    """Files from INPUT arguments: files as given, folders by their (non-hidden) files, sorted."""
+    """Files from INPUT arguments: files as given; folders by their files, less hidden ones and logs."""
     out = []
     for item in items:
         p = Path(item)
         if p.is_dir():
             out += sorted(q for q in p.iterdir() if q.is_file() and not q.name.startswith(".")
-                          and q.suffix not in LOG_SUFFIXES)
+                          and q.suffix.lower() not in NOT_VIDEO)
         else:
             out.append(p)
     return out
@@ -104,6 +115,23 @@ def _focal_log_for(video, focal_logs):
             if cand.is_file():
                 return cand
     return None
+
+
+def split(job, seconds, folder):
+    """Give ``job`` keyframe-aligned parts of about ``seconds`` each, if it is at least two parts long."""
+    from .host.video import keyframe_segments
+
+    try:
+        parts = keyframe_segments(job.input, seconds)
+    except Exception:  # noqa: BLE001 - unreadable here: left whole, its worker reports why
+        return job
+    if len(parts) < 2:
+        return job
+    out = Path(job.output)
+    job.parts = [Job(job.input, str(Path(folder) / f"{out.stem}.{k:04d}{out.suffix}"), job.calib, job.focal,
+                     job.focal_log, job.options, job.key, job.kill_once if k == 1 else None, seg)
+                 for k, seg in enumerate(parts)]
+    return job
 
 
 def plan(inputs, outdir, calib=None, calib_map=None, focal=None, focal_logs=None, options=None):
@@ -182,11 +210,14 @@ def _write_json(path, data):
 
 
 def _remove_stale_parts(jobs):
-    """Temporary files a killed worker left beside the outputs (never under the final names)."""
+    """Temporary files a killed worker left beside the outputs (never under the final names), and parts."""
     for job in jobs:
-        out = Path(job.output)
-        for p in out.parent.glob(f".{out.stem}.*.part{out.suffix}"):
-            p.unlink(missing_ok=True)
+        for unit in [job, *(job.parts or [])]:
+            out = Path(unit.output)
+            for p in out.parent.glob(f".{out.stem}.*.part{out.suffix}"):
+                p.unlink(missing_ok=True)
+            if unit is not job:
+                out.unlink(missing_ok=True)
 
 
 class _Worker:
@@ -228,7 +259,7 @@ class _Worker:
         try:
             stats = correct_video(job.input, job.output, Calibration.load(job.calib), focal=job.focal,
                                   focal_log=job.focal_log, progress=False, threads=self.threads,
-                                  on_frame=on_frame, log=log, **job.options)
+                                  on_frame=on_frame, segment=job.segment, log=log, **job.options)
         except Exception as exc:  # noqa: BLE001 - any failure is this input's, reported by name
             progress.add.remote(-sent[0])
             kind = "" if isinstance(exc, InputError) else f"{type(exc).__name__}: "
@@ -253,12 +284,29 @@ class _Progress:
         return self.frames
 
 
+def _check_reachable(address, timeout=5.0):
+    """Fail fast, with one line, on a cluster address that nothing answers (Ray would retry for minutes)."""
+    import socket
+
+    host, sep, port = address.rpartition(":")
+    if not sep or not port.isdigit():
+        raise InputError(f"--address must be HOST:PORT (the Ray head's GCS port, e.g. 10.0.0.5:6379), got {address!r}")
+    try:
+        with socket.create_connection((host or "127.0.0.1", int(port)), timeout=timeout):
+            pass
+    except OSError as exc:
+        raise InputError(f"cannot start or join Ray at {address}: nothing answers there ({exc.strerror or exc}); "
+                         "start the head with 'ray start --head'") from None
+
+
 def _start_ray(address, cpus):
     try:
         import ray
     except ImportError:
         raise InputError("batch correction needs Ray: pip install 'zoomcorr[cluster]' (or pip install ray)") \
             from None
+    if address and address != "auto":
+        _check_reachable(address)
     if not ray.is_initialized():
         kwargs = {"include_dashboard": False, "log_to_driver": False, "configure_logging": False}
         try:
@@ -273,7 +321,8 @@ def _start_ray(address, cpus):
 
 
 def correct_many(inputs, outdir, *, calib=None, calib_map=None, focal=None, focal_logs=None, address=None,
-                 workers=None, threads=1, options=None, retries=2, progress=True, log=sys.stderr):
+                 workers=None, threads=1, options=None, segment_s=60.0, retries=2, progress=True,
+                 log=sys.stderr):
     """Correct many videos with Ray; returns the summary written to ``outdir/zoomcorr-batch.json``.
 
     Parameters
@@ -298,6 +347,10 @@ def correct_many(inputs, outdir, *, calib=None, calib_map=None, focal=None, foca
     options : dict
         :func:`~zoomcorr.host.video.correct_video` options (fit, crop, codec,
         crf, preset, strict, ...).
+    segment_s : float or None
+        Videos at least twice this long (s) are split at keyframes into parts
+        of about this length, corrected in parallel and joined by stream copy
+        (the other streams copied from the input); None: one job per video.
     retries : int
         Restarts of a dead worker, and retries of its job.
 
@@ -321,6 +374,10 @@ def correct_many(inputs, outdir, *, calib=None, calib_map=None, focal=None, foca
             outcome[job.input] = {"status": "skipped", "output": job.output, "frames": entry.get("frames")}
         else:
             todo.append(job)
+    if segment_s:
+        parts = outdir / ".zoomcorr-parts"
+        parts.mkdir(exist_ok=True)
+        todo = [split(job, segment_s, parts) for job in todo]
     _remove_stale_parts(todo)
     if todo:
         _run(todo, outcome, manifest, outdir, address, workers, threads, retries, progress, log)
@@ -346,22 +403,28 @@ def _run(todo, outcome, manifest, outdir, address, workers, threads, retries, pr
     pool = [Worker.remote(threads) for _ in range(n_workers)]
     total = sum(_frames_hint(job.input) for job in todo)
     bar = Progress(total, enabled=progress, desc=f"{len(todo)} videos on {n_workers} workers", file=log)
-    queue, running, idle = list(todo), {}, list(range(n_workers))   # running: ref -> (worker, job)
+    queue = [(job, unit) for job in todo for unit in job.units()]
+    running, idle = {}, list(range(n_workers))       # running: ref -> (worker, video job, unit)
+    results = {id(job): [] for job in todo}
     last_line = time.perf_counter()
     try:
         while queue or running:
             while queue and idle:
-                w, job = idle.pop(), queue.pop(0)
-                running[pool[w].run.remote(job, counter)] = (w, job)
+                w, (job, unit) = idle.pop(), queue.pop(0)
+                running[pool[w].run.remote(unit, counter)] = (w, job, unit)
             ready, _ = ray.wait(list(running), num_returns=1, timeout=0.5)
             for ref in ready:
-                w, job = running.pop(ref)
+                w, job, unit = running.pop(ref)
                 idle.append(w)
                 try:
                     res = ray.get(ref)
                 except ray.exceptions.RayError as exc:
                     res = {"status": "failed", "reason": f"worker lost after {retries} retries: "
                                                          f"{str(exc).splitlines()[0]}"}
+                results[id(job)].append(res)
+                if len(results[id(job)]) < len(job.units()):
+                    continue                              # more parts of this video to come
+                res = _finish(job, results[id(job)])
                 res["output"] = job.output
                 outcome[job.input] = res
                 if res["status"] == "done":
@@ -382,6 +445,29 @@ def _run(todo, outcome, manifest, outdir, address, workers, threads, retries, pr
         for w in pool:
             ray.kill(w)
         ray.kill(counter)
+
+
+def _finish(job, results):
+    """One video's outcome from its jobs' results: parts joined (stream copy) when all succeeded."""
+    from .host.video import join_segments
+
+    failed = [r for r in results if r["status"] != "done"]
+    if failed:
+        return failed[0]
+    if not job.parts:
+        return results[0]
+    t0 = time.perf_counter()
+    try:
+        join_segments([p.output for p in job.parts], job.input, job.output)
+    except Exception as exc:  # noqa: BLE001 - this input's failure, reported by name
+        return {"status": "failed", "reason": f"joining its {len(job.parts)} parts failed: {exc}"}
+    finally:
+        for p in job.parts:
+            Path(p.output).unlink(missing_ok=True)
+    return {"status": "done", "frames": sum(r["frames"] for r in results), "parts": len(job.parts),
+            "seconds": sum(r["seconds"] for r in results) + time.perf_counter() - t0,
+            "codec": results[0]["codec"], "warnings": sorted({w for r in results for w in r["warnings"]}),
+            "worker_pid": sorted({r["worker_pid"] for r in results})}
 
 
 def _frames_hint(path):

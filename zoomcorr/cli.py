@@ -370,7 +370,8 @@ def cmd_batch(args):
                if v is not None}
     summary = correct_many(args.inputs, args.output, calib=args.calib, calib_map=args.calib_map, focal=args.focal,
                            focal_logs=args.focal_logs, address=args.address, workers=args.workers,
-                           threads=args.threads, options=options, progress=not args.quiet)
+                           threads=args.threads, options=options, segment_s=args.segment_seconds or None,
+                           progress=not args.quiet)
     print(f"{args.output}: {summary['done']} corrected, {summary['skipped']} already done, {summary['failed']} "
           f"failed; {summary['frames']} frames in {summary['seconds']:.1f} s (summary: {SUMMARY})")
     return 0 if summary["ok"] else SOME_FAILED
@@ -539,6 +540,9 @@ def build_parser():
     p.add_argument("--address", metavar="HOST:PORT", help="a running Ray cluster (default: a local Ray)")
     p.add_argument("--workers", type=int, help="worker processes (default: CPUs / --threads)")
     p.add_argument("--threads", type=int, default=1, help="threads per worker (default 1)")
+    p.add_argument("--segment-seconds", type=float, default=60.0, metavar="S",
+                   help="split videos at least 2 S long at keyframes into parts of about S seconds, corrected "
+                        "in parallel and joined by stream copy (default 60; 0: one job per video)")
     p.add_argument("--fit", choices=["same", "full", "crop"])
     p.add_argument("--crop", type=_crop, metavar="X,Y,W,H|center")
     p.add_argument("--codec")

@@ -1,0 +1,159 @@
+"""Batch correction on Ray: many videos, a bad one, reruns, a killed worker, parts, a cluster by address."""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from zoomcorr.host.calibration import Calibration
+from zoomcorr.host.pipeline import Frame
+from zoomcorr.host.video import VideoSource, write_video
+from zoomcorr.perf.video_bench import flight_frames
+
+ray = pytest.importorskip("ray", reason="Ray is the optional extra zoomcorr[cluster] (pip install ray)")
+EXE = shutil.which("zoomcorr", path=str(Path(sys.executable).parent))
+W, H = 320, 256
+
+
+def run(*args, env=None):
+    return subprocess.run([EXE, *map(str, args)], capture_output=True, text=True, timeout=600, check=False,
+                          env=dict(os.environ, **(env or {})))
+
+
+def frames_of(path):
+    src = VideoSource(path)
+    try:
+        return [(f.pts, f.image) for f in src if isinstance(f, Frame)]
+    finally:
+        src.close()
+
+
+@pytest.fixture(scope="module")
+def flights(tmp_path_factory):
+    """Three short flights with sidecar focal logs, a corrupt file, a calibration."""
+    d = tmp_path_factory.mktemp("flights")
+    for i, n in enumerate((30, 40, 50)):
+        write_video(d / f"flight{i}.mp4", flight_frames(W, H, n, seed=i), fps=25, audio_hz=330 + 110 * i)
+        (d / f"flight{i}.csv").write_text(f"frame,focal_mm\n0,{4 + i}\n{n - 1},{30 + i}\n")
+    (d / "broken.mp4").write_bytes(b"\x00" * 4000)
+    (d / "broken.csv").write_text("frame,focal_mm\n0,5\n")
+    Calibration.paper_camera().save(d / "lens.json")
+    return d
+
+
+def test_batch_equals_correct_skips_on_rerun_and_redoes_what_changed(flights, tmp_path):
+    out = tmp_path / "out"
+    # --crf 0: lossless H.264, so the decoded frames are the corrector's, whatever the encoder's threads
+    r = run("batch", flights, "-o", out, "--calib", flights / "lens.json", "--crf", "0", "-q")
+    assert r.returncode == 3, r.stderr                       # one input failed
+    summary = json.loads((out / "zoomcorr-batch.json").read_text())
+    status = {Path(k).name: v["status"] for k, v in summary["inputs"].items()}
+    assert status == {"flight0.mp4": "done", "flight1.mp4": "done", "flight2.mp4": "done", "broken.mp4": "failed"}
+    assert "could not be opened as a video" in summary["inputs"][str(flights / "broken.mp4")]["reason"]
+    assert "broken.mp4: failed" in r.stderr
+    for i in range(3):                                       # as `zoomcorr correct` gives
+        single = tmp_path / f"single{i}.mp4"
+        assert run("correct", flights / f"flight{i}.mp4", "-o", single, "--calib", flights / "lens.json",
+                   "--focal-log", flights / f"flight{i}.csv", "--crf", "0", "-q").returncode == 0
+        a, b = frames_of(out / f"flight{i}.mp4"), frames_of(single)
+        assert [p for p, _ in a] == [p for p, _ in b]
+        assert all(np.array_equal(x, y) for (_, x), (_, y) in zip(a, b))
+    stamps = {p.name: p.stat().st_mtime_ns for p in out.glob("*.mp4")}
+    r = run("batch", flights, "-o", out, "--calib", flights / "lens.json", "--crf", "0", "-q")
+    summary = json.loads((out / "zoomcorr-batch.json").read_text())
+    assert (summary["done"], summary["skipped"], summary["failed"]) == (0, 3, 1)
+    assert {p.name: p.stat().st_mtime_ns for p in out.glob("*.mp4")} == stamps
+    (flights / "flight1.csv").write_text("frame,focal_mm\n0,9\n39,12\n")   # a changed focal log: redone
+    r = run("batch", flights / "flight0.mp4", flights / "flight1.mp4", "-o", out, "--calib",
+            flights / "lens.json", "--crf", "0", "-q")
+    assert r.returncode == 0, r.stderr
+    summary = json.loads((out / "zoomcorr-batch.json").read_text())
+    assert {Path(k).name: v["status"] for k, v in summary["inputs"].items()} == \
+        {"flight0.mp4": "skipped", "flight1.mp4": "done"}
+
+
+def test_a_killed_worker_loses_nothing(flights, tmp_path):
+    out = tmp_path / "out"
+    sentinel = tmp_path / "killed"
+    r = run("batch", *[flights / f"flight{i}.mp4" for i in range(3)], "-o", out, "--calib", flights / "lens.json",
+            "-q", "--segment-seconds", "0", env={"ZOOMCORR_TEST_KILL_ONCE": str(sentinel)})
+    assert r.returncode == 0, r.stderr
+    assert sentinel.exists()                                 # a worker did exit mid-video, and was replaced
+    summary = json.loads((out / "zoomcorr-batch.json").read_text())
+    assert summary["done"] == 3
+    for i, n in enumerate((30, 40, 50)):
+        assert len(frames_of(out / f"flight{i}.mp4")) == n
+    assert not [p.name for p in out.rglob("*") if ".part" in p.name]
+
+
+def test_a_long_video_is_corrected_in_parts_and_joined_by_stream_copy(flights, tmp_path):
+    long = tmp_path / "long.mp4"
+    write_video(long, flight_frames(W, H, 100), fps=25, audio_hz=440, gop=12)
+    out = tmp_path / "out"
+    r = run("batch", long, "-o", out, "--calib", flights / "lens.json", "--focal", "6", "--segment-seconds", "1",
+            "-q")
+    assert r.returncode == 0, r.stderr
+    res = json.loads((out / "zoomcorr-batch.json").read_text())["inputs"][str(long)]
+    assert res["parts"] == 4
+    a, b = frames_of(long), frames_of(out / "long.mp4")
+    assert [p for p, _ in a] == [p for p, _ in b]            # every frame, its timestamp
+    import av
+    with av.open(str(long)) as x, av.open(str(out / "long.mp4")) as y:
+        assert x.duration == y.duration
+        audio = [bytes(p) for p in x.demux(x.streams.audio[0])], [bytes(p) for p in y.demux(y.streams.audio[0])]
+    assert audio[0] == audio[1]                              # copied untouched
+    from zoomcorr import Corrector
+    cal = Calibration.paper_camera()
+    corr = Corrector((H, W, 3), np.uint8)
+    want = [corr(img, cal.model_at(6, (W, H))[0]) for _, img in a]
+    assert max(np.abs(img.astype(int) - w).mean() for (_, img), w in zip(b, want)) < 3.0
+    assert not list((out / ".zoomcorr-parts").iterdir())
+
+
+def test_calibration_map_and_missing_focal_logs(flights, tmp_path):
+    other = tmp_path / "other.json"
+    shutil.copy(flights / "lens.json", other)
+    (tmp_path / "map.csv").write_text(f"video,calib\nflight0.mp4,{flights / 'lens.json'}\nflight1.mp4,other.json\n")
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    (logs / "flight0.csv").write_text("frame,focal_mm\n0,5\n")
+    r = run("batch", flights / "flight0.mp4", flights / "flight1.mp4", flights / "flight2.mp4", "-o",
+            tmp_path / "out", "--calib-map", tmp_path / "map.csv", "--focal-logs", logs, "-q")
+    assert r.returncode == 3
+    res = {Path(k).name: v for k, v in json.loads((tmp_path / "out" / "zoomcorr-batch.json").read_text())
+           ["inputs"].items()}
+    assert res["flight0.mp4"]["status"] == "done"
+    assert "has no focal log" in res["flight1.mp4"]["reason"]
+    assert "no row in the calibration map" in res["flight2.mp4"]["reason"]
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--calib", "{lens}", "--calib-map", "{lens}"], "exactly one of --calib"),
+    (["--calib", "{lens}", "--focal", "5", "--focal-logs", "{dir}"], "at most one of --focal"),
+    (["--calib", "{lens}", "--address", "127.0.0.1:1"], "cannot start or join Ray at 127.0.0.1:1"),
+])
+def test_bad_arguments_are_one_line(flights, tmp_path, args, message):
+    subs = {"lens": flights / "lens.json", "dir": tmp_path}
+    r = run("batch", flights / "flight0.mp4", "-o", tmp_path / "out", *[a.format(**subs) for a in args])
+    assert r.returncode == 2, r.stderr
+    assert message in r.stderr.strip().splitlines()[-1] and "Traceback" not in r.stderr
+
+
+def test_a_cluster_started_with_ray_start_works_the_same(flights, tmp_path):
+    ray_exe = str(Path(sys.executable).parent / "ray")
+    port = 6390 + os.getpid() % 100
+    start = subprocess.run([ray_exe, "start", "--head", f"--port={port}", "--num-cpus=2", "--include-dashboard=false",
+                            "--disable-usage-stats"], capture_output=True, text=True, timeout=120, check=False)
+    assert start.returncode == 0, start.stderr
+    try:
+        r = run("batch", flights / "flight0.mp4", flights / "flight2.mp4", "-o", tmp_path / "out", "--calib",
+                flights / "lens.json", "--address", f"127.0.0.1:{port}", "-q")
+    finally:
+        subprocess.run([ray_exe, "stop", "--force"], capture_output=True, timeout=120, check=False)
+    assert r.returncode == 0, r.stderr
+    summary = json.loads((tmp_path / "out" / "zoomcorr-batch.json").read_text())
+    assert summary["done"] == 2 and summary["frames"] == 80

@@ -147,6 +147,7 @@ def plan(inputs, outdir, calib=None, calib_map=None, focal=None, focal_logs=None
     jobs, failed, names, hashes, checked = [], {}, {}, {}, {}
     for video in _inputs(inputs):
         name = str(video)
+        video = video.resolve()
         if not video.is_file():
             failed[name] = "does not exist or is not a file"
             continue
@@ -299,7 +300,7 @@ def _check_reachable(address, timeout=5.0):
                          "start the head with 'ray start --head'") from None
 
 
-def _start_ray(address, cpus):
+def _start_ray(address, cpus, workdir):
     try:
         import ray
     except ImportError:
@@ -309,6 +310,10 @@ def _start_ray(address, cpus):
         _check_reachable(address)
     if not ray.is_initialized():
         kwargs = {"include_dashboard": False, "log_to_driver": False, "configure_logging": False}
+        # Ray puts the driver's current folder first on its workers' path: from a checkout of
+        # zoomcorr they would import its source folders instead of the package
+        here = os.getcwd()
+        os.chdir(workdir)
         try:
             if address:
                 ray.init(address=address, **kwargs)
@@ -317,6 +322,8 @@ def _start_ray(address, cpus):
         except (ConnectionError, RuntimeError, ValueError) as exc:
             raise InputError(f"cannot start or join Ray{f' at {address}' if address else ''}: "
                              f"{str(exc).splitlines()[0]}") from None
+        finally:
+            os.chdir(here)
     return ray
 
 
@@ -379,15 +386,16 @@ def correct_many(inputs, outdir, *, calib=None, calib_map=None, focal=None, foca
         parts.mkdir(exist_ok=True)
         todo = [split(job, segment_s, parts) for job in todo]
     _remove_stale_parts(todo)
+    run = {}
     if todo:
-        _run(todo, outcome, manifest, outdir, address, workers, threads, retries, progress, log)
+        run = _run(todo, outcome, manifest, outdir, address, workers, threads, retries, progress, log)
     _remove_stale_parts(todo)
     summary = {"inputs": outcome, "ok": all(o["status"] != "failed" for o in outcome.values()),
                "done": sum(o["status"] == "done" for o in outcome.values()),
                "skipped": sum(o["status"] == "skipped" for o in outcome.values()),
                "failed": sum(o["status"] == "failed" for o in outcome.values()),
                "frames": sum(o.get("frames") or 0 for o in outcome.values() if o["status"] == "done"),
-               "seconds": time.perf_counter() - t0}
+               "seconds": time.perf_counter() - t0, **run}
     _write_json(outdir / SUMMARY, summary)
     return summary
 
@@ -395,12 +403,14 @@ def correct_many(inputs, outdir, *, calib=None, calib_map=None, focal=None, foca
 def _run(todo, outcome, manifest, outdir, address, workers, threads, retries, progress, log):
     from .host.pipeline import Progress
 
-    ray = _start_ray(address, None if address else os.cpu_count())
+    ray = _start_ray(address, None if address else os.cpu_count(), outdir)
     cpus = int(ray.cluster_resources().get("CPU", 1))
     n_workers = max(1, min(workers or cpus // max(threads, 1), len(todo)))
     Worker = ray.remote(num_cpus=threads, max_restarts=retries, max_task_retries=retries)(_Worker)
     counter = ray.remote(num_cpus=0)(_Progress).remote()
     pool = [Worker.remote(threads) for _ in range(n_workers)]
+    ray.get([w.pid.remote() for w in pool])           # every worker up, its OpenCL built
+    t_run = time.perf_counter()
     total = sum(_frames_hint(job.input) for job in todo)
     bar = Progress(total, enabled=progress, desc=f"{len(todo)} videos on {n_workers} workers", file=log)
     queue = [(job, unit) for job in todo for unit in job.units()]
@@ -445,6 +455,7 @@ def _run(todo, outcome, manifest, outdir, address, workers, threads, retries, pr
         for w in pool:
             ray.kill(w)
         ray.kill(counter)
+    return {"workers": n_workers, "threads": threads, "run_seconds": time.perf_counter() - t_run}
 
 
 def _finish(job, results):

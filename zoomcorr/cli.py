@@ -357,6 +357,8 @@ def cmd_bench(args):
         from .perf.video_bench import main as bench_main
     elif args.gst:
         from .perf.gst_bench import main as bench_main
+    elif args.batch:
+        from .perf.batch_bench import main as bench_main
     else:
         from .perf.corrector_bench import main as bench_main
     return bench_main(args.rest)
@@ -521,6 +523,7 @@ def build_parser():
                    help="run the video-loop benchmark instead (decode + correct + encode, memory)")
     p.add_argument("--gst", action="store_true",
                    help="run the GStreamer element's benchmark instead (needs GStreamer, see README)")
+    p.add_argument("--batch", action="store_true", help="run the batch benchmark on Ray (1 and 2 workers)")
     p.add_argument("rest", nargs=argparse.REMAINDER, help="options of the benchmark (e.g. --quick)")
     p.set_defaults(func=cmd_bench)
 
@@ -582,9 +585,10 @@ def main(argv=None):
     if cmd_at is not None and argv[cmd_at] == "bench" and "-h" not in argv[cmd_at + 1:2 + cmd_at] \
             and "--help" not in argv[cmd_at + 1:2 + cmd_at]:
         rest = argv[cmd_at + 1:]
-        picks = [a for a in ("--search", "--video", "--gst") if a in rest]
+        kinds = ("--search", "--video", "--gst", "--batch")
+        picks = [a for a in kinds if a in rest]
         args = parser.parse_args(argv[:cmd_at + 1] + picks)
-        args.rest = [a for a in rest if a not in ("--search", "--video", "--gst", "--")]
+        args.rest = [a for a in rest if a not in (*kinds, "--")]
     else:
         args = parser.parse_args(argv)
     if not args.debug:

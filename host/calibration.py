@@ -31,6 +31,21 @@ SCHEMA = "zoomcorr.calibration"
 SCHEMA_VERSION = 2
 
 
+def parse_crop(text):
+    """A crop as written by a user: "center" (or "centre") or "X,Y,W,H"; empty: None."""
+    if not text:
+        return None
+    if text.strip().lower() in ("center", "centre"):
+        return "center"
+    try:
+        box = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        box = ()
+    if len(box) != 4:
+        raise InputError(f"crop must be X,Y,W,H (px of the calibrated frame) or 'center', got {text!r}")
+    return box
+
+
 @dataclass(frozen=True)
 class FrameView:
     """Frames that show the calibrated frame's ``crop`` (x, y, w, h), resampled to ``size``.

@@ -67,15 +67,12 @@ def cmd_info(args):
 
 
 def _crop(text):
-    if text.strip().lower() in ("center", "centre"):
-        return "center"
+    from .host.calibration import parse_crop
+
     try:
-        box = tuple(float(v) for v in text.split(","))
-    except ValueError:
-        box = ()
-    if len(box) != 4:
-        raise argparse.ArgumentTypeError(f"expected X,Y,W,H (px of the calibrated frame) or 'center', got {text!r}")
-    return box
+        return parse_crop(text)
+    except InputError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def _params(args, w, h):
@@ -243,6 +240,15 @@ def _bitrate(text):
     if not m:
         raise argparse.ArgumentTypeError(f"expected a bit rate such as 8M, 2500k or 800000, got {text!r}")
     return int(float(m.group(1)) * {"": 1, "k": 1e3, "m": 1e6}[m.group(2).lower()])
+
+
+def _add_encoding(p):
+    """The output video's encoder options (correct, batch)."""
+    p.add_argument("--codec", help="video encoder or family (libx264, h264, hevc, libsvtav1, mpeg4 ...; "
+                                   "default: the input's family)")
+    p.add_argument("--crf", type=float, help="constant rate factor (x264 default 18, x265 20)")
+    p.add_argument("--bitrate", type=_bitrate, metavar="B", help="video bit rate, e.g. 8M or 2500k (instead of --crf)")
+    p.add_argument("--preset", help="encoder preset (x264/x265 default: fast)")
 
 
 def _add_params(p):
@@ -422,11 +428,7 @@ def build_parser():
                    help="output geometry: input size unchanged, canvas of every source pixel, "
                         "or largest valid rectangle scaled to the input size (default: same)")
     p.add_argument("--size", type=_size, metavar="WxH", help="output size with --fit full or crop")
-    p.add_argument("--codec", help="video encoder or family (libx264, h264, hevc, libsvtav1, mpeg4 ...; "
-                                   "default: the input's family)")
-    p.add_argument("--crf", type=float, help="constant rate factor (x264 default 18, x265 20)")
-    p.add_argument("--bitrate", type=_bitrate, metavar="B", help="video bit rate, e.g. 8M or 2500k (instead of --crf)")
-    p.add_argument("--preset", help="encoder preset (x264/x265 default: fast)")
+    _add_encoding(p)
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_correct)
 
@@ -547,12 +549,10 @@ def build_parser():
                    help="split videos at least 2 S long at keyframes into parts of about S seconds, corrected "
                         "in parallel and joined by stream copy (default 60; 0: one job per video)")
     p.add_argument("--fit", choices=["same", "full", "crop"])
-    p.add_argument("--crop", type=_crop, metavar="X,Y,W,H|center")
-    p.add_argument("--codec")
-    p.add_argument("--crf", type=float)
-    p.add_argument("--bitrate", type=_bitrate, metavar="B")
-    p.add_argument("--preset")
-    p.add_argument("--strict", action="store_true")
+    p.add_argument("--crop", type=_crop, metavar="X,Y,W,H|center",
+                   help="the part of the calibrated frame the videos show (then scaled to their size)")
+    _add_encoding(p)
+    p.add_argument("--strict", action="store_true", help="refuse focal lengths outside the calibrated range")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar (progress lines still go to a log)")
     p.set_defaults(func=cmd_batch)
 

@@ -90,7 +90,7 @@ class ZoomcorrFilter(GstBase.BaseTransform):
 
     # -- frames -----------------------------------------------------------------
     def _stage(self):
-        from zoomcorr.host.calibration import Calibration
+        from zoomcorr.host.calibration import Calibration, parse_crop
         from zoomcorr.host.errors import InputError
         from zoomcorr.host.model import DivisionModel
         from zoomcorr.host.pipeline import FrameCorrection
@@ -104,7 +104,7 @@ class ZoomcorrFilter(GstBase.BaseTransform):
                 raise InputError("with calib, set focal-mm (the frames' focal length, mm)")
             if self.calibration is None:
                 self.calibration = Calibration.load(p["calib"])
-            return FrameCorrection(self.calibration, _Focal(self), (w, h), crop=_crop(p["crop"]), fit=p["fit"],
+            return FrameCorrection(self.calibration, _Focal(self), (w, h), crop=parse_crop(p["crop"]), fit=p["fit"],
                                    fill=p["fill"], strict=p["strict"])
         xc = p["center-x"] if p["center-x"] >= 0 else (w - 1) / 2
         yc = p["center-y"] if p["center-y"] >= 0 else (h - 1) / 2
@@ -196,23 +196,6 @@ class _Focal(FocalSource):
 
     def at(self, index, time_s):
         return self.element.props_["focal-mm"]
-
-
-def _crop(text):
-    """The ``crop`` property as FrameCorrection takes it: None, "center" or (x, y, w, h)."""
-    from zoomcorr.host.errors import InputError
-
-    if not text:
-        return None
-    if text.strip().lower() in ("center", "centre"):
-        return "center"
-    try:
-        box = tuple(float(v) for v in text.split(","))
-    except ValueError:
-        box = ()
-    if len(box) != 4:
-        raise InputError(f"crop must be X,Y,W,H (px of the calibrated frame) or 'center', got {text!r}")
-    return box
 
 
 def _rows(buf, w, h, cn, stride):

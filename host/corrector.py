@@ -26,6 +26,40 @@ def gathers_in_use(context=None):
     return Corrector((16, 16), np.uint8, context=context).build_info()["gathers"]
 
 
+BACKENDS = ("opencl", "vulkan", "auto")
+
+
+def choose_backend(backend=None, context=None):
+    """The backend a Corrector runs on: ``backend``, else ``ZOOMCORR_BACKEND``, else "auto".
+
+    "auto": OpenCL when a context is given or its chosen device is a GPU;
+    else Vulkan when wgpu sees a GPU adapter; else OpenCL on the CPU.
+    """
+    backend = backend or os.environ.get("ZOOMCORR_BACKEND") or "auto"
+    if backend not in BACKENDS:
+        raise InputError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+    if backend != "auto":
+        if backend == "vulkan" and context is not None:
+            raise InputError("an OpenCL context was given with backend='vulkan'; use one or the other")
+        return backend
+    if context is not None:
+        return "opencl"
+    import pyopencl as cl
+
+    from .device import choose_device
+
+    try:
+        if choose_device().type & cl.device_type.GPU:
+            return "opencl"
+    except Exception:  # noqa: BLE001, S110 - no OpenCL at all: see whether Vulkan has a GPU
+        pass
+    from .vulkan import adapters
+
+    if any(a["type"] in ("DiscreteGPU", "IntegratedGPU") for a in adapters()):
+        return "vulkan"
+    return "opencl"
+
+
 def _round_up(n, m):
     return (n + m - 1) // m * m
 
@@ -57,8 +91,14 @@ class Corrector:
         Where to run; by default the device :func:`~zoomcorr.host.device.choose_device`
         picks (a GPU if present, else PoCL; ``ZOOMCORR_DEVICE`` overrides).
     config : KernelConfig, optional
-        How to build and launch the kernel; by default
+        How to build and launch the OpenCL kernel; by default
         ``KernelConfig.for_device(queue.device, dtype)``.
+    backend : {"opencl", "vulkan", "auto"}, optional
+        Where the kernel runs: OpenCL (``kernels/undistort*.cl``) or Vulkan
+        through wgpu (``kernels/undistort.wgsl``, :mod:`zoomcorr.host.vulkan`);
+        "auto" (default, or ``ZOOMCORR_BACKEND``): a GPU through whichever API
+        has one, else OpenCL on the CPU. ``corr.backend`` says which runs.
+        Everything but the launch is shared: geometry, model, checks.
 
     Notes
     -----
@@ -74,9 +114,8 @@ class Corrector:
     >>> out = corr(frame, DivisionModel(-2.4e-7, 336.9, 316.5))      # doctest: +SKIP
     """
 
-    def __init__(self, shape, dtype=np.uint8, fit="same", *, fill=0, context=None, queue=None, config=None):
-        import pyopencl as cl
-
+    def __init__(self, shape, dtype=np.uint8, fit="same", *, fill=0, context=None, queue=None, config=None,
+                 backend=None):
         self.height, self.width, self.channels, self.dtype = frame_layout(shape, dtype)
         if self.height * self.width * self.channels >= 2**31:
             raise InputError(f"frame {tuple(shape)} has {self.height * self.width * self.channels} values; "
@@ -86,6 +125,23 @@ class Corrector:
             raise InputError(f"fit must be 'same', 'full', 'crop' or a Geometry, got {fit!r}")
         self.fit = fit
         self.fill = fill_values(fill, self.channels, self.dtype)
+        self._fill4 = np.zeros(4, np.float32)
+        self._fill4[:self.channels] = self.fill
+        self._table_cache = (None, None)
+        self._lock = threading.Lock()
+        self._same = Geometry.same(self.width, self.height)
+        self.backend = choose_backend(backend, context)
+        if self.backend == "vulkan":
+            from .vulkan import VulkanPlan
+
+            self._vulkan = VulkanPlan(self.height, self.width, self.channels, self.dtype)
+            self.context = self.queue = self.config = None
+            return
+        self._init_opencl(context, queue, config)
+
+    def _init_opencl(self, context, queue, config):
+        import pyopencl as cl
+
         if context is None:
             context, default_queue = default_context()
             queue = queue or default_queue
@@ -105,13 +161,8 @@ class Corrector:
         # the radial table of a k2 = 0 frame is never read
         self._no_table = cl.Buffer(context, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR,
                                    hostbuf=np.zeros(RADIAL_N, np.float32))
-        self._table_cache = (None, None)
-        self._fill4 = np.zeros(4, np.float32)
-        self._fill4[:self.channels] = self.fill
         self._frame_elems = self.height * self.width * self.channels
         self._buffers = {}
-        self._lock = threading.Lock()
-        self._same = Geometry.same(self.width, self.height)
         # CPU devices (PoCL) share the host's memory: frames are used in place there
         dev = self.queue.device
         self._host_memory = bool(dev.type & cl.device_type.CPU) and os.environ.get("ZOOMCORR_ZERO_COPY", "1") != "0"
@@ -167,6 +218,8 @@ class Corrector:
 
         want = tuple(lead) + self.shape
         on_device = isinstance(frames, cla.Array)
+        if on_device and self.backend == "vulkan":
+            raise InputError("the Vulkan backend takes NumPy frames; device arrays are pyopencl's (backend='opencl')")
         if not on_device and not isinstance(frames, np.ndarray):
             raise InputError(f"frame must be a NumPy or pyopencl array, got {type(frames).__name__}")
         if frames.dtype != self.dtype or tuple(frames.shape) != want:
@@ -285,6 +338,8 @@ class Corrector:
         with self._lock:
             result = self._output(out, shape, on_device)
             params, table = self._frame_params(model, geometry)
+            if self.backend == "vulkan":
+                return self._vulkan.correct(frame, result, geometry, params, table, self._fill4)
             radial = self._no_table if table is None else self._small_buffer("radial", table)
             return self._launch(frame, result, on_device, geometry, [radial, *params, self._fill4])
 
@@ -319,6 +374,13 @@ class Corrector:
         models = [self._check_model(m) for m in models]
         geometry = self.geometry(models)
         shape = (n,) + self.output_shape(geometry)
+        if self.backend == "vulkan":                 # frame by frame, one geometry for all
+            with self._lock:
+                result = self._output(out, shape, on_device)
+                for i, m in enumerate(models):
+                    params, table = self._frame_params(m, geometry)
+                    self._vulkan.correct(frames[i], result[i], geometry, params, table, self._fill4)
+            return result
         params = np.zeros((n, len(FRAME_PARAMS)), np.float32)
         tables = np.zeros((n, RADIAL_N), np.float32)
         for i, m in enumerate(models):
@@ -331,6 +393,13 @@ class Corrector:
             scalars = [self._small_buffer("tables", tables), self._small_buffer("params", params), self._fill4]
             return self._launch(frames, result, on_device, geometry, scalars, n)
 
+    def device_name(self):
+        """The device the kernel runs on."""
+        if self.backend == "vulkan":
+            from .vulkan import adapter_name
+            return adapter_name()
+        return self.queue.device.name.strip()
+
     def __repr__(self):
-        return (f"Corrector(shape={self.shape}, dtype={self.dtype}, fit={self.fit!r}, "
-                f"device={self.queue.device.name.strip()!r})")
+        return (f"Corrector(shape={self.shape}, dtype={self.dtype}, fit={self.fit!r}, backend={self.backend!r}, "
+                f"device={self.device_name()!r})")

@@ -97,7 +97,7 @@ def opencv_camera(model, w, h):
     return K, dist
 
 
-def bench_case(w, h, channels, repeats, with_twin):
+def bench_case(w, h, channels, repeats, with_twin, backends=()):
     import cv2
     import pyopencl.array as cla
 
@@ -168,7 +168,16 @@ def bench_case(w, h, channels, repeats, with_twin):
         Km, dm = opencv_camera(m, w, h)
         cv2.undistort(f, Km, dm, dst=out)
 
-    fns = {"zoomcorr": (zc, 1), "zoomcorr_k2": (zc_k2, 1), "zoomcorr_nogather": (zc_nogather, 1),
+    extra = {}
+    for name in backends:
+        other = Corrector(shape, np.uint8, backend=name)
+
+        def zc_other(other=other):
+            f, m = nxt()
+            other(f, m, out=out)
+        extra[f"zoomcorr_{name}"] = (zc_other, 1)
+
+    fns = {**extra, "zoomcorr": (zc, 1), "zoomcorr_k2": (zc_k2, 1), "zoomcorr_nogather": (zc_nogather, 1),
            "zoomcorr_device": (zc_device, 1), "zoomcorr_batch": (zc_batch, len(frames)),
            "cv_remap_16sc2": (cv16, 1), "cv_remap_32fc1": (cv32, 1),
            "cv_initmap_remap": (cv_init, 1), "cv_undistort": (cv_und, 1)}
@@ -273,6 +282,8 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="720x576 only, few repetitions (a smoke run)")
     ap.add_argument("--sizes", default=None, help="comma-separated, e.g. 720x576,1920x1080")
     ap.add_argument("--repeats", type=int, default=None)
+    ap.add_argument("--backend", action="append", choices=["vulkan"], default=[],
+                    help="also time the corrector on this backend (zoomcorr_vulkan), beside OpenCL")
     add_output(ap, "corrector.json")
     args = ap.parse_args(argv)
     cv2.setNumThreads(os.cpu_count() or 1)
@@ -286,13 +297,15 @@ def main(argv=None):
         w, h = SIZES[size]
         for channels, fmt in ((1, "gray"), (3, "bgr")):
             key = f"{size} {fmt}"
-            results[key] = bench_case(w, h, channels, repeats, with_twin=(size == "720x576"))
+            results[key] = bench_case(w, h, channels, repeats, with_twin=(size == "720x576"),
+                                      backends=args.backend)
             r = results[key]
             print(f"{key:16s} zoomcorr {r['zoomcorr']['ms']:7.3f} ms ({r['zoomcorr']['fps']:7.1f} fps) | "
                   f"remap16 {r['cv_remap_16sc2']['ms']:7.3f} | initmap+remap {r['cv_initmap_remap']['ms']:7.3f}"
                   f" | device-only {r['zoomcorr_device']['ms']:7.3f} | batch {r['zoomcorr_batch']['ms']:7.3f}"
                   f" | k2 {r['zoomcorr_k2']['ms']:7.3f} | no gathers {r['zoomcorr_nogather']['ms']:7.3f}"
-                  f" | ffmpeg lenscorrection {r.get('ffmpeg_lenscorrection', {}).get('ms', float('nan')):7.3f}",
+                  f" | ffmpeg lenscorrection {r.get('ffmpeg_lenscorrection', {}).get('ms', float('nan')):7.3f}"
+                  + "".join(f" | {b} {r[f'zoomcorr_{b}']['ms']:7.3f}" for b in args.backend),
                   flush=True)
     ratios = {k: {"vs_remap_16sc2": v["cv_remap_16sc2"]["ms"] / v["zoomcorr"]["ms"],
                   "vs_remap_32fc1": v["cv_remap_32fc1"]["ms"] / v["zoomcorr"]["ms"],

@@ -56,6 +56,15 @@ def cmd_info(args):
               f"{d.global_mem_size // 2**20} MiB, driver {d.driver_version.strip()}")
     chosen = choose_device()
     print(f"chosen: {chosen.name.strip()} (set ZOOMCORR_DEVICE to override)")
+    from .host.corrector import choose_backend
+    from .host.vulkan import adapters
+
+    found = adapters()
+    for i, a in enumerate(found):
+        print(f"Vulkan adapter {i}: {a['name']} [{a['type']}, {a['backend']}] driver {a['driver']}")
+    if not found:
+        print("no Vulkan adapter (the Vulkan backend needs wgpu and a driver, e.g. mesa-vulkan-drivers)")
+    print(f"backend auto would choose: {choose_backend('auto')} (ZOOMCORR_BACKEND=opencl|vulkan|auto overrides)")
     from .host.corrector import Corrector
 
     corr = Corrector((16, 16), np.uint8)

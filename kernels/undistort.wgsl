@@ -71,11 +71,15 @@ fn neighbour(x: i32, y: i32, c: u32, fc: f32) -> f32 {
     return source_value((u32(y) * p.src_w + u32(x)) * CN + c);
 }
 
-// Output value `index`: pixel index / CN, channel index % CN.
-fn output_value(index: u32) -> f32 {
-    let pixel = index / CN;
-    let c = index % CN;
-    let fc = p.fill[c];
+// Where output pixel `pixel` samples the source: the top-left neighbour and the four bilinear weights.
+struct Sample {
+    valid: bool,
+    ix: i32,
+    iy: i32,
+    w: vec4<f32>,
+}
+
+fn sample_of(pixel: u32) -> Sample {
     let X = pixel % p.dst_w;
     let Y = pixel / p.dst_w;
     let xu = p.x0 + p.sx * f32(X);
@@ -86,21 +90,22 @@ fn output_value(index: u32) -> f32 {
     let xd = xu + t * dx;
     let yd = yu + t * dy;
     let valid = t > -1.0 && xd > -1.0 && yd > -1.0 && xd < f32(p.src_w) && yd < f32(p.src_h);
-    if (!valid) {
-        return fc;
-    }
     let fx = floor(xd);
     let fy = floor(yd);
-    let ix = i32(fx);
-    let iy = i32(fy);
     let ax = xd - fx;
     let ay = yd - fy;
-    let w00 = (1.0 - ax) * (1.0 - ay);
-    let w01 = ax * (1.0 - ay);
-    let w10 = (1.0 - ax) * ay;
-    let w11 = ax * ay;
-    return w00 * neighbour(ix, iy, c, fc) + w01 * neighbour(ix + 1, iy, c, fc)
-         + w10 * neighbour(ix, iy + 1, c, fc) + w11 * neighbour(ix + 1, iy + 1, c, fc);
+    let w = vec4<f32>((1.0 - ax) * (1.0 - ay), ax * (1.0 - ay), (1.0 - ax) * ay, ax * ay);
+    return Sample(valid, i32(fx), i32(fy), w);
+}
+
+// Channel c of a pixel sampled at s.
+fn channel_value(s: Sample, c: u32) -> f32 {
+    let fc = p.fill[c];
+    if (!s.valid) {
+        return fc;
+    }
+    return s.w.x * neighbour(s.ix, s.iy, c, fc) + s.w.y * neighbour(s.ix + 1, s.iy, c, fc)
+         + s.w.z * neighbour(s.ix, s.iy + 1, c, fc) + s.w.w * neighbour(s.ix + 1, s.iy + 1, c, fc);
 }
 
 @compute @workgroup_size(64)
@@ -111,14 +116,22 @@ fn undistort(@builtin(global_invocation_id) gid: vec3<u32>) {
         return;
     }
     if (KIND == 2u) {
-        dst[word] = bitcast<u32>(output_value(first));
+        dst[word] = bitcast<u32>(channel_value(sample_of(first / CN), first % CN));
         return;
     }
+    // the values of a word belong to one or two pixels: each pixel's sample is computed once
+    var pixel = first / CN;
+    var s = sample_of(pixel);
     var packed = 0u;
     for (var k = 0u; k < PER_WORD; k = k + 1u) {
-        if (first + k < p.n_values) {
+        let index = first + k;
+        if (index < p.n_values) {
+            if (index / CN != pixel) {
+                pixel = index / CN;
+                s = sample_of(pixel);
+            }
             // round to nearest, ties to even (WGSL's round), then saturate
-            let v = u32(clamp(round(output_value(first + k)), 0.0, VMAX));
+            let v = u32(clamp(round(channel_value(s, index % CN)), 0.0, VMAX));
             packed = packed | (v << (k * BITS));
         }
     }

@@ -53,9 +53,9 @@ def choose_backend(backend=None, context=None):
             return "opencl"
     except Exception:  # noqa: BLE001, S110 - no OpenCL at all: see whether Vulkan has a GPU
         pass
-    from .vulkan import adapters
+    from .vulkan import probe_adapters
 
-    if any(a["type"] in ("DiscreteGPU", "IntegratedGPU") for a in adapters()):
+    if any(a["type"] in ("DiscreteGPU", "IntegratedGPU") for a in probe_adapters()):
         return "vulkan"
     return "opencl"
 

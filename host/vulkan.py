@@ -66,6 +66,38 @@ def adapters():
     return out
 
 
+_PROBE = {}
+
+
+def probe_adapters(timeout=60):
+    """:func:`adapters`, asked of a child process (the answer is kept for this process).
+
+    Enumerating Vulkan adapters loads the driver into the process; Mesa's
+    lavapipe brings its own LLVM, and with PoCL's LLVM in the same process a
+    run aborted here once (PoCL compiling in two threads). Processes that only
+    need to know whether a Vulkan GPU exists (the "auto" backend choice) ask a
+    child instead, and never load the driver themselves.
+    """
+    import importlib.util
+    import json
+    import subprocess
+    import sys
+
+    if "adapters" not in _PROBE:
+        found = []
+        if importlib.util.find_spec("wgpu") is not None:
+            code = "import json; from zoomcorr.host.vulkan import adapters; print(json.dumps(adapters()))"
+            try:
+                r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=timeout,
+                                   env=dict(os.environ, PYTHONSAFEPATH="1"), check=False)
+                if r.returncode == 0 and r.stdout.strip():
+                    found = json.loads(r.stdout.strip().splitlines()[-1])
+            except (OSError, subprocess.TimeoutExpired, ValueError):
+                found = []
+        _PROBE["adapters"] = found
+    return _PROBE["adapters"]
+
+
 def device():
     """The wgpu device (one per process), on the adapter wgpu prefers."""
     if "device" not in _DEVICE:

@@ -57,9 +57,9 @@ def cmd_info(args):
     chosen = choose_device()
     print(f"chosen: {chosen.name.strip()} (set ZOOMCORR_DEVICE to override)")
     from .host.corrector import choose_backend
-    from .host.vulkan import adapters
+    from .host.vulkan import probe_adapters
 
-    found = adapters()
+    found = probe_adapters()
     for i, a in enumerate(found):
         print(f"Vulkan adapter {i}: {a['name']} [{a['type']}, {a['backend']}] driver {a['driver']}")
     if not found:

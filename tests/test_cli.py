@@ -24,7 +24,7 @@ def test_console_script_installed():
     assert EXE, "the zoomcorr console script is not installed beside this Python"
 
 
-@pytest.mark.parametrize("cmd", [[], ["info"], ["correct"], ["demo"]])
+@pytest.mark.parametrize("cmd", [[], ["info"], ["correct"], ["demo"], ["pipe"], ["batch"], ["gst-plugin-path"]])
 def test_help(cmd):
     r = run(*cmd, "--help")
     assert r.returncode == 0 and "usage: zoomcorr" in r.stdout

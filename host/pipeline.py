@@ -133,6 +133,11 @@ class FrameCorrection:
         self.focal_used = [np.inf, -np.inf]
         self._outside = [0, np.inf, -np.inf, None, None]   # count, lowest, highest focal, first/last index
 
+    @property
+    def frames_outside(self):
+        """Frames so far whose focal length lay outside the calibrated range (the nearest end was used)."""
+        return self._outside[0]
+
     def _geometry(self):
         if self.fit == "same":
             return None
@@ -339,7 +344,6 @@ def run_pipeline(source, correct, sink, depth=4, progress=None):
         stop.set()
         raise
     finally:
-        stop.set() if errors else None
         for t in threads:
             t.join(timeout=30)
     if errors:

@@ -126,3 +126,16 @@ def test_plugin_path_command(env):
     r = subprocess.run([exe, "gst-plugin-path"], capture_output=True, text=True, check=False)
     assert r.returncode == 0 and Path(r.stdout.strip()) == PLUGIN_PATH
     assert (PLUGIN_PATH / "python" / "zoomcorr_filter.py").is_file()
+
+
+def test_a_focal_length_outside_the_range_is_one_warning(env, tmp_path):
+    lens = tmp_path / "lens.json"
+    Calibration.paper_camera().save(lens)
+    pipeline = (f"videotestsrc num-buffers=5 ! video/x-raw,format=BGR,width=360,height=288 ! zoomcorr "
+                f"calib={lens} focal-mm=100 ! fakesink")
+    r = subprocess.run(["gst-launch-1.0", *pipeline.split()], capture_output=True, text=True, env=env, timeout=120,
+                       check=False)                       # without -q: gst-launch prints the bus's warnings
+    assert r.returncode == 0, r.stderr
+    out = r.stdout + r.stderr
+    warnings = [line for line in out.splitlines() if line.startswith("WARNING: from element")]
+    assert len(warnings) == 1 and "outside the calibrated range 3-50 mm" in warnings[0], out

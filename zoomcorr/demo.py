@@ -105,7 +105,7 @@ def flight_views(photo, focals, size):
         cx = pw / 2 + 0.06 * pw * np.sin(2 * np.pi * i / len(focals))
         cy = ph / 2 + 0.04 * ph * np.cos(2 * np.pi * i / len(focals))
 
-        def to_photo(u):
+        def to_photo(u, cx=cx, cy=cy, s=s):
             return ((cx + (u[:, 0] - (w - 1) / 2) * s).reshape(h, w).astype(np.float32),
                     (cy + (u[:, 1] - (h - 1) / 2) * s).reshape(h, w).astype(np.float32))
 

@@ -136,12 +136,12 @@ class ZoomcorrFilter(GstBase.BaseTransform):
                 try:
                     frame = np.ascontiguousarray(_rows(src.data, w, h, cn, stride))  # a copy if rows are padded
                     target = _rows(dst.data, w, h, cn, stride)
-                    outside = self.stage.warnings()
+                    outside = self.stage.frames_outside
                     if target.flags.c_contiguous:         # rows not padded: written in place
                         self.stage(Frame(self.frames, float("nan"), frame), out=target)
                     else:
                         target[...] = self.stage(Frame(self.frames, float("nan"), frame))
-                    if not outside and self.stage.warnings():      # the first such frame: say it once
+                    if not outside and self.stage.frames_outside:  # the first such frame: say it once
                         self._warning(self.stage.warnings()[0])
                 finally:
                     outbuf.unmap(dst)

@@ -10,7 +10,8 @@ from ..host.corrector import Corrector
 from ..host.imageio import output_file, write_image
 from .edges import detect_edges, to_gray_float
 from .refine import group_points
-from .search import SearchConfig, VoteEngine, subsample
+from .search import SearchConfig, subsample
+from .vote_engine import OpenCLVoteEngine
 
 
 def _bgr(image):
@@ -69,7 +70,7 @@ def save_diagnostics(image, est, out_dir, config: SearchConfig = SearchConfig(),
 
     kmax = model.k1_limit(w, h)
     ks = np.linspace(-0.999 * kmax, 0.999 * kmax, sweep)
-    engine = VoteEngine(subsample(edges, config.max_points), config)
+    engine = OpenCLVoteEngine(subsample(edges, config.max_points), config)
     votes = engine.votes(np.column_stack([ks, np.full(sweep, est.xc), np.full(sweep, est.yc)]))
     fig, ax = plt.subplots(figsize=(6, 3.5), dpi=100)
     ax.plot(ks, votes, lw=1.2)

@@ -21,15 +21,15 @@ import numpy as np
 
 from ..host.model import DivisionModel
 from .edges import Edges
-from .search import (
+from .hough import (
     HoughFrame,
-    SearchConfig,
     hough_bins,
     hough_lines,
     line_membership,
     line_votes,
     undistorted_edges,
 )
+from .search import SearchConfig
 
 
 @dataclass

@@ -6,14 +6,21 @@
  *
  * One launch evaluates a whole level of the search: one work-group per
  * candidate at a time (groups take candidates from a shared counter), its
- * work-items sharing the edge points. The NumPy twin is zoomcorr.calib.search.vote_candidates_reference.
+ * work-items sharing the edge points. The NumPy twin is zoomcorr.calib.vote_engine.NumpyVoteEngine.
  *
- * Build options (all have defaults):
+ * Build options shared with the NumPy steps, required (one source:
+ * zoomcorr.calib.hough.KERNEL_CONSTANTS):
+ *   MARK_DB, MARK_DR  the box of bins around a line whose points vote for it
+ *   HOT_MIN_VOTES, HOT_DIVISOR
+ *                     a bin is hot (a peak candidate) with
+ *                     max(HOT_MIN_VOTES, min_votes / HOT_DIVISOR) votes
+ *   MAX_HOT, MAX_PEAKS  hot bins and local maxima kept per candidate; beyond
+ *                     them a candidate's line count carries TRUNCATED_HOT or
+ *                     TRUNCATED_PEAKS (bits above the count)
+ *   MAX_BETA          largest n_beta (the local beta tables)
+ * Build options with defaults:
  *   -D WG=64          work-group size (the local arrays are sized by it)
  *   -D TOP_N=24       lines taken from the Hough transform per candidate
- *   -D MAX_HOT=4096   bins per candidate that may reach MIN_VOTES
- *   -D MAX_PEAKS=512  local maxima kept per candidate
- *   -D MAX_BETA=360   largest n_beta
  *   -D SERIAL_HISTOGRAM=0|1
  *                     1: one work-item counts the Hough votes with plain
  *                     increments (CPU devices, where a locked increment
@@ -34,21 +41,14 @@
 #ifndef TOP_N
 #define TOP_N 24
 #endif
-#ifndef MAX_HOT
-#define MAX_HOT 4096
-#endif
-#ifndef MAX_PEAKS
-#define MAX_PEAKS 512
-#endif
-#ifndef MAX_BETA
-#define MAX_BETA 360
+#if !defined(MARK_DB) || !defined(MARK_DR) || !defined(HOT_MIN_VOTES) || !defined(HOT_DIVISOR) \
+    || !defined(MAX_HOT) || !defined(MAX_PEAKS) || !defined(MAX_BETA) || !defined(TRUNCATED_HOT) \
+    || !defined(TRUNCATED_PEAKS)
+#error "vote.cl needs the -D constants of zoomcorr.calib.hough.KERNEL_CONSTANTS"
 #endif
 #ifndef SERIAL_HISTOGRAM
 #define SERIAL_HISTOGRAM 0
 #endif
-/* The box of Hough bins around a line whose points vote for it. */
-#define MARK_DB 1
-#define MARK_DR 2
 
 #define PI_F 3.14159265358979f
 
@@ -80,7 +80,7 @@ inline int hough_neighbour(int b, int r, int db, int dr, int n_beta, int n_rho)
 /* atan2(y, x) to about 1e-5 rad, much cheaper than the library's on CPU
  * devices: the polynomial of Abramowitz & Stegun 4.4.47 on [0, 1], then the
  * octant. Bins are 1 degree (0.017 rad) wide, so the error does not matter.
- * The twin is zoomcorr.calib.search.fast_atan2. */
+ * The twin is zoomcorr.calib.hough.fast_atan2. */
 inline float fast_atan2(float y, float x)
 {
     const float ax = ABS_F(x), ay = ABS_F(y);
@@ -127,7 +127,7 @@ void vote_candidates(__global const float4 *pts, int n_pts,
     __local float partial[WG];
     __local float bin_cos[MAX_BETA], bin_sin[MAX_BETA];
 
-    const int hot_votes = max(3, min_votes / 2);
+    const int hot_votes = max(HOT_MIN_VOTES, min_votes / HOT_DIVISOR);
     const float beta_step = PI_F / (float)n_beta;
     const float rho_step = 2.0f * rho_max / (float)n_rho;
     for (int b = lid; b < n_beta; b += WG) {
@@ -211,7 +211,7 @@ void vote_candidates(__global const float4 *pts, int n_pts,
 #endif
 
         /* 2. Peaks: local maxima of the 3x3 box sums, among the bins that
-         * reached max(3, min_votes / 2) (the hot list); a peak needs a box sum of
+         * reached hot_votes (the hot list); a peak needs a box sum of
          * min_votes. The box sum spares a line whose angle falls on a bin
          * edge from being split below the threshold. */
         const int nh = min(n_hot, MAX_HOT);
@@ -288,7 +288,7 @@ void vote_candidates(__global const float4 *pts, int n_pts,
                     }
             }
             n_lines = nl;
-            n_lines_out[c] = nl;
+            n_lines_out[c] = nl | (n_hot > MAX_HOT ? TRUNCATED_HOT : 0) | (n_peaks > MAX_PEAKS ? TRUNCATED_PEAKS : 0);
         }
         barrier(CLK_GLOBAL_MEM_FENCE | CLK_LOCAL_MEM_FENCE);
 

@@ -129,7 +129,8 @@ def run_ipol(shared):
 def time_search_here(repeats=5):
     """Median time of the full (k1, xc, yc) search (and of the whole estimate) on a 640x480 image."""
     from ..calib.edges import detect_edges
-    from ..calib.search import SearchConfig, VoteEngine, search, subsample
+    from ..calib.search import SearchConfig, search, subsample
+    from ..calib.vote_engine import OpenCLVoteEngine
 
     img = render_distorted(SOURCES["chess40"], DivisionModel(-1e-6, 330, 232), W, H, noise=1.0)
     estimate(img)  # warm-up: program builds
@@ -138,9 +139,9 @@ def time_search_here(repeats=5):
         t0 = time.perf_counter()
         edges = detect_edges(img)
         sub = subsample(edges, SearchConfig().max_points)
-        engine = VoteEngine(sub, SearchConfig())
+        engine = OpenCLVoteEngine(sub, SearchConfig())
         t1 = time.perf_counter()
-        search(sub, SearchConfig(), engine=engine)
+        search(engine)
         t2 = time.perf_counter()
         t_search.append(t2 - t0)
         t_only.append(t2 - t1)
@@ -155,21 +156,22 @@ def time_search_here(repeats=5):
 def twin_ratio():
     """One search level (396 candidates) by the kernel and by its NumPy twin."""
     from ..calib.edges import detect_edges
-    from ..calib.search import HoughFrame, SearchConfig, VoteEngine, subsample, vote_candidates_reference
+    from ..calib.search import SearchConfig, subsample
+    from ..calib.vote_engine import NumpyVoteEngine, OpenCLVoteEngine
 
     cfg = SearchConfig()
     img = render_distorted(SOURCES["chess40"], DivisionModel(-1e-6, 330, 232), W, H, noise=1.0)
     sub = subsample(detect_edges(img), cfg.max_points)
     cands = np.array([(k, x, y) for k in np.linspace(-2e-6, 0, 11)
                       for x in np.linspace(300, 340, 6) for y in np.linspace(220, 250, 6)])
-    eng = VoteEngine(sub, cfg)
+    eng = OpenCLVoteEngine(sub, cfg)
     eng.votes(cands)
     t0 = time.perf_counter()
     for _ in range(3):
         v_cl = eng.votes(cands)
     t_cl = (time.perf_counter() - t0) / 3
     t0 = time.perf_counter()
-    v_np, _ = vote_candidates_reference(sub, cands, cfg, HoughFrame.for_image(W, H, cfg.rho_step))
+    v_np = NumpyVoteEngine(sub, cfg).votes(cands)
     t_np = time.perf_counter() - t0
     return {"candidates": len(cands), "points": len(sub), "kernel_s": t_cl, "twin_s": t_np,
             "speedup": t_np / t_cl, "same_best": int(np.argmax(v_cl)) == int(np.argmax(v_np))}

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import sys
 from pathlib import Path
 
@@ -10,72 +11,177 @@ import numpy as np
 from ..host.calibration import Calibration
 from ..host.errors import InputError
 from ..host.imageio import output_file
-from .estimate import estimate
+from .estimate import estimate_joint
 from .zoomfit import _candidates, fit_zoom_law, leave_one_out
 
-MIN_SAMPLES = 3
+def _grouped(templates):
+    """Templates by focal length, in the order first seen: [(focal, [(name, image), ...]), ...]."""
+    out = {}
+    for name, image, focal in templates:
+        f = float(focal)
+        if not (math.isfinite(f) and f > 0):
+            raise InputError(f"template {name}: focal length must be a number > 0 mm, got {focal!r}")
+        out.setdefault(f, []).append((name, image))
+    return list(out.items())
 
 
-def calibrate_templates(templates, kind="auto", focal_range_mm=None, progress=True, log=sys.stderr):
-    """Estimate each template and fit the zoom law to the confident ones.
+def sample_of(focal, est):
+    """A calibration sample (JSON-ready) from a focal length's estimate."""
+    s = {"focal_mm": float(focal), "k1": est.k1, "k2": est.k2, "model": est.model_kind, "xc": est.xc, "yc": est.yc,
+         "centre": est.centre_mode,
+         "centre_std_px": float(max(est.xc_std, est.yc_std)) if est.centre_mode == "fitted" else None,
+         "confident": bool(est.confident), "method": est.method, "lines": est.lines,
+         "residual_px": est.residual_rms, "border_std_px": est.border_std, "seconds": est.seconds,
+         "images": est.per_image}
+    if len(est.per_image) == 1:
+        s["source"] = est.per_image[0]["source"]
+    if not est.confident:
+        s["reasons"] = est.reasons
+    return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in s.items()}
+
+
+def calibrate_templates(templates, kind="auto", focal_range_mm=None, progress=True, log=None, centre="auto",
+                        pattern=None):
+    """Estimate each focal length from its templates, jointly, and fit the zoom law to the confident ones.
 
     Parameters
     ----------
-    templates : sequence of (name, image, focal_mm)
-        Template images (chessboards, parallel lines) and the focal length
-        each was taken at, mm. All of one frame size.
+    templates : sequence of (name, image or path, focal_mm)
+        Template images (chessboards, line grids, straight-edged scenes) and
+        the focal length each was taken at, mm; several at one focal length
+        are one sample (:func:`~zoomcorr.calib.estimate.estimate_joint`). All
+        of one frame size.
     kind : str or dict
         Law kind(s), see :func:`zoomcorr.calib.fit_zoom_law`.
     focal_range_mm : (float, float), optional
         The lens's range, if wider than the templates'.
     progress : bool
-        A progress line per template on ``log``.
+        A progress line per focal length on ``log``.
+    centre : {"auto", "fit", "fixed"}
+    pattern : (int, int), "auto" or "none", optional
+        The chessboard's inner corners (see :func:`~zoomcorr.calib.estimate.observe`).
 
     Returns
     -------
     Calibration
-        Its samples list every template; those with ``confident: false``
-        were left out of the fit.
+        Its samples list every focal length (with each image's residual);
+        those with ``confident: false`` were left out of the fit. One focal
+        length gives a constant law.
 
     Raises
     ------
     InputError
-        Fewer than 3 confident samples, or templates of different sizes.
+        No confident focal length, or templates of different sizes.
     """
+    log = log or sys.stderr
     samples, size = [], None
-    n = len(templates)
-    for i, (name, image, focal) in enumerate(templates):
-        h, w = image.shape[:2]
+    groups = _grouped(templates)
+    for i, (focal, items) in enumerate(groups):
+        est = estimate_joint([im for _, im in items], centre=centre, pattern=pattern, names=[n for n, _ in items])
         if size is None:
-            size = (w, h)
-        elif size != (w, h):
-            raise InputError(f"template {name} is {w}x{h}, the others {size[0]}x{size[1]}")
-        est = estimate(image)
-        s = {"focal_mm": float(focal), "k1": est.k1, "k2": est.k2, "model": est.model_kind,
-             "xc": est.xc, "yc": est.yc,
-             "centre_std_px": float(max(est.xc_std, est.yc_std)),
-             "confident": bool(est.confident), "source": str(name), "lines": est.lines,
-             "residual_px": est.residual_rms, "border_std_px": est.border_std, "seconds": est.seconds}
-        if not est.confident:
-            s["reasons"] = est.reasons
-        samples.append(s)
+            size = (est.width, est.height)
+        elif size != (est.width, est.height):
+            raise InputError(f"templates at {focal:g} mm are {est.width}x{est.height}, the others {size[0]}x{size[1]}")
+        samples.append(sample_of(focal, est))
         if progress:
-            state = "ok" if est.confident else "REFUSED: " + "; ".join(est.reasons)
-            print(f"[{i + 1}/{n}] {name} @ {focal:g} mm: k1={est.k1:.4g} k2={est.k2:.4g} "
-                  f"centre=({est.xc:.1f}, {est.yc:.1f}) "
-                  f"{est.seconds:.2f} s {state}", file=log, flush=True)
+            state = "ok" if est.confident else "NOT CONFIDENT (left out): " + "; ".join(est.reasons)
+            odd = [p["source"] for p in est.per_image if p["disagrees"]]
+            print(f"[{i + 1}/{len(groups)}] {focal:g} mm, {len(items)} image{'s' * (len(items) > 1)} "
+                  f"({est.method}): k1={est.k1:.4g} k2={est.k2:.4g} centre=({est.xc:.1f}, {est.yc:.1f}) "
+                  f"{est.centre_mode}, residual {est.residual_rms:.3f} px, {est.seconds:.2f} s {state}"
+                  + (f"; disagreeing, left out: {', '.join(odd)}" if odd else ""), file=log, flush=True)
     good = [s for s in samples if s["confident"]]
-    if len(good) < MIN_SAMPLES:
-        raise InputError(f"only {len(good)} of {len(samples)} templates gave a confident estimate; "
-                         f"a zoom law needs at least {MIN_SAMPLES}")
-    f = [s["focal_mm"] for s in good]
-    law = fit_zoom_law(f, [s["k1"] for s in good], [s["xc"] for s in good], [s["yc"] for s in good],
-                       kind=kind, focal_range_mm=focal_range_mm,
-                       centre_std_px=[s["centre_std_px"] for s in good], k2=[s["k2"] for s in good],
-                       frame_size=size)
+    if not good:
+        raise InputError(f"none of the {len(samples)} focal lengths gave a confident estimate: "
+                         + "; ".join(f"{s['focal_mm']:g} mm: {', '.join(s['reasons'])}" for s in samples))
+    std = [s["centre_std_px"] if s["centre_std_px"] is not None else math.inf for s in good]
+    law = fit_zoom_law([s["focal_mm"] for s in good], [s["k1"] for s in good], [s["xc"] for s in good],
+                       [s["yc"] for s in good], kind=kind, focal_range_mm=focal_range_mm, centre_std_px=std,
+                       k2=[s["k2"] for s in good], frame_size=size)
     from .. import __version__
     return Calibration(size, law, samples, {"tool": f"zoomcorr {__version__}", "law_kind": kind,
-                                            "templates": n, "used": len(good)})
+                                            "templates": len(templates), "focal_lengths": len(samples),
+                                            "used": len(good)})
+
+
+#: Frames picked from a zoom sweep by default: one per band of the focal range.
+SWEEP_FRAMES = 12
+
+
+def sharpness(image):
+    """Variance of the Laplacian of the frame reduced to at most 640 px wide: higher is sharper."""
+    import cv2
+
+    from .edges import to_gray_float
+
+    g = to_gray_float(image)
+    if g.shape[1] > 640:
+        g = cv2.resize(g, (640, max(2, round(g.shape[0] * 640 / g.shape[1]))), interpolation=cv2.INTER_AREA)
+    return float(cv2.Laplacian(g, cv2.CV_32F).var())
+
+
+def sweep_frames(video, focal, count=SWEEP_FRAMES, progress=True):
+    """Frames of a zoom sweep spread over its focal range: in each of ``count`` bands of the range
+    (equal steps of log f: distortion changes fastest at the wide end) the sharpest frame.
+
+    Parameters
+    ----------
+    video : str or path
+        The sweep filmed in front of a template.
+    focal : FocalSource
+        The focal length of each frame (a focal log).
+    count : int
+    progress : bool
+        A progress bar on stderr (silent where stderr is not a terminal).
+
+    Returns
+    -------
+    list of (name, image, focal_mm)
+        At most ``count`` frames, by focal length; bands no frame fell in are left out.
+    """
+    from ..host.pipeline import Frame, Progress
+    from ..host.video import VideoSource
+
+    if int(count) < 1:
+        raise InputError(f"frames to pick must be at least 1, got {count}")
+    keys = getattr(focal, "focal_mm", None)
+    if keys is None:
+        raise InputError("a zoom sweep needs a focal log (--focal-log), not one focal length")
+    lo, hi = float(np.min(keys)), float(np.max(keys))
+    edges = np.geomspace(lo, hi, int(count) + 1) if hi > lo else np.array([lo, hi])
+    best = {}
+    src = VideoSource(video)
+    bar = Progress(src.frames_hint, enabled=progress, desc="picking frames")
+    try:
+        n = 0
+        for item in src:
+            if not isinstance(item, Frame):
+                continue
+            f = focal.at(item.index, item.time_s)
+            band = int(np.clip(np.searchsorted(edges, f, side="right") - 1, 0, len(edges) - 2))
+            sh = sharpness(item.image)
+            if band not in best or sh > best[band][0]:
+                best[band] = (sh, item.index, item.image.copy(), f)
+            n += 1
+            bar(n)
+    finally:
+        bar.close()
+        src.container.close()
+    if not best:
+        raise InputError(f"{video}: no video frames decoded")
+    picked = sorted(best.values(), key=lambda b: b[3])
+    return [(f"frame {i}", img, f) for _, i, img, f in picked]
+
+
+def calibrate_video(video, focal, count=SWEEP_FRAMES, progress=True, log=None, **kwargs):
+    """:func:`calibrate_templates` on the frames :func:`sweep_frames` picks from a zoom sweep."""
+    log = log or sys.stderr
+    frames = sweep_frames(video, focal, count, progress)
+    if progress:
+        print(f"{video}: {len(frames)} frames picked, {frames[0][2]:g}-{frames[-1][2]:g} mm", file=log, flush=True)
+    cal = calibrate_templates(frames, progress=progress, log=log, **kwargs)
+    cal.provenance["video"] = str(video)
+    return cal
 
 
 def plot_law(calibration, path, reference=None):

@@ -169,16 +169,7 @@ def poly_leave_one_out(f, v, degree, variable, w=None, ends=False):
     f, v = np.asarray(f, float)[order], np.asarray(v, float)[order]
     wt = np.ones(len(f)) if w is None else np.asarray(w, float)[order]
     x = f if variable == "f" else 1.0 / f
-    X = np.vander(x, degree + 1)
-    A = X * wt[:, None]
-    q, rr = np.linalg.qr(A)
-    if np.min(np.abs(np.diag(rr))) <= 1e-12 * np.max(np.abs(np.diag(rr))):
-        raise np.linalg.LinAlgError("singular polynomial fit")
-    beta = np.linalg.solve(rr, q.T @ (wt * v))
-    h = np.sum(q * q, axis=1)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        e = (X @ beta - v) / (1 - h)
-    e = np.where(h < 1 - 1e-12, e, np.inf) * (1.0 if w is None else wt / wt.mean())
+    e = _hat_leave_one_out(np.vander(x, degree + 1), v, wt) * (1.0 if w is None else wt / wt.mean())
     return e if ends else e[1:-1]
 
 
@@ -204,13 +195,50 @@ def _fit_one(name, f, v, kind, with_table, w=None):
     return fitter(f, v, w), label
 
 
+def _hat_leave_one_out(X, v, wt):
+    """Leave-one-out errors of the weighted linear least-squares fit ``X beta ~ v`` in closed form:
+    each residual divided by ``1 - h_ii`` (the hat matrix's diagonal), all from one fit."""
+    A = X * wt[:, None]
+    q, rr = np.linalg.qr(A)
+    if np.min(np.abs(np.diag(rr))) <= 1e-12 * np.max(np.abs(np.diag(rr))):
+        raise np.linalg.LinAlgError("singular fit")
+    beta = np.linalg.solve(rr, q.T @ (wt * v))
+    h = np.sum(q * q, axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        e = (X @ beta - v) / (1 - h)
+    return np.where(h < 1 - 1e-12, e, np.inf)
+
+
+def rational_leave_one_out(f, v, ends=False):
+    """:func:`leave_one_out` of the rational form a / (f + b)^2 + c with b held at the full fit's.
+
+    For a fixed b the form is linear in (a, c), so its leave-one-out errors come
+    in closed form from one fit; b itself moves little when one of many samples
+    is left out (it is refitted where the samples are few: see ``_loo_errors``).
+    """
+    order = np.argsort(f)
+    f, v = np.asarray(f, float)[order], np.asarray(v, float)[order]
+    b = _rational(f, v).b
+    u = 1.0 / (f + b) ** 2
+    e = _hat_leave_one_out(np.column_stack([u, np.ones_like(u)]), v, np.ones_like(v))
+    return e if ends else e[1:-1]
+
+
+#: Up to this many samples the rational form's leave-one-out refits b for every left-out
+#: sample; beyond it b is held at the full fit's (closed form, see rational_leave_one_out).
+RATIONAL_REFIT_MAX = 24
+
+
 def _loo_errors(label, fitter, f, v, w, ends):
-    """Leave-one-out errors (prediction minus sample) of one candidate form; closed form for polynomials."""
-    if label.startswith("poly"):
-        try:
+    """Leave-one-out errors (prediction minus sample) of one candidate form; closed forms for the
+    polynomials, and for the rational form beyond RATIONAL_REFIT_MAX samples."""
+    try:
+        if label.startswith("poly"):
             return poly_leave_one_out(f, v, int(label[4]), label[6:-1], w, ends=ends)
-        except np.linalg.LinAlgError:
-            return np.full(len(f) if ends else max(len(f) - 2, 0), math.inf)
+        if label == "rational" and len(f) > RATIONAL_REFIT_MAX:
+            return rational_leave_one_out(f, v, ends=ends)
+    except np.linalg.LinAlgError:
+        return np.full(len(f) if ends else max(len(f) - 2, 0), math.inf)
     return leave_one_out(f, v, fitter, w, ends=ends)
 
 
@@ -255,6 +283,20 @@ def _fit_coefficients_jointly(f, k1, k2, with_table, radius_px):
     return (fitter(f, k1, None), label), (fitter(f, k2, None), label)
 
 
+def _few_samples_law(f, vals, focal_range):
+    """One sample: every parameter constant (a fixed lens, or one zoom position). Two: k1 and k2
+    linear in 1/f, the centre constant (their mean)."""
+    curves, choices = {}, {}
+    for name, v in zip(("k1", "xc", "yc", "k2"), vals):
+        if name == "k2" and not np.any(v):
+            curves[name], choices[name] = ZERO, "zero"
+        elif len(f) == 2 and name in COEFFICIENTS:
+            curves[name], choices[name] = _poly(f, v, 1, "1/f"), "poly1(1/f)"
+        else:
+            curves[name], choices[name] = Polynomial((float(np.mean(v)),), "f"), "constant"
+    return ZoomLaw(focal_range_mm=tuple(map(float, focal_range)), choices=choices, **curves)
+
+
 def fit_zoom_law(focal_mm, k1, xc, yc, kind="auto", focal_range_mm=None, centre_std_px=None, k2=None,
                  frame_size=None):
     """Fit a :class:`~zoomcorr.host.zoomlaw.ZoomLaw` to per-focal-length samples.
@@ -262,8 +304,10 @@ def fit_zoom_law(focal_mm, k1, xc, yc, kind="auto", focal_range_mm=None, centre_
     Parameters
     ----------
     focal_mm, k1, xc, yc : array_like, shape (N,)
-        Samples: focal length (mm), k1 (px^-2), centre (px). N >= 3, focal
-        lengths distinct.
+        Samples: focal length (mm), k1 (px^-2), centre (px); focal lengths
+        distinct. One sample gives a constant law (a fixed lens, or one zoom
+        position), two a law linear in 1/f; the kinds choose among forms from
+        three samples on.
     kind : {"table", "paper", "inverse", "rational", "auto"} or dict
         One kind for every parameter, or a dict per parameter name.
     focal_range_mm : (float, float), optional
@@ -294,8 +338,8 @@ def fit_zoom_law(focal_mm, k1, xc, yc, kind="auto", focal_range_mm=None, centre_
     f = arrays[0]
     if len({len(a) for a in arrays}) != 1:
         raise InputError(f"focal_mm, k1, xc, yc and k2 must have equal lengths, got {[len(a) for a in arrays]}")
-    if len(f) < 3:
-        raise InputError(f"a zoom law needs at least 3 samples, got {len(f)}")
+    if len(f) < 1:
+        raise InputError("a zoom law needs at least 1 sample, got none")
     if not all(np.all(np.isfinite(a)) for a in arrays) or np.any(f <= 0):
         raise InputError("samples must be finite, with focal lengths > 0 mm")
     if len(np.unique(f)) != len(f):
@@ -310,6 +354,8 @@ def fit_zoom_law(focal_mm, k1, xc, yc, kind="auto", focal_range_mm=None, centre_
     if not (lo <= f.min() and hi >= f.max() and lo > 0):
         raise InputError(f"focal_range_mm {focal_range_mm} must contain every sample ({f.min():g}-{f.max():g} mm)")
     with_table = lo >= f.min() and hi <= f.max()
+    if len(f) < 3:
+        return _few_samples_law(f, vals, (lo, hi))
     w_c = None
     if centre_std_px is not None:
         sd = np.asarray(centre_std_px, dtype=np.float64).ravel()[order]

@@ -180,8 +180,9 @@ class ZoomLaw:
             lo, hi = (float(v) for v in d["focal_range_mm"])
         except (KeyError, TypeError, ValueError):
             raise InputError(f"{where}.focal_range_mm must be [low, high] in mm") from None
-        if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo < hi):
-            raise InputError(f"{where}.focal_range_mm must be 0 < low < high, got [{lo}, {hi}]")
+        if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo <= hi):
+            raise InputError(f"{where}.focal_range_mm must be 0 < low <= high (equal: one focal length), "
+                             f"got [{lo}, {hi}]")
         curves = {}
         for name in cls.PARAMETERS:
             if name == "k2" and name not in d:   # a schema-1 file: the one-parameter model

@@ -9,8 +9,9 @@ import pytest
 from zoomcorr import DivisionModel
 from zoomcorr.calib.edges import detect_edges
 from zoomcorr.calib.estimate import checkpoint_rmse, estimate
-from zoomcorr.calib.search import (HoughFrame, SearchConfig, VoteEngine, fast_atan2, search, subsample,
-                                   vote_candidates_reference)
+from zoomcorr.calib.hough import fast_atan2
+from zoomcorr.calib.search import SearchConfig, search, subsample
+from zoomcorr.calib.vote_engine import NumpyVoteEngine, OpenCLVoteEngine
 from zoomcorr.calib.synth import chessboard, distort_image, render_distorted
 
 
@@ -64,9 +65,9 @@ def small_case():
 @pytest.fixture(params=["cpu", "other"], ids=["serial-histogram", "atomic-histogram"])
 def histogram_mode(request, monkeypatch):
     """Votes counted by one work-item (CPU devices) and with atomics (the GPU build), both on PoCL."""
-    import zoomcorr.calib.search as search_mod
+    import zoomcorr.calib.vote_engine as engine_mod
 
-    monkeypatch.setattr(search_mod, "device_kind", lambda device: request.param)
+    monkeypatch.setattr(engine_mod, "device_kind", lambda device: request.param)
     return request.param
 
 
@@ -75,8 +76,8 @@ def test_vote_kernel_matches_twin(small_case, histogram_mode):
     cfg = SearchConfig(top_n=16)
     cands = np.array([(k, x, y) for k in np.linspace(-1.2e-5, 4e-6, 9) for x in (96.0, 102.0) for y in (70.0, 73.0)]
                      + [(true.k1, true.xc, true.yc)])
-    v_cl, l_cl = VoteEngine(edges, cfg).votes(cands, with_lines=True)
-    v_np, l_np = vote_candidates_reference(edges, cands, cfg, HoughFrame.for_image(200, 150, cfg.rho_step))
+    v_cl, l_cl = OpenCLVoteEngine(edges, cfg).votes(cands, with_lines=True)
+    v_np, l_np = NumpyVoteEngine(edges, cfg).votes(cands, with_lines=True)
     assert int(np.argmax(v_cl)) == int(np.argmax(v_np))
     np.testing.assert_allclose(v_cl, v_np, rtol=0.02, atol=1.0)
     assert [len(a) for a in l_cl] == [len(a) for a in l_np]
@@ -85,18 +86,21 @@ def test_vote_kernel_matches_twin(small_case, histogram_mode):
 def test_search_kernel_and_twin_choose_the_same(small_case):
     true, edges = small_case
     cfg = SearchConfig(n1=6, n2=2, n3=2, k1_tolerance=2e-7, top_n=16)
-    r_cl = search(edges, cfg, engine="opencl")
-    r_np = search(edges, cfg, engine="numpy")
+    r_cl = search(OpenCLVoteEngine(edges, cfg))
+    r_np = search(NumpyVoteEngine(edges, cfg))
     assert r_cl.levels == r_np.levels and r_cl.candidates == r_np.candidates
     np.testing.assert_allclose([h["best"] for h in r_cl.history], [h["best"] for h in r_np.history])
 
 
 @pytest.mark.parametrize("true", [DivisionModel(-1e-6, 341.5, 226.0), DivisionModel(2.5e-6, 305.0, 250.0),
                                   DivisionModel(-3.5e-6, 319.5, 239.5)])
-def test_estimate_recovers_synthetic_parameters(true):
+@pytest.mark.parametrize("pattern", ["auto", "none"], ids=["chessboard-corners", "edges"])
+def test_estimate_recovers_synthetic_parameters(true, pattern):
     img = render_distorted(board, true, 640, 480, noise=1.0)
-    est = estimate(img)
+    est = estimate(img, pattern=pattern)
+    assert est.method == ("chessboard" if pattern == "auto" else "edges")
     assert est.confident, est.reasons
+    assert est.centre_mode == "fitted"
     assert checkpoint_rmse(true, est.model, 640, 480) < 0.25
 
 
@@ -154,7 +158,7 @@ def test_cli_estimate_json(tmp_path):
     assert d["confident"] and d["model"] in ("k1", "k1k2")
     got = DivisionModel(d["k1"], d["xc"], d["yc"], d["k2"])
     assert checkpoint_rmse(true, got, 640, 480) < 0.25
-    assert "search level" in r.stderr
+    assert "board.png: chessboard" in r.stderr
     for name in ("edges.png", "lines.png", "corrected.png", "votes_k1.png"):
         assert (tmp_path / "d" / name).stat().st_size > 1000
 
@@ -182,7 +186,7 @@ def test_estimate_at_reduced_size(monkeypatch):
     true = DivisionModel(-1.2e-6, 330.0, 232.0)
     img = render_distorted(board, true, 640, 480, noise=1.0)
     monkeypatch.setattr(estimate_mod, "MAX_SIDE", 400)
-    est = estimate_mod.estimate(img)
+    est = estimate_mod.estimate(img, pattern="none")   # the edges path (a chessboard's corners are found at full size)
     assert est.reduced_by == 2.0 and (est.width, est.height) == (640, 480)
     assert est.confident, est.reasons
     assert checkpoint_rmse(true, est.model, 640, 480) < 0.5

@@ -14,7 +14,7 @@ from zoomcorr.calib.calibrate import calibrate_templates
 from zoomcorr.calib.synth import chessboard, render_distorted
 from zoomcorr.calib.zoomfit import fit_zoom_law
 from zoomcorr.host.calibration import SCHEMA_VERSION, Calibration
-from zoomcorr.host.zoomlaw import PAPER_LAW, PAPER_TEMPLATE_FOCALS_MM
+from zoomcorr.host.zoomlaw import PAPER_LAW, PAPER_TEMPLATE_FOCALS_MM, FocalRangeWarning
 
 EXE = str(Path(sys.executable).parent / "zoomcorr")
 F = np.array(PAPER_TEMPLATE_FOCALS_MM)
@@ -66,7 +66,7 @@ def test_outside_range_is_flagged():
 
 
 @pytest.mark.parametrize("args,match", [
-    (([4.0, 5.0], [0, 0], [1, 1], [1, 1]), "at least 3"),
+    (([], [], [], []), "at least 1"),
     (([4.0, 4.0, 5.0], [0, 0, 0], [1, 1, 1], [1, 1, 1]), "distinct"),
     (([4.0, 5.0, 6.0], [0, 0], [1, 1, 1], [1, 1, 1]), "equal lengths"),
     (([4.0, 5.0, float("nan")], [0, 0, 0], [1, 1, 1], [1, 1, 1]), "finite"),
@@ -94,7 +94,7 @@ def test_calibration_file_round_trip(tmp_path):
     (lambda d: d.update(frame_size="big"), "frame_size"),
     (lambda d: d["law"]["k1"].update(kind="magic"), "unknown curve kind"),
     (lambda d: d.update(schema="other"), "not a zoomcorr calibration"),
-    (lambda d: d["law"].update(focal_range_mm=[5, 1]), "0 < low < high"),
+    (lambda d: d["law"].update(focal_range_mm=[5, 1]), "0 < low <= high"),
 ])
 def test_bad_calibration_files(tmp_path, mutate, match):
     d = Calibration.paper_camera().to_dict()
@@ -127,8 +127,30 @@ def test_calibrate_from_templates_refuses_blank_ones():
         assert abs(s["k1"] - PAPER_LAW.at(s["focal_mm"]).k1) < 5e-9
     for f in focals:  # 4 samples: the law is coarser than each of them
         assert abs(cal.at(f).k1 - PAPER_LAW.at(f).k1) < 4e-8
-    with pytest.raises(InputError, match="only 1 of 2"):
-        calibrate_templates(templates[1:3], progress=False)
+    with pytest.raises(InputError, match="none of the 1 focal lengths gave a confident estimate: 13.2 mm"):
+        calibrate_templates(templates[2:3], progress=False)
+    # one good focal length is a valid calibration: a constant law
+    single = calibrate_templates(templates[1:3], progress=False)
+    assert single.law.focal_range_mm == (7.8, 7.8)
+    assert abs(single.at(7.8).k1 - PAPER_LAW.at(7.8).k1) < 5e-9
+
+
+def test_calibrate_several_shots_per_focal_length(capsys):
+    """Repeated focal lengths are one sample, fitted jointly; a shot of another zoom position is flagged."""
+    focals = [4.1, 4.1, 4.1, 19.2, 19.2]
+    boards = [lambda x, y, a=a: chessboard(x, y, square=36, origin=(5 + 7 * a, 3 + 5 * a), angle_deg=2 + a)
+              for a in range(3)]
+    templates = [(f"s{i}", render_distorted(boards[i % 3], PAPER_LAW.at(f), 720, 576, noise=1.0, seed=i), f)
+                 for i, f in enumerate(focals)]
+    templates.append(("odd", render_distorted(boards[1], PAPER_LAW.at(9.0), 720, 576, noise=1.0), 4.1))
+    cal = calibrate_templates(templates, progress=True)
+    assert [s["focal_mm"] for s in cal.samples] == [4.1, 19.2]
+    wide = cal.samples[0]
+    assert [p["source"] for p in wide["images"]] == ["s0", "s1", "s2", "odd"]
+    assert [p["disagrees"] for p in wide["images"]] == [False, False, False, True]
+    assert wide["confident"] and wide["centre"] == "fitted" and wide["method"] == "chessboard"
+    assert abs(wide["k1"] - PAPER_LAW.at(4.1).k1) < 5e-9
+    assert "disagreeing, left out: odd" in capsys.readouterr().err
 
 
 def test_cli_calibrate(tmp_path):
@@ -146,3 +168,22 @@ def test_cli_calibrate(tmp_path):
     r = subprocess.run([EXE, "calibrate", "nofocal.png", "-o", str(tmp_path / "x.json")],
                        capture_output=True, text=True)
     assert r.returncode == 2 and "PATH@FOCAL_MM" in r.stderr
+
+
+def test_one_and_two_samples(tmp_path):
+    """One focal length: a constant law (a fixed lens) that survives its file; two: k1 linear in 1/f."""
+    one = fit_zoom_law([8.0], [-1e-6], [320.0], [240.0], k2=[2e-13])
+    m = one.at(8.0)
+    assert (m.k1, m.k2, m.xc, m.yc) == (-1e-6, 2e-13, 320.0, 240.0)
+    assert one.focal_range_mm == (8.0, 8.0)
+    with pytest.warns(FocalRangeWarning):
+        assert one.at(20.0).k1 == -1e-6
+    with pytest.raises(InputError, match="outside the calibrated range"):
+        one.at(20.0, strict=True)
+    cal = Calibration((640, 480), one, [], {})
+    cal.save(tmp_path / "fixed.json")
+    assert Calibration.load(tmp_path / "fixed.json").at(8.0) == m
+    two = fit_zoom_law([4.0, 8.0], [-2e-6, -1e-6], [318.0, 322.0], [240.0, 240.0])
+    assert two.at(4.0).k1 == pytest.approx(-2e-6) and two.at(8.0).k1 == pytest.approx(-1e-6)
+    assert two.at(16.0 / 3).k1 == pytest.approx(-1.5e-6)   # halfway in 1/f
+    assert two.at(6.0).xc == pytest.approx(320.0)

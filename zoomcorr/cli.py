@@ -206,7 +206,8 @@ def _parse_templates(args):
             except (KeyError, TypeError, ValueError):
                 raise InputError(f"{args.focals} line {n}: expected columns file, focal_mm; got {row}") from None
     if not items:
-        raise InputError("no templates: give PATH@FOCAL_MM arguments or --folder with --focals")
+        raise InputError("no templates: give PATH@FOCAL_MM arguments, --folder with --focals, "
+                         "or --video with --focal-log")
     return items
 
 
@@ -221,10 +222,19 @@ def cmd_calibrate(args):
         raise InputError(f"output {args.output!r} must end in .json")
     if not out.parent.resolve().is_dir():
         raise InputError(f"output folder {str(out.parent)!r} does not exist")
-    items = _parse_templates(args)
-    templates = [(name, read_image(p), f) for name, p, f in items]
-    cal = calibrate_templates(templates, kind=args.law, focal_range_mm=args.focal_range,
-                              progress=not args.quiet)
+    options = dict(kind=args.law, focal_range_mm=args.focal_range, progress=not args.quiet, centre=args.center,
+                   pattern=args.pattern)
+    if args.video or args.focal_log:
+        if not (args.video and args.focal_log):
+            raise InputError("--video and --focal-log go together (the sweep and the focal length of its frames)")
+        if args.templates or args.folder:
+            raise InputError("give templates or --video with --focal-log, not both")
+        from .calib.calibrate import calibrate_video
+        from .host.focal import read_focal_log
+        cal = calibrate_video(args.video, read_focal_log(args.focal_log), count=args.frames, **options)
+    else:
+        items = _parse_templates(args)
+        cal = calibrate_templates([(name, read_image(p), f) for name, p, f in items], **options)
     cal.save(out)
     plot = Path(args.plot) if args.plot else out.with_suffix(".png")
     plot_law(cal, plot)
@@ -249,6 +259,27 @@ def _bitrate(text):
     if not m:
         raise argparse.ArgumentTypeError(f"expected a bit rate such as 8M, 2500k or 800000, got {text!r}")
     return int(float(m.group(1)) * {"": 1, "k": 1e3, "m": 1e6}[m.group(2).lower()])
+
+
+def _pattern(text):
+    from .calib.grid import parse_pattern
+
+    if text.lower() in ("auto", "none"):
+        return text.lower()
+    try:
+        return parse_pattern(text)
+    except InputError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _add_estimation(p):
+    """Options of the estimation (estimate, calibrate)."""
+    p.add_argument("--center", choices=["auto", "fit", "fixed", "search"], default="auto",
+                   help="auto (default): fit the distortion centre where the data determine it, else hold it at "
+                        "the image centre; fit: always fit it; fixed: always hold it (search: same as fit)")
+    p.add_argument("--pattern", type=_pattern, default="auto", metavar="COLSxROWS|auto|none",
+                   help="the chessboard's inner corners, e.g. 9x6; auto (default): find a chessboard and its size; "
+                        "none: use the edges only")
 
 
 def _add_encoding(p):
@@ -344,22 +375,30 @@ def cmd_export_opencv(args):
 
 
 def cmd_estimate(args):
-    from .calib.estimate import estimate
+    from .calib.estimate import estimate_joint
     from .calib.search import stderr_progress
     from .host.imageio import read_image
 
-    img = read_image(args.input)
+    images = [read_image(p) for p in args.input]
     progress = None if args.quiet else stderr_progress
-    est = estimate(img, centre=args.center, progress=progress)
+    est = estimate_joint(images, centre=args.center, pattern=args.pattern, progress=progress, names=args.input)
+    if not args.quiet:
+        for p in est.per_image:
+            print(f"{p['source']}: {p['method']}, {p['lines']} lines"
+                  + (f", residual {p['residual_px']:.3f} px" if p["residual_px"] is not None else "")
+                  + (" - DISAGREES with the others, left out" if p["disagrees"] else ""), file=sys.stderr)
     if args.save_diagnostics:
         from .calib.diagnostics import save_diagnostics
-        save_diagnostics(img, est, args.save_diagnostics)
+        save_diagnostics(images[0], est, args.save_diagnostics)
+    if not est.confident:
+        print("zoomcorr: warning: the estimate is not confident: " + "; ".join(est.reasons), file=sys.stderr)
     if args.json:
         print(json.dumps(est.to_dict()))
     else:
         k2 = f", k2 = {est.k2:.6g} px^-4" if est.k2 else " (k2 not needed)"
-        print(f"{args.input}: k1 = {est.k1:.6g} px^-2{k2}, centre = ({est.xc:.2f}, {est.yc:.2f}), "
-              f"{est.lines} lines, {est.inliers} of {est.edge_points} edge points on them, "
+        what = f"{len(images)} images" if len(images) > 1 else args.input[0]
+        print(f"{what}: k1 = {est.k1:.6g} px^-2{k2}, centre = ({est.xc:.2f}, {est.yc:.2f}) {est.centre_mode}, "
+              f"{est.lines} lines ({est.method}), {est.inliers} points on them, "
               f"residual {est.residual_rms:.3f} px, {est.seconds:.2f} s")
         print("confident" if est.confident else "NOT confident: " + "; ".join(est.reasons))
     return 0
@@ -459,13 +498,21 @@ def build_parser():
     p.add_argument("-q", "--quiet", action="store_true", help="no summary line on stderr")
     p.set_defaults(func=cmd_pipe)
 
-    p = sub.add_parser("calibrate", help="calibrate a zoom lens from templates at several focal lengths",
-                       description="Estimate the parameters on each template (chessboards, parallel lines), "
-                                   "leave out the ones that are not confident, fit the zoom law and write "
-                                   "the calibration file and a plot of the law.")
-    p.add_argument("templates", nargs="*", metavar="TEMPLATE@FOCAL_MM", help="e.g. board_4.1.png@4.1")
+    p = sub.add_parser("calibrate", help="calibrate a zoom lens from templates at one or several focal lengths",
+                       description="Estimate the parameters at each focal length from its templates (chessboards "
+                                   "by their corners, line grids and straight-edged scenes by their edges; several "
+                                   "images of one focal length jointly), leave out the ones that are not confident, "
+                                   "fit the zoom law and write the calibration file and a plot of the law.")
+    p.add_argument("templates", nargs="*", metavar="TEMPLATE@FOCAL_MM",
+                   help="e.g. board_4.1.png@4.1; repeat a focal length for several shots of it")
     p.add_argument("--folder", help="folder of templates (with --focals)")
     p.add_argument("--focals", metavar="CSV", help="CSV with columns file, focal_mm (with --folder)")
+    p.add_argument("--video", metavar="SWEEP", help="a zoom sweep filmed in front of a template (with --focal-log)")
+    p.add_argument("--focal-log", metavar="LOG", help="the sweep's focal lengths: CSV (frame or time_s, focal_mm) "
+                                                      "or DJI SRT")
+    p.add_argument("--frames", type=int, default=12, metavar="N",
+                   help="frames picked from the sweep: the sharpest in each of N bands of the focal range (default 12)")
+    _add_estimation(p)
     p.add_argument("-o", "--output", required=True, metavar="LENS.json", help="calibration file to write")
     p.add_argument("--law", default="auto", choices=["auto", "table", "paper", "inverse", "rational"],
                    help="zoom law kind (default auto: per parameter, by leave-one-out error)")
@@ -478,9 +525,10 @@ def build_parser():
     p = sub.add_parser("estimate", help="estimate k1 and the centre of one image from its straight edges",
                        description="Estimate the division model (k1, xc, yc) of one image by the "
                                    "edge-voting search and a least-squares refinement.")
-    p.add_argument("input", metavar="IMAGE", help="distorted image with straight edges")
-    p.add_argument("--center", choices=["search", "fixed"], default="search",
-                   help="search the distortion centre (default) or fix it at the image centre")
+    p.add_argument("input", nargs="+", metavar="IMAGE",
+                   help="distorted image with straight edges or a chessboard; several of one focal length are "
+                        "estimated jointly")
+    _add_estimation(p)
     p.add_argument("--json", action="store_true",
                    help="print one JSON object on the last line of stdout")
     p.add_argument("--save-diagnostics", metavar="DIR",

@@ -45,6 +45,12 @@ class Edges:
     def __len__(self):
         return len(self.points)
 
+    @classmethod
+    def of_points(cls, points, shape):
+        """Points without gradients (a chessboard's corners), for the fits that use positions only."""
+        n = len(points)
+        return cls(np.asarray(points, np.float64), np.zeros((n, 2)), np.ones(n), np.ones(n), tuple(shape))
+
     def subset(self, index):
         return Edges(self.points[index], self.normals[index], self.strength[index],
                      self.coherence[index], self.shape)

@@ -189,11 +189,6 @@ class Estimate:
         return d
 
 
-def _as_edges(points, shape):
-    n = len(points)
-    return Edges(np.asarray(points, np.float64), np.zeros((n, 2)), np.ones(n), np.ones(n), tuple(shape))
-
-
 def _at_edge(m, w, h, window=CENTRE_WINDOW):
     """The centre stopped at the refinement's window (within 1 px of it)."""
     return abs(m.xc - (w - 1) / 2) > window / 2 * w - 1 or abs(m.yc - (h - 1) / 2) > window / 2 * h - 1
@@ -234,7 +229,7 @@ def fit_lines(points, groups, shape, start, centre="auto", config: SearchConfig 
     if centre not in ("auto", "fit", "fixed"):
         raise InputError(f"centre must be auto, fit or fixed, got {centre!r}")
     h, w = shape
-    e = _as_edges(points, shape)
+    e = Edges.of_points(points, shape)
     c0 = ((w - 1) / 2, (h - 1) / 2)
     best = refine(e, DivisionModel(start.k1, *c0), config, fit_centre=False, groups=groups,
                   centre_window=CENTRE_WINDOW)

@@ -21,8 +21,12 @@ from .edges import to_gray_float
 #: The smallest board looked for when the pattern size is not given: OpenCV grows it to the
 #: whole board it finds (CALIB_CB_LARGER).
 MIN_PATTERN = (4, 4)
+RNG_SEED = 20150
 #: A row or column of the grid is used as a line with at least this many corners.
 MIN_LINE_POINTS = 4
+#: ... and where it turns by at most this much (degrees) from one corner to the next (a
+#: distorted straight line bends gently; a row OpenCV assembled wrongly zigzags).
+MAX_TURN_DEG = 8.0
 
 
 @dataclass(frozen=True)
@@ -77,35 +81,83 @@ def find_chessboard(image, pattern=None):
 
     gray = np.clip(to_gray_float(image), 0, 255).astype(np.uint8)
     h, w = gray.shape
-    flags = cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY
-    if pattern is None:
-        found, corners, meta = cv2.findChessboardCornersSBWithMeta(gray, MIN_PATTERN, flags | cv2.CALIB_CB_LARGER)
-        if not found:
-            return None
-        rows, cols = meta.shape
+    # Two detections: OpenCV's plain one finds the whole board robustly, its CALIB_CB_ACCURACY
+    # one places the corners better but now and then returns part of the board or mixes two
+    # columns on strongly distorted frames. Each gives its lines, wrong ones pruned (see
+    # prune_lines); the one whose lines are straighter under a first fit wins, unless it has
+    # under half the other's lines. OpenCV's detector draws random numbers: seeded, one image
+    # always gives one answer.
+    found = []
+    for flags in (cv2.CALIB_CB_EXHAUSTIVE, cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY):
+        cv2.setRNGSeed(RNG_SEED)
+        if pattern is None:
+            ok, corners, meta = cv2.findChessboardCornersSBWithMeta(gray, MIN_PATTERN, flags | cv2.CALIB_CB_LARGER)
+            if not ok:
+                continue
+            rows, cols = meta.shape
+        else:
+            cols, rows = pattern
+            ok, corners = cv2.findChessboardCornersSB(gray, (cols, rows), flags=flags)
+            if not ok:
+                continue
         if min(rows, cols) < MIN_LINE_POINTS:
-            return None
-    else:
-        cols, rows = pattern
-        found, corners = cv2.findChessboardCornersSB(gray, (cols, rows), flags=flags)
-        if not found:
-            return None
-    return GridLines(*grid_lines(np.asarray(corners, np.float64).reshape(rows, cols, 2)), (h, w), (cols, rows))
+            continue
+        pts, groups = grid_lines(np.asarray(corners, np.float64).reshape(rows, cols, 2))
+        if len(pts):
+            pts, groups, rms = prune_lines(pts, groups, (h, w))
+            found.append((rms, int(groups.max()) + 1, GridLines(pts, groups, (h, w), (cols, rows))))
+    if not found:
+        return None
+    most = max(n for _, n, _ in found)
+    return min((f for f in found if f[1] >= most / 2), key=lambda f: f[0])[2]
+
+
+#: A line whose RMS distance to straightness under the first fit exceeds PRUNE_FACTOR times the
+#: lines' median and PRUNE_MIN_PX is dropped (corners assembled into a wrong row).
+PRUNE_FACTOR, PRUNE_MIN_PX = 4.0, 0.3
+
+
+def prune_lines(points, groups, shape):
+    """Lines of corners kept after a first fit (k1, centre at the image centre), and the median RMS
+    of the lines kept (px)."""
+    from ..host.model import DivisionModel
+    from .edges import Edges
+    from .refine import refine, straightness_residuals
+
+    h, w = shape
+    n = int(groups.max()) + 1
+    fit = refine(Edges.of_points(points, shape), DivisionModel(0.0, (w - 1) / 2, (h - 1) / 2), fit_centre=False,
+                 groups=groups)
+    r = straightness_residuals(points, groups, fit.model, n)
+    rms = np.sqrt(np.bincount(groups, r * r, n) / np.bincount(groups, minlength=n))
+    med = float(np.median(rms))
+    keep = rms <= max(PRUNE_FACTOR * med, PRUNE_MIN_PX)
+    sel = keep[groups]
+    relabel = np.cumsum(keep) - 1
+    return points[sel], relabel[groups[sel]], float(np.median(rms[keep]))
 
 
 def grid_lines(grid, min_points=MIN_LINE_POINTS):
     """Points and line labels of a (rows, cols, 2) grid of corners: its rows and its columns,
-    each of at least ``min_points`` corners. (Not its diagonals: where OpenCV grows a board
-    (CALIB_CB_LARGER) it may skip a row or a column, which leaves rows and columns straight
-    but bends the diagonals.)"""
+    each of at least ``min_points`` corners and turning by at most MAX_TURN_DEG from one
+    corner to the next. Where OpenCV grows a board (CALIB_CB_LARGER) it may skip a row or a
+    column (rows and columns stay straight, so the diagonals are not used) or, now and
+    then, mix two columns into one: such a line zigzags, and is dropped."""
     rows, cols = grid.shape[:2]
-    i, j = np.mgrid[0:rows, 0:cols]
     pts, groups, n = [], [], 0
-    for key in (i, j):
-        for v in np.unique(key):
-            sel = key == v
-            if sel.sum() >= min_points:
-                pts.append(grid[sel])
-                groups.append(np.full(sel.sum(), n))
-                n += 1
+    for line in [grid[r] for r in range(rows)] + [grid[:, c] for c in range(cols)]:
+        if len(line) >= min_points and max_turn_deg(line) <= MAX_TURN_DEG:
+            pts.append(line)
+            groups.append(np.full(len(line), n))
+            n += 1
+    if not pts:
+        return np.zeros((0, 2)), np.zeros(0, int)
     return np.concatenate(pts), np.concatenate(groups)
+
+
+def max_turn_deg(line):
+    """Largest turn (degrees) between consecutive segments of a polyline."""
+    d = np.diff(line, axis=0)
+    a = np.arctan2(d[:, 1], d[:, 0])
+    t = np.abs(np.angle(np.exp(1j * np.diff(a))))
+    return float(np.degrees(t.max())) if len(t) else 0.0

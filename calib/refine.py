@@ -321,7 +321,9 @@ def refine(edges: Edges, start: DivisionModel, config: SearchConfig = SearchConf
             improved = False
             for _ in range(10):
                 try:
-                    delta = -np.linalg.solve(A + lam * np.diag(np.diag(A) + 1e-12), g)
+                    # Marquardt damping, floored: a parameter the residuals do not see yet (the
+                    # centre at k1 = 0) gets no wild step from its finite-difference noise
+                    delta = -np.linalg.solve(A + lam * np.diag(np.maximum(np.diag(A), 1e-9 * np.diag(A).max() + 1e-300)), g)
                 except np.linalg.LinAlgError:
                     lam *= 10
                     continue

@@ -9,7 +9,6 @@ Protocol (after the paper's section 3.1), 640x480 frames:
   effects) and the real aerial photo (sampled, reflected at its border);
 - metric: RMSE of checkpoints every 16 px between the true and the estimated
   undistortion (eq. 13 as corrected in NOTES.md);
-- the real photos of the IPOL 2014 article, with that method's estimates;
 - speed: edge detection plus the full (k1, xc, yc) search, and the search alone,
   on 1 and 2 cores (POCL_MAX_PTHREAD_COUNT, three alternating subprocesses each,
   medians of their 15 repeats), and one search level against the NumPy twin.
@@ -37,16 +36,6 @@ from ..host.model import DivisionModel
 from .common import add_output, environment, save_figure, write_json
 
 W, H = 640, 480
-IPOL = {  # the IPOL 2014 method's estimates (shared/data/ipol-lens-distortion/README.md)
-    "building_1_1": -1.851e-06, "building_1_2": -6.578e-07, "building_2_1": -1.727e-06,
-    "building_2_2": -6.138e-07, "building_2_3": -9.206e-07, "building_2_4": -1.294e-06,
-    "building_2_5": -1.522e-06, "building_2_6": -1.741e-06, "building_3_1": -1.155e-06,
-    "building_3_2": -8.014e-07, "building_3_3": -5.541e-07, "building_3_4": -1.249e-06,
-    "building_3_5": -1.746e-06, "door": 2.065e-07, "pattern_1": -1.618e-06, "pattern_2": -1.195e-06,
-    "pattern_3": -8.398e-07, "pattern_4": -8.396e-07,
-}
-
-
 def rectangles(xu, yu, seed=7):
     """A pattern of axis-aligned rectangles (windows on a facade), grey levels."""
     rng = np.random.default_rng(seed)
@@ -97,7 +86,7 @@ def run_synthetic(quick, aero):
                     img = aerial_frame(m, aero)
                 else:
                     img = render_distorted(sources[src_name], m, W, H, noise=1.0)
-                est = estimate(img)
+                est = estimate(img, pattern="none")   # the voting search, not the corners
                 rows.append({"set": set_name, "source": src_name, "true": [m.k1, m.xc, m.yc],
                              "estimate": [est.k1, est.xc, est.yc],
                              "rmse": checkpoint_rmse(m, est.model, W, H), "confident": est.confident,
@@ -108,24 +97,6 @@ def run_synthetic(quick, aero):
     return rows
 
 
-def run_ipol(shared):
-    rows = []
-    folder = Path(shared) / "data" / "ipol-lens-distortion"
-    for name, k_ipol in IPOL.items():
-        p = folder / f"{name}.png"
-        if not p.is_file():
-            continue
-        img = read_image(p)
-        est = estimate(img)
-        est_fixed = estimate(img, centre="fixed")
-        rows.append({"image": name, "k1_ipol": k_ipol, "k1": est.k1, "centre": [est.xc, est.yc],
-                     "k1_fixed_centre": est_fixed.k1, "confident": est.confident, "lines": est.lines,
-                     "seconds": est.seconds})
-        print(f"{name:13s} ipol {k_ipol: .3e} ours {est.k1: .3e} (fixed centre {est_fixed.k1: .3e}) "
-              f"conf={est.confident}", flush=True)
-    return rows
-
-
 def time_search_here(repeats=5):
     """Median time of the full (k1, xc, yc) search (and of the whole estimate) on a 640x480 image."""
     from ..calib.edges import detect_edges
@@ -133,7 +104,7 @@ def time_search_here(repeats=5):
     from ..calib.vote_engine import OpenCLVoteEngine
 
     img = render_distorted(SOURCES["chess40"], DivisionModel(-1e-6, 330, 232), W, H, noise=1.0)
-    estimate(img)  # warm-up: program builds
+    estimate(img, pattern="none")  # warm-up: program builds
     t_search, t_only, t_total = [], [], []
     for _ in range(repeats):
         t0 = time.perf_counter()
@@ -146,7 +117,7 @@ def time_search_here(repeats=5):
         t_search.append(t2 - t0)
         t_only.append(t2 - t1)
         t0 = time.perf_counter()
-        estimate(img)
+        estimate(img, pattern="none")
         t_total.append(time.perf_counter() - t0)
     return {"search_s": float(np.median(t_search)), "search_only_s": float(np.median(t_only)),
             "estimate_s": float(np.median(t_total)),
@@ -193,13 +164,13 @@ def summarise(rows):
     return out
 
 
-def plot(rows, ipol, path):
+def plot(rows, path):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 3, figsize=(14, 4))
-    for ax, set_name in zip(axes[:2], ("syn1c", "syn2c")):
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    for ax, set_name in zip(axes, ("syn1c", "syn2c")):
         for i, src in enumerate(sorted({r["source"] for r in rows})):
             sel = [r for r in rows if r["set"] == set_name and r["source"] == src]
             xs = np.arange(len(sel)) + 0.18 * i
@@ -212,17 +183,6 @@ def plot(rows, ipol, path):
         ax.set_xlabel("case")
         ax.set_ylabel("RMSE (px)")
         ax.legend(fontsize=7)
-    if ipol:
-        ax = axes[2]
-        ax.scatter([r["k1_ipol"] for r in ipol], [r["k1"] for r in ipol], label="centre searched")
-        ax.scatter([r["k1_ipol"] for r in ipol], [r["k1_fixed_centre"] for r in ipol], marker="x",
-                   label="centre fixed")
-        lo = min(min(r["k1_ipol"] for r in ipol), min(r["k1"] for r in ipol))
-        ax.plot([lo, 3e-7], [lo, 3e-7], "k--", lw=0.8)
-        ax.set_xlabel("k1, IPOL 2014 method")
-        ax.set_ylabel("k1, zoomcorr")
-        ax.set_title("real photos")
-        ax.legend(fontsize=7)
     fig.tight_layout()
     save_figure(fig, path)
 
@@ -230,9 +190,6 @@ def plot(rows, ipol, path):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer cases, no core scaling")
-    ap.add_argument("--shared", default=str(Path.cwd().resolve().parent / "shared"),
-                    help="folder holding data/ipol-lens-distortion (default: ../shared from the current "
-                         "folder, the repository's root under `make bench`; skipped if absent)")
     ap.add_argument("--time-only", action="store_true", help=argparse.SUPPRESS)
     add_output(ap, "search.json")
     args = ap.parse_args(argv)
@@ -242,7 +199,6 @@ def main(argv=None):
     from ..demo import sample_path
     aero = read_image(sample_path("aero1.jpg"))
     rows = run_synthetic(args.quick, aero)
-    ipol = [] if args.quick else run_ipol(args.shared)
     speed = {"this_process": time_search_here()}
     if not args.quick:
         # 1 and 2 PoCL threads in alternating subprocesses (the machine drifts): 3 each, medians
@@ -266,10 +222,10 @@ def main(argv=None):
     twin = twin_ratio()
     from ..host.device import default_context
     data = {"environment": environment(default_context()[1]), "summary": summarise(rows),
-            "speed": speed, "twin": twin, "synthetic": rows, "ipol": ipol,
+            "speed": speed, "twin": twin, "synthetic": rows,
             "command": "python -m zoomcorr.perf.search_bench" + (" --quick" if args.quick else "")}
     out = write_json(args.output, data)
-    plot(rows, ipol, Path(args.output).with_suffix(".png"))
+    plot(rows, Path(args.output).with_suffix(".png"))
     print(json.dumps({"summary": data["summary"], "speed": speed, "twin": twin}, indent=1))
     print(f"wrote {out}")
     return 0

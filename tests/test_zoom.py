@@ -187,3 +187,30 @@ def test_one_and_two_samples(tmp_path):
     assert two.at(4.0).k1 == pytest.approx(-2e-6) and two.at(8.0).k1 == pytest.approx(-1e-6)
     assert two.at(16.0 / 3).k1 == pytest.approx(-1.5e-6)   # halfway in 1/f
     assert two.at(6.0).xc == pytest.approx(320.0)
+
+
+def test_calibrate_from_a_zoom_sweep(tmp_path):
+    """calibrate --video --focal-log: the sharpest frame in each band of the focal range, then the law."""
+    from zoomcorr.host.video import write_video
+
+    focals = np.geomspace(4.1, 43.0, 10)
+    frames = [render_distorted(board, PAPER_LAW.at(f), 720, 576, noise=1.0, seed=i) for i, f in enumerate(focals)]
+    frames = [np.repeat(f[:, :, None], 3, axis=2) for f in frames]
+    frames.insert(3, cv2.GaussianBlur(frames[3], (0, 0), 4))   # a blurred frame in band 2 (focal of frame 2)
+    logged = list(focals[:3]) + [focals[2]] + list(focals[3:])
+    write_video(tmp_path / "sweep.mp4", frames, fps=5, crf=12)
+    (tmp_path / "log.csv").write_text("frame,focal_mm\n" + "".join(f"{i},{f}\n" for i, f in enumerate(logged)))
+    r = subprocess.run([EXE, "calibrate", "--video", str(tmp_path / "sweep.mp4"), "--focal-log",
+                        str(tmp_path / "log.csv"), "--frames", "5", "-o", str(tmp_path / "lens.json")],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    assert "5 frames picked" in r.stderr
+    cal = Calibration.load(tmp_path / "lens.json")
+    assert len(cal.samples) == 5 and all(s["confident"] for s in cal.samples)
+    assert "frame 3" not in [s["source"] for s in cal.samples]        # the blurred one lost to frame 2
+    for s in cal.samples:
+        assert abs(s["k1"] - PAPER_LAW.at(s["focal_mm"]).k1) < 2e-8
+    assert cal.provenance["video"].endswith("sweep.mp4")
+    bad = subprocess.run([EXE, "calibrate", "--video", str(tmp_path / "sweep.mp4"), "-o", str(tmp_path / "x.json")],
+                         capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "--video and --focal-log go together" in bad.stderr

@@ -63,7 +63,7 @@ def test_table_is_linear_between_samples():
     ({"xc": {}, "yc": {}, "focal_range_mm": [3, 50]}, "misses the curve 'k1'"),
     ({"k1": {"kind": "rational", "a": 1}, "xc": {"kind": "polynomial", "coeffs": [1]},
       "yc": {"kind": "polynomial", "coeffs": [1]}, "focal_range_mm": [3, 50]}, "malformed rational"),
-    ({"focal_range_mm": [50, 3]}, "0 < low < high"),
+    ({"focal_range_mm": [50, 3]}, "0 < low <= high"),
     ([], "must be an object"),
 ])
 def test_bad_law_dicts(d, match):

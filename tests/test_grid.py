@@ -1,0 +1,79 @@
+"""calib/grid.py: chessboards found without being told their size, their rows and columns as lines."""
+
+import numpy as np
+import pytest
+
+from zoomcorr import DivisionModel, InputError
+from zoomcorr.calib.estimate import estimate
+from zoomcorr.calib.grid import find_chessboard, grid_lines, max_turn_deg, parse_pattern, prune_lines
+from zoomcorr.calib.refine import straightness_residuals
+from zoomcorr.calib.synth import chessboard, render_distorted
+
+W, H = 640, 480
+TRUE = DivisionModel(-2e-6, 330.0, 235.0)
+
+
+@pytest.fixture(scope="module")
+def board_image():
+    # squares of 48 px, the board larger than the frame
+    return render_distorted(lambda x, y: chessboard(x, y, square=48, origin=(9, 4), angle_deg=2), TRUE, W, H,
+                            noise=1.0)
+
+
+def test_board_size_found_and_lines_straight_under_the_truth(board_image):
+    g = find_chessboard(board_image)
+    cols, rows = g.pattern
+    assert cols >= 9 and rows >= 7
+    assert g.lines >= (cols + rows) * 0.8
+    r = straightness_residuals(g.points, g.groups, TRUE, g.lines)
+    assert np.sqrt(np.mean(r * r)) < 0.1
+
+
+def test_given_pattern_and_a_wrong_one(board_image):
+    g = find_chessboard(board_image)
+    assert find_chessboard(board_image, g.pattern).pattern == g.pattern
+    assert find_chessboard(board_image, (25, 21)) is None
+    with pytest.raises(InputError, match="no 25x21 chessboard found"):
+        estimate(board_image, pattern=(25, 21))
+
+
+def test_no_board():
+    img = np.full((H, W), 128, np.uint8)
+    assert find_chessboard(img) is None
+
+
+def test_parse_pattern():
+    assert parse_pattern("9x6") == (9, 6) and parse_pattern(" 12X8 ") == (12, 8)
+    for bad in ("9", "9x", "ax6", "3x6", "9x6x2"):
+        with pytest.raises(InputError, match="COLSxROWS"):
+            parse_pattern(bad)
+
+
+def test_zigzag_lines_are_dropped():
+    grid = np.stack(np.meshgrid(np.arange(6) * 40.0, np.arange(5) * 40.0), axis=-1)  # (5, 6, 2) x, y
+    grid[:, 3, 0] += np.array([0, 30, 0, 30, 0])        # column 3 zigzags: two columns mixed
+    assert max_turn_deg(grid[:, 3]) > 30 and max_turn_deg(grid[:, 0]) == 0
+    pts, groups = grid_lines(grid + 100)
+    # the rows stay straight (the shift is along them); of the 6 columns the mixed one is dropped
+    assert groups.max() + 1 == 5 + 5 and len(pts) == 5 * 6 + 5 * 5
+
+
+def test_prune_drops_a_wrong_line():
+    p, g = [], []
+    m = DivisionModel(-1e-6, 319.5, 239.5)
+    for q, y in enumerate(np.linspace(60, 420, 8)):
+        line = m.distort_points(np.column_stack([np.linspace(40, 600, 12), np.full(12, y)]))
+        p.append(line)
+        g.append(np.full(12, q))
+    p[3] = p[3] + np.column_stack([np.zeros(12), np.tile([0.0, 3.0], 6)])   # a row of corners mixed with another
+    pts, groups, rms = prune_lines(np.concatenate(p), np.concatenate(g), (H, W))
+    assert groups.max() + 1 == 7 and rms < 0.05
+
+
+def test_estimate_by_corners_is_faster_and_as_good_as_by_edges(board_image):
+    from zoomcorr.calib.estimate import checkpoint_rmse
+    a = estimate(board_image)
+    b = estimate(board_image, pattern="none")
+    assert a.method == "chessboard" and b.method == "edges"
+    assert a.confident and b.confident
+    assert checkpoint_rmse(TRUE, a.model, W, H) < 0.3 and checkpoint_rmse(TRUE, b.model, W, H) < 0.3

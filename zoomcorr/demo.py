@@ -2,7 +2,7 @@
 
 1. Render chessboard templates at the paper's nine focal lengths, distorted
    by the built-in law (the paper's camera, 720x576, eqs. 15-17).
-2. Calibrate from them: the search on each template, then the zoom law.
+2. Calibrate from them: each chessboard's corners fitted, then the zoom law.
 3. Compare the recovered law with the built-in one over 3.6-50 mm (largest
    difference in corrected position over the frame).
 4. Synthesise a zoom flight over the aerial photo, the focal length sweeping

@@ -14,6 +14,7 @@ from ..host.imageio import output_file
 from .estimate import estimate_joint
 from .zoomfit import _candidates, fit_zoom_law, leave_one_out
 
+
 def _grouped(templates):
     """Templates by focal length, in the order first seen: [(focal, [(name, image), ...]), ...]."""
     out = {}

@@ -38,7 +38,7 @@ KERNEL_CONSTANTS = {"MARK_DB": MARK_DB, "MARK_DR": MARK_DR, "HOT_MIN_VOTES": HOT
 
 def hot_votes(min_line_points):
     """Votes a bin needs to be a peak candidate (as ``vote.cl``)."""
-    return max(HOT_MIN_VOTES, int(min_line_points) // HOT_DIVISOR)
+    return max(HOT_MIN_VOTES, min_line_points // HOT_DIVISOR)
 
 
 @dataclass(frozen=True)

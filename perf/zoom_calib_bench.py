@@ -19,7 +19,8 @@ by it and corrected by the calibration's model at that focal length. The
 figure is their RMS distance to straight lines, px of the distorted image
 (``perf.estimation_bench.straightness``). Reported: median and worst over all
 lenses and focal lengths, the uncorrected figure, and the calibration's time
-per lens.
+per lens, and the time ``fit_zoom_law`` takes on 300 samples drawn from each
+calibrated law (a long sweep's worth).
 
 Run: ``python -m zoomcorr.perf.zoom_calib_bench [--lenses N] [--size 1920x1080] [--quick]``;
 writes ``perf/results/zoom_calib.json`` and ``zoom_calib.png``. Skips where no
@@ -39,6 +40,7 @@ import numpy as np
 from ..calib.calibrate import calibrate_templates
 from ..calib.importers import lensfun_lenses
 from ..calib.synth import chessboard
+from ..calib.zoomfit import fit_zoom_law
 from ..host.errors import InputError
 from ..host.model import DivisionModel
 from .common import finish_figure, lensfun_parser, write_json
@@ -84,7 +86,7 @@ def centre_at(f, lo, hi, w, h):
 def run_lens(name, dist, w, h, index):
     fs = sorted(dist)
     lo, hi = fs[0], fs[-1]
-    scene = lambda xu, yu: chessboard(xu, yu, square=h / 12, origin=(w * 0.011, h * 0.017), angle_deg=1.5)  # noqa: E731
+    scene = lambda xu, yu: chessboard(xu, yu, square=h / 12, origin=(w * 0.011, h * 0.017), angle_deg=1.5)
     templates = []
     for i, f in enumerate(fs):
         lens = LensfunLens(*dist[f], w, h, centre_at(f, lo, hi, w, h))
@@ -103,9 +105,26 @@ def run_lens(name, dist, w, h, index):
         rows.append({"focal_mm": float(f), "rms_px": rms, "max_px": worst, "raw_rms_px": raw,
                      "at_template": bool(np.min(np.abs(np.array(fs) - f)) < 1e-6)})
     return {"lens": name, "model": dist[fs[0]][0], "focal_mm": fs, "calibration_s": seconds,
+            "fit_300_samples_s": fit_time(cal.law),
             "law": cal.law.choices, "samples": [{k: s[k] for k in ("focal_mm", "confident", "centre", "model", "method",
                                                                    "residual_px")} | {"reasons": s.get("reasons", [])}
                                                 for s in cal.samples], "points": rows}
+
+
+def fit_time(law, n=300, repeats=5):
+    """Median time (s) of ``fit_zoom_law`` (kind auto, k2 and centre weights) on ``n`` samples taken
+    from a calibrated law over its range, with noise: what a long zoom sweep gives."""
+    rng = np.random.default_rng(0)
+    lo, hi = law.focal_range_mm
+    f = np.geomspace(lo, hi, n)
+    k1, k2 = law.k1(f) * (1 + rng.normal(0, 0.01, n)), law.k2(f) * (1 + rng.normal(0, 0.01, n))
+    xc, yc = law.xc(f) + rng.normal(0, 0.5, n), law.yc(f) + rng.normal(0, 0.5, n)
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fit_zoom_law(f, k1, xc, yc, k2=k2, centre_std_px=np.full(n, 0.5), frame_size=(1920, 1080))
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times))
 
 
 def summarise(lenses):
@@ -114,6 +133,7 @@ def summarise(lenses):
     return {"lenses": len(lenses), "focal_points": len(rms), "median_rms_px": float(np.median(rms)),
             "worst_rms_px": float(np.max(rms)), "median_raw_px": float(np.median(raw)),
             "worst_calibration_s": max(ln["calibration_s"] for ln in lenses),
+            "worst_fit_300_samples_s": max(ln["fit_300_samples_s"] for ln in lenses),
             "templates_confident": sum(s["confident"] for ln in lenses for s in ln["samples"]),
             "templates": sum(len(ln["samples"]) for ln in lenses)}
 

@@ -2,12 +2,18 @@
 
 import numpy as np
 import pytest
-
-from zoomcorr import DivisionModel, InputError
 from zoomcorr.calib.estimate import estimate
-from zoomcorr.calib.grid import find_chessboard, grid_lines, max_turn_deg, parse_pattern, prune_lines
+from zoomcorr.calib.grid import (
+    find_chessboard,
+    grid_lines,
+    max_turn_deg,
+    parse_pattern,
+    prune_lines,
+)
 from zoomcorr.calib.refine import straightness_residuals
 from zoomcorr.calib.synth import chessboard, render_distorted
+
+from zoomcorr import DivisionModel, InputError
 
 W, H = 640, 480
 TRUE = DivisionModel(-2e-6, 330.0, 235.0)
@@ -66,7 +72,7 @@ def test_prune_drops_a_wrong_line():
         p.append(line)
         g.append(np.full(12, q))
     p[3] = p[3] + np.column_stack([np.zeros(12), np.tile([0.0, 3.0], 6)])   # a row of corners mixed with another
-    pts, groups, rms = prune_lines(np.concatenate(p), np.concatenate(g), (H, W))
+    _, groups, rms = prune_lines(np.concatenate(p), np.concatenate(g), (H, W))
     assert groups.max() + 1 == 7 and rms < 0.05
 
 

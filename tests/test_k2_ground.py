@@ -274,7 +274,7 @@ def test_fit_of_300_samples_is_quick():
     k1 = -0.5 / R ** 2 * (4 / f) + 0.03 / R ** 2
     t0 = time.perf_counter()
     law = fit_zoom_law(f, k1, np.full(300, 360.0), np.full(300, 288.0), k2=0.1 / R ** 4 * (4 / f) ** 2)
-    assert time.perf_counter() - t0 < 20
+    assert time.perf_counter() - t0 < 5   # 0.07 s here; the figure is measured in perf/zoom_calib_bench
     assert law.at(50.0).k1 == pytest.approx(-0.5 / R ** 2 * (4 / 50) + 0.03 / R ** 2, rel=1e-3)
 
 

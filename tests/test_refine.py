@@ -4,10 +4,15 @@ import math
 
 import numpy as np
 import pytest
+from zoomcorr.calib.edges import Edges
+from zoomcorr.calib.refine import (
+    merge_collinear,
+    refine,
+    robust_cost,
+    straightness_residuals,
+)
 
 from zoomcorr import DivisionModel
-from zoomcorr.calib.edges import Edges
-from zoomcorr.calib.refine import merge_collinear, refine, robust_cost, straightness_residuals
 
 W, H = 640, 480
 

@@ -2,13 +2,13 @@
 
 import numpy as np
 import pytest
-
-from zoomcorr import DivisionModel, InputError
 from zoomcorr.calib import hough
 from zoomcorr.calib.edges import detect_edges
 from zoomcorr.calib.search import SearchConfig, search, subsample
 from zoomcorr.calib.synth import chessboard, render_distorted
 from zoomcorr.calib.vote_engine import NumpyVoteEngine, OpenCLVoteEngine
+
+from zoomcorr import DivisionModel, InputError
 
 
 @pytest.fixture(scope="module")

@@ -222,8 +222,8 @@ def cmd_calibrate(args):
         raise InputError(f"output {args.output!r} must end in .json")
     if not out.parent.resolve().is_dir():
         raise InputError(f"output folder {str(out.parent)!r} does not exist")
-    options = dict(kind=args.law, focal_range_mm=args.focal_range, progress=not args.quiet, centre=args.center,
-                   pattern=args.pattern)
+    options = {"kind": args.law, "focal_range_mm": args.focal_range, "progress": not args.quiet,
+               "centre": args.center, "pattern": args.pattern}
     if args.video or args.focal_log:
         if not (args.video and args.focal_log):
             raise InputError("--video and --focal-log go together (the sweep and the focal length of its frames)")

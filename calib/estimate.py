@@ -25,7 +25,7 @@ from ..host.imageio import read_image
 from ..host.model import DivisionModel
 from .edges import Edges, detect_edges
 from .grid import find_chessboard
-from .refine import _line_fit, _moments, refine, robust_cost, straightness_residuals
+from .refine import _line_fit, _moments, group_points, refine, robust_cost, straightness_residuals
 from .search import SearchConfig, search, subsample
 from .vote_engine import OpenCLVoteEngine
 
@@ -96,10 +96,37 @@ class Observation:
     search_votes: float = 0.0
     levels: int = 0
     candidates: int = 0
+    #: the edge points at the size the lines were found at, and that size's scale (sx, sy)
+    edges: Edges = None
+    sx: float = 1.0
+    sy: float = 1.0
+    config: SearchConfig = None
+    #: a chessboard's corners (points, line of each), px of the image
+    corners: tuple = None
 
     @property
     def lines(self):
         return int(self.groups.max()) + 1 if len(self.groups) else 0
+
+    def set_edge_groups(self, groups):
+        """Points and lines from the corners (if any) and the edge points grouped as ``groups``."""
+        sel = groups >= 0
+        pts = (self.edges.points[sel] + 0.5) * [self.sx, self.sy] - 0.5
+        grp = groups[sel]
+        if self.corners is not None:
+            cp, cg = self.corners
+            pts, grp = np.concatenate([cp, pts]), np.concatenate([cg, grp + int(cg.max()) + 1])
+        self.points = pts
+        self.groups = np.unique(grp, return_inverse=True)[1].ravel() if len(grp) else grp.astype(int)
+
+    def regroup(self, model):
+        """The edge points grouped into lines under ``model`` (px of the image); the corners kept."""
+        if self.edges is None or len(self.edges) < 50:
+            if self.corners is not None:
+                self.points, self.groups = self.corners
+            return
+        self.set_edge_groups(group_points(self.edges, model.scaled(1 / self.sx, 1 / self.sy),
+                                          self.config or SearchConfig()))
 
 
 @dataclass
@@ -255,26 +282,62 @@ def fit_lines(points, groups, shape, start, centre="auto", config: SearchConfig 
     return LineFit(best, mode, bic, free_std)
 
 
-def _edge_observation(image, name, centre, config, engine, progress):
-    """The edges path: search, then the refinement's point groups (at most MAX_SIDE px)."""
+def _reduced(image):
+    """The frame reduced (area average) by an integer factor to at most MAX_SIDE px, and the factor.
+
+    4K and up: lines are found on the reduced frame. Edge thresholds, smoothing and every pixel
+    tolerance of the search were set at that size; at full 4K the percentile threshold falls into
+    the sensor noise (and OpenCV's chessboard detector takes four times as long).
+    """
     import cv2
 
     h0, w0 = image.shape[:2]
     factor = -(-max(h0, w0) // MAX_SIDE)
-    small = image
-    if factor > 1:
-        # 4K and up: lines found on the frame reduced (area average) to at most MAX_SIDE. Edge
-        # thresholds, smoothing and every pixel tolerance of the search were set at that size;
-        # at full 4K the percentile threshold falls into the sensor noise.
-        small = cv2.resize(image, (w0 // factor, h0 // factor), interpolation=cv2.INTER_AREA)
+    if factor == 1:
+        return image, 1
+    return cv2.resize(image, (w0 // factor, h0 // factor), interpolation=cv2.INTER_AREA), factor
+
+
+def observe(image, name="", centre="auto", config: SearchConfig = SearchConfig(), engine=OpenCLVoteEngine,
+            pattern=None, progress=None):
+    """An image's straight lines: a chessboard's rows and columns and its edges, or the edges the search finds.
+
+    Where OpenCV finds a chessboard (:func:`~zoomcorr.calib.grid.find_chessboard`), its rows and
+    columns of corners are lines of known membership, and a first fit to them groups the image's
+    edge points into lines too (the squares' sides reach the frame's border, where the corners do
+    not): no voting. Elsewhere the voting search finds the model the edge points are grouped under.
+
+    ``pattern``: (cols, rows) inner corners, ``"auto"`` / None (find the board's size), or
+    ``"none"`` (use the search even where a chessboard is seen). An image file is read first.
+    """
+    if isinstance(image, (str, os.PathLike)):
+        name = name or str(image)
+        image = read_image(image)
+    image = np.asarray(image)
+    h0, w0 = image.shape[:2]
+    small, _ = _reduced(image)
+    grid = None
+    if pattern != "none":
+        grid = find_chessboard(small, None if pattern in (None, "auto") else pattern)
+        if grid is None and pattern not in (None, "auto"):
+            raise InputError(f"no {pattern[0]}x{pattern[1]} chessboard found in {name or 'the image'} "
+                             "(give --pattern auto to find its size, or none to use the edges)")
     edges = detect_edges(small)
     h, w = edges.shape
     sx, sy = w0 / w, h0 / h
-    empty = Observation(name, np.zeros((0, 2)), np.zeros(0, int), (h0, w0), DivisionModel(0, (w0 - 1) / 2, (h0 - 1) / 2),
-                        "edges", len(edges), 0.5 * (sx + sy))
+    o = Observation(name, np.zeros((0, 2)), np.zeros(0, int), (h0, w0), DivisionModel(0, (w0 - 1) / 2, (h0 - 1) / 2),
+                    "chessboard" if grid else "edges", len(edges), 0.5 * (sx + sy), edges=edges, sx=sx, sy=sy,
+                    config=config)
+    if grid is not None:
+        o.pattern = grid.pattern
+        o.corners = ((grid.points + 0.5) * [sx, sy] - 0.5, grid.groups)
+        # the first fit's model (k1, the centre held) groups the edges; the fit itself comes later
+        o.start = grid.model.scaled(sx, sy)
+        o.regroup(o.start)
+        return o
     if len(edges) < 50:
-        empty.reasons = [f"fewer than 50 edge points ({len(edges)})"]
-        return empty
+        o.reasons = [f"fewer than 50 edge points ({len(edges)})"]
+        return o
     sub = subsample(edges, config.max_points)
     # a line needs min_line_points edge points at full resolution; the subsample holds fewer
     scfg = replace(config, min_line_points=max(8, round(config.min_line_points * len(sub) / len(edges))))
@@ -289,42 +352,19 @@ def _edge_observation(image, name, centre, config, engine, progress):
     fit_c = centre != "fixed"
     starts = [(res.model, fit_c)] + ([(search(eng, centre="fixed").model, fit_c)] if fit_c else []) \
         + [(DivisionModel(0.0, (w - 1) / 2, (h - 1) / 2), False)]
-    refs = [refine(edges, s, config, fit_centre=f, centre_window=CENTRE_WINDOW) for s, f in starts]
-    refs = [r for r in refs if not _at_edge(r.model, w, h)] or refs[-1:]
-    best_rms = min(r.residual_rms for r in refs)
-    ref = max((r for r in refs if r.residual_rms <= REFINE_RMS_FACTOR * best_rms), key=lambda r: r.inliers)
-    sel = ref.groups >= 0
-    if not sel.any():
-        empty.reasons = ["no straight lines found"]
-        return empty
-    pts = (edges.points[sel] + 0.5) * [sx, sy] - 0.5
-    start = ref.model.scaled(sx, sy) if factor > 1 else ref.model
-    return Observation(name, pts, ref.groups[sel], (h0, w0), start, "edges", len(edges), 0.5 * (sx + sy),
-                       search_model=res.model.scaled(sx, sy) if factor > 1 else res.model,
-                       search_votes=res.votes, levels=res.levels, candidates=res.candidates)
-
-
-def observe(image, name="", centre="auto", config: SearchConfig = SearchConfig(), engine=OpenCLVoteEngine,
-            pattern=None, progress=None):
-    """An image's straight lines: a chessboard's rows and columns, or the edges the search finds.
-
-    ``pattern``: (cols, rows) inner corners, ``"auto"`` / None (find the board's size), or
-    ``"none"`` (use the edges even where a chessboard is seen). An image file is read first.
-    """
-    if isinstance(image, (str, os.PathLike)):
-        name = name or str(image)
-        image = read_image(image)
-    image = np.asarray(image)
-    if pattern != "none":
-        grid = find_chessboard(image, None if pattern in (None, "auto") else pattern)
-        if grid is not None:
-            h, w = grid.shape
-            return Observation(name, grid.points, grid.groups, grid.shape, DivisionModel(0.0, (w - 1) / 2, (h - 1) / 2),
-                               "chessboard", pattern=grid.pattern)
-        if pattern not in (None, "auto"):
-            raise InputError(f"no {pattern[0]}x{pattern[1]} chessboard found in {name or 'the image'} "
-                             "(give --pattern auto to find its size, or none to use the edges)")
-    return _edge_observation(image, name, centre, config, engine, progress)
+    # (each start is judged after one round of the refinement; the winner gets the other two)
+    refs = [(refine(edges, s, config, fit_centre=f, centre_window=CENTRE_WINDOW, rounds=1), f) for s, f in starts]
+    refs = [r for r in refs if not _at_edge(r[0].model, w, h)] or refs[-1:]
+    best_rms = min(r.residual_rms for r, _ in refs)
+    ref, f = max((r for r in refs if r[0].residual_rms <= REFINE_RMS_FACTOR * best_rms), key=lambda r: r[0].inliers)
+    ref = refine(edges, ref.model, config, fit_centre=f, centre_window=CENTRE_WINDOW, rounds=2)
+    o.search_model, o.search_votes = res.model.scaled(sx, sy), res.votes
+    o.levels, o.candidates = res.levels, res.candidates
+    o.set_edge_groups(ref.groups)
+    o.start = ref.model.scaled(sx, sy)
+    if not o.lines:
+        o.reasons = ["no straight lines found"]
+    return o
 
 
 def _residuals(obs, model):
@@ -428,6 +468,12 @@ def estimate_joint(images, centre="auto", config: SearchConfig = SearchConfig(),
     start = DivisionModel(float(np.median([o.start.k1 for o in use])),
                           *np.median([[o.start.xc, o.start.yc] for o in use], axis=0))
     fit = fit_lines(*_concatenate(use), (h, w), start, centre, config)
+    # the edge points regrouped under the fitted model (it follows the lines out to the corners of
+    # the frame, where the first grouping's model may not), and the fit repeated
+    for o in use:
+        o.regroup(fit.refinement.model)
+    use = [o for o in use if o.lines >= 1]
+    fit = fit_lines(*_concatenate(use), (h, w), fit.refinement.model, centre, config)
     if len(use) > 1:
         rms = np.array([np.sqrt(np.mean(r * r)) / o.scale for r, o in zip(_residuals(use, fit.refinement.model), use)])
         med = float(np.median(rms))

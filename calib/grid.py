@@ -24,6 +24,9 @@ MIN_PATTERN = (4, 4)
 RNG_SEED = 20150
 #: A row or column of the grid is used as a line with at least this many corners.
 MIN_LINE_POINTS = 4
+#: A detection is a board with at least MIN_GRID_LINES lines in each direction, straight to
+#: GRID_MAX_RMS_PX (median RMS under a first fit).
+MIN_GRID_LINES, GRID_MAX_RMS_PX = 3, 2.0
 #: ... and where it turns by at most this much (degrees) from one corner to the next (a
 #: distorted straight line bends gently; a row OpenCV assembled wrongly zigzags).
 MAX_TURN_DEG = 8.0
@@ -49,6 +52,9 @@ class GridLines:
     groups: np.ndarray
     shape: tuple
     pattern: tuple
+    #: a first fit's model (k1, the centre held at the image centre), and the lines' median RMS under it
+    model: object = None
+    rms: float = 0.0
 
     @property
     def lines(self):
@@ -81,35 +87,41 @@ def find_chessboard(image, pattern=None):
 
     gray = np.clip(to_gray_float(image), 0, 255).astype(np.uint8)
     h, w = gray.shape
-    # Two detections: OpenCV's plain one finds the whole board robustly, its CALIB_CB_ACCURACY
-    # one places the corners better but now and then returns part of the board or mixes two
-    # columns on strongly distorted frames. Each gives its lines, wrong ones pruned (see
-    # prune_lines); the one whose lines are straighter under a first fit wins, unless it has
-    # under half the other's lines. OpenCV's detector draws random numbers: seeded, one image
-    # always gives one answer.
+    # OpenCV's plain detection decides whether a board is there: it finds the whole board
+    # robustly. Its lines (wrong ones pruned, see prune_lines) must be at least MIN_GRID_LINES
+    # in two directions, straight to GRID_MAX_RMS_PX under a first fit (a grid of thin lines
+    # can pass for a board, its crossings for corners, and come out torn). Then its
+    # CALIB_CB_ACCURACY detection, which places the corners better but now and then returns
+    # part of the board or mixes two columns on strongly distorted frames: the straighter of
+    # the two is kept, unless it has under half the other's lines. OpenCV's detector draws
+    # random numbers: seeded, one image always gives one answer.
     found = []
     for flags in (cv2.CALIB_CB_EXHAUSTIVE, cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY):
         cv2.setRNGSeed(RNG_SEED)
         if pattern is None:
             ok, corners, meta = cv2.findChessboardCornersSBWithMeta(gray, MIN_PATTERN, flags | cv2.CALIB_CB_LARGER)
-            if not ok:
-                continue
-            rows, cols = meta.shape
+            rows, cols = meta.shape if ok else (0, 0)
         else:
             cols, rows = pattern
             ok, corners = cv2.findChessboardCornersSB(gray, (cols, rows), flags=flags)
-            if not ok:
-                continue
-        if min(rows, cols) < MIN_LINE_POINTS:
-            continue
-        pts, groups = grid_lines(np.asarray(corners, np.float64).reshape(rows, cols, 2))
-        if len(pts):
-            pts, groups, rms = prune_lines(pts, groups, (h, w))
-            found.append((rms, int(groups.max()) + 1, GridLines(pts, groups, (h, w), (cols, rows))))
-    if not found:
+        lines = _board_lines(corners, rows, cols, (h, w)) if ok and min(rows, cols) >= MIN_LINE_POINTS else None
+        if lines is not None:
+            found.append(lines)
+        elif not found:
+            return None
+    most = max(g.lines for g in found)
+    return min((g for g in found if g.lines >= most / 2), key=lambda g: g.rms)
+
+
+def _board_lines(corners, rows, cols, shape):
+    """A detection's GridLines, or None where they do not make a board (see find_chessboard)."""
+    pts, groups = grid_lines(np.asarray(corners, np.float64).reshape(rows, cols, 2))
+    if len(pts) == 0:
         return None
-    most = max(n for _, n, _ in found)
-    return min((f for f in found if f[1] >= most / 2), key=lambda f: f[0])[2]
+    pts, groups, rms, model, directions = prune_lines(pts, groups, shape)
+    if rms > GRID_MAX_RMS_PX or min(directions) < MIN_GRID_LINES:
+        return None
+    return GridLines(pts, groups, shape, (cols, rows), model, rms)
 
 
 #: A line whose RMS distance to straightness under the first fit exceeds PRUNE_FACTOR times the
@@ -118,8 +130,9 @@ PRUNE_FACTOR, PRUNE_MIN_PX = 4.0, 0.3
 
 
 def prune_lines(points, groups, shape):
-    """Lines of corners kept after a first fit (k1, centre at the image centre), and the median RMS
-    of the lines kept (px)."""
+    """Lines of corners kept after a first fit (k1, centre at the image centre): their points and
+    labels, their median RMS (px), the fit's model, and how many of them run nearer the x axis and
+    how many nearer the y axis."""
     from ..host.model import DivisionModel
     from .edges import Edges
     from .refine import refine, straightness_residuals
@@ -134,7 +147,10 @@ def prune_lines(points, groups, shape):
     keep = rms <= max(PRUNE_FACTOR * med, PRUNE_MIN_PX)
     sel = keep[groups]
     relabel = np.cumsum(keep) - 1
-    return points[sel], relabel[groups[sel]], float(np.median(rms[keep]))
+    ends = np.array([np.ptp(points[groups == q], axis=0) for q in np.flatnonzero(keep)])
+    along_x = int(np.sum(ends[:, 0] >= ends[:, 1]))
+    return (points[sel], relabel[groups[sel]], float(np.median(rms[keep])), fit.model,
+            (along_x, len(ends) - along_x))
 
 
 def grid_lines(grid, min_points=MIN_LINE_POINTS):

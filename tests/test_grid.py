@@ -72,7 +72,7 @@ def test_prune_drops_a_wrong_line():
         p.append(line)
         g.append(np.full(12, q))
     p[3] = p[3] + np.column_stack([np.zeros(12), np.tile([0.0, 3.0], 6)])   # a row of corners mixed with another
-    _, groups, rms = prune_lines(np.concatenate(p), np.concatenate(g), (H, W))
+    _, groups, rms, _, _ = prune_lines(np.concatenate(p), np.concatenate(g), (H, W))
     assert groups.max() + 1 == 7 and rms < 0.05
 
 

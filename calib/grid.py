@@ -87,13 +87,14 @@ def find_chessboard(image, pattern=None):
 
     gray = np.clip(to_gray_float(image), 0, 255).astype(np.uint8)
     h, w = gray.shape
-    # OpenCV's plain detection decides whether a board is there: it finds the whole board
-    # robustly. Its lines (wrong ones pruned, see prune_lines) must be at least MIN_GRID_LINES
-    # in two directions, straight to GRID_MAX_RMS_PX under a first fit (a grid of thin lines
-    # can pass for a board, its crossings for corners, and come out torn). Then its
-    # CALIB_CB_ACCURACY detection, which places the corners better but now and then returns
-    # part of the board or mixes two columns on strongly distorted frames: the straighter of
-    # the two is kept, unless it has under half the other's lines. OpenCV's detector draws
+    # OpenCV's plain detection decides whether a board is there, and mostly finds the whole
+    # board; its CALIB_CB_ACCURACY detection places the corners better but now and then
+    # returns part of the board or mixes two columns on strongly distorted frames, so it runs
+    # only where the plain one found a board. A detection's lines (wrong ones pruned, see
+    # prune_lines) must be at least MIN_GRID_LINES in two directions, straight to
+    # GRID_MAX_RMS_PX under a first fit (a grid of thin lines can pass for a board, its
+    # crossings for corners, and come out torn); of the two, the straighter is kept, unless it
+    # has under half the other's lines. OpenCV's detector draws
     # random numbers: seeded, one image always gives one answer.
     found = []
     for flags in (cv2.CALIB_CB_EXHAUSTIVE, cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY):
@@ -126,7 +127,7 @@ def _board_lines(corners, rows, cols, shape):
 
 #: A line whose RMS distance to straightness under the first fit exceeds PRUNE_FACTOR times the
 #: lines' median and PRUNE_MIN_PX is dropped (corners assembled into a wrong row).
-PRUNE_FACTOR, PRUNE_MIN_PX = 4.0, 0.3
+PRUNE_FACTOR, PRUNE_MIN_PX = 4.0, 1.0
 
 
 def prune_lines(points, groups, shape):

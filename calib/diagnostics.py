@@ -10,7 +10,7 @@ from ..host.corrector import Corrector
 from ..host.imageio import output_file, write_image
 from .edges import detect_edges, to_gray_float
 from .refine import group_points
-from .search import SearchConfig, subsample
+from .search import DEFAULT_CONFIG, SearchConfig, subsample
 from .vote_engine import OpenCLVoteEngine
 
 
@@ -23,7 +23,7 @@ def _bgr(image):
     return np.ascontiguousarray(g[:, :, :3])
 
 
-def save_diagnostics(image, est, out_dir, config: SearchConfig = SearchConfig(), sweep=201):
+def save_diagnostics(image, est, out_dir, config: SearchConfig = DEFAULT_CONFIG, sweep=201):
     """Write ``edges.png``, ``lines.png``, ``corrected.png`` and ``votes_k1.png`` to ``out_dir``.
 
     ``votes_k1.png`` is the paper's Fig. 3: the linearity votes against k1 at

@@ -25,8 +25,15 @@ from ..host.imageio import read_image
 from ..host.model import DivisionModel
 from .edges import Edges, detect_edges
 from .grid import find_chessboard
-from .refine import _line_fit, _moments, group_points, refine, robust_cost, straightness_residuals
-from .search import SearchConfig, search, subsample
+from .refine import (
+    _line_fit,
+    _moments,
+    group_points,
+    refine,
+    robust_cost,
+    straightness_residuals,
+)
+from .search import DEFAULT_CONFIG, SearchConfig, search, subsample
 from .vote_engine import OpenCLVoteEngine
 
 #: Confidence rules (see :class:`Estimate` and README "Confidence").
@@ -126,7 +133,7 @@ class Observation:
                 self.points, self.groups = self.corners
             return
         self.set_edge_groups(group_points(self.edges, model.scaled(1 / self.sx, 1 / self.sy),
-                                          self.config or SearchConfig()))
+                                          self.config or DEFAULT_CONFIG))
 
 
 @dataclass
@@ -231,7 +238,7 @@ class LineFit:
     free_std: tuple
 
 
-def fit_lines(points, groups, shape, start, centre="auto", config: SearchConfig = SearchConfig()):
+def fit_lines(points, groups, shape, start, centre="auto", config: SearchConfig = DEFAULT_CONFIG):
     """Plumb-line fit of the division model to points of known lines.
 
     The one-parameter model with the centre fixed at the image centre first;
@@ -298,7 +305,7 @@ def _reduced(image):
     return cv2.resize(image, (w0 // factor, h0 // factor), interpolation=cv2.INTER_AREA), factor
 
 
-def observe(image, name="", centre="auto", config: SearchConfig = SearchConfig(), engine=OpenCLVoteEngine,
+def observe(image, name="", centre="auto", config: SearchConfig = DEFAULT_CONFIG, engine=OpenCLVoteEngine,
             pattern=None, progress=None):
     """An image's straight lines: a chessboard's rows and columns and its edges, or the edges the search finds.
 
@@ -412,7 +419,7 @@ def _concatenate(obs):
     return np.concatenate(pts), np.concatenate(grp)
 
 
-def estimate_joint(images, centre="auto", config: SearchConfig = SearchConfig(), engine=OpenCLVoteEngine,
+def estimate_joint(images, centre="auto", config: SearchConfig = DEFAULT_CONFIG, engine=OpenCLVoteEngine,
                    pattern=None, progress=None, names=None):
     """One model from several images of one focal length (shared k1, k2 and centre).
 
@@ -534,7 +541,7 @@ def _reasons(obs, ref, m, scale):
     return reasons
 
 
-def estimate(image, centre="auto", config: SearchConfig = SearchConfig(), engine=OpenCLVoteEngine, progress=None,
+def estimate(image, centre="auto", config: SearchConfig = DEFAULT_CONFIG, engine=OpenCLVoteEngine, progress=None,
              pattern=None):
     """Estimate the division model of one image from its straight lines (:func:`estimate_joint` of one).
 

@@ -53,7 +53,7 @@ class HoughFrame:
     @classmethod
     def for_image(cls, width, height, rho_step):
         half_diag = 0.5 * math.hypot(width, height)
-        n_rho = 2 * int(math.ceil(1.5 * half_diag / rho_step))
+        n_rho = 2 * math.ceil(1.5 * half_diag / rho_step)
         return cls((width - 1) / 2, (height - 1) / 2, n_rho * rho_step / 2, n_rho)
 
 

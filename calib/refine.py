@@ -29,7 +29,7 @@ from .hough import (
     line_votes,
     undistorted_edges,
 )
-from .search import SearchConfig
+from .search import DEFAULT_CONFIG, SearchConfig
 
 
 @dataclass
@@ -239,7 +239,7 @@ def robust_cost(edges: Edges, groups, model: DivisionModel, huber=1.0):
     return float(np.sum(np.where(a <= huber, r * r, 2 * huber * a - huber * huber))), int(sel.sum())
 
 
-def refine(edges: Edges, start: DivisionModel, config: SearchConfig = SearchConfig(), fit_centre=True,
+def refine(edges: Edges, start: DivisionModel, config: SearchConfig = DEFAULT_CONFIG, fit_centre=True,
            rounds=3, iterations=30, huber=1.0, max_k1_fraction=0.98, centre_window=0.2, fit_k2=False,
            groups=None, max_fit_points=8000):
     """Levenberg-Marquardt fit of (k1[, k2][, xc, yc]) that straightens the inlier edges.

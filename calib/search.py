@@ -74,6 +74,10 @@ class SearchConfig:
 
 
 # -- the search ------------------------------------------------------------------
+#: The default settings (frozen, so one instance serves every default argument).
+DEFAULT_CONFIG = SearchConfig()
+
+
 @dataclass
 class SearchResult:
     """The best candidate of the search and how it got there."""

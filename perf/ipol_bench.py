@@ -72,7 +72,7 @@ def run(folder, names=None, centre="auto"):
         est = estimate(p, centre=centre)
         k1 = equivalent_k1(est.model, est.width, est.height)
         rel = (k1 - k_ref) / abs(k_ref)
-        same = like_for_like(p)
+        same = like_for_like(p, est)
         rows.append({"image": name, "k1_ipol": k_ref, "k1": k1, "k1_model": est.k1, "k2": est.k2,
                      "model": est.model_kind,
                      "relative": rel, "within": bool(abs(rel) <= WITHIN),
@@ -125,9 +125,11 @@ def resynthesised(folder, rows):
     return out
 
 
-def like_for_like(path):
-    """The reference's own model on the same lines: k1 alone, the centre held at the image centre."""
+def like_for_like(path, est):
+    """The reference's own model (k1 alone, the centre held at the image centre) on the lines the
+    estimate ``est`` ends on (the image's edge points grouped under its model)."""
     o = observe(path)
+    o.regroup(est.model)
     h, w = o.shape
     return refine(Edges.of_points(o.points, o.shape), DivisionModel(o.start.k1, (w - 1) / 2, (h - 1) / 2),
                   fit_centre=False, groups=o.groups)

@@ -279,7 +279,7 @@ def _add_estimation(p):
                         "the image centre; fit: always fit it; fixed: always hold it (search: same as fit)")
     p.add_argument("--pattern", type=_pattern, default="auto", metavar="COLSxROWS|auto|none",
                    help="the chessboard's inner corners, e.g. 9x6; auto (default): find a chessboard and its size; "
-                        "none: use the edges only")
+                        "none: the voting search even on a chessboard")
 
 
 def _add_encoding(p):
@@ -500,7 +500,8 @@ def build_parser():
 
     p = sub.add_parser("calibrate", help="calibrate a zoom lens from templates at one or several focal lengths",
                        description="Estimate the parameters at each focal length from its templates (chessboards "
-                                   "by their corners, line grids and straight-edged scenes by their edges; several "
+                                   "by their corners and edges, line grids and straight-edged scenes by the voting "
+                                   "search; several "
                                    "images of one focal length jointly), leave out the ones that are not confident, "
                                    "fit the zoom law and write the calibration file and a plot of the law.")
     p.add_argument("templates", nargs="*", metavar="TEMPLATE@FOCAL_MM",
@@ -522,9 +523,11 @@ def build_parser():
     p.add_argument("-q", "--quiet", action="store_true", help="no progress lines")
     p.set_defaults(func=cmd_calibrate)
 
-    p = sub.add_parser("estimate", help="estimate k1 and the centre of one image from its straight edges",
-                       description="Estimate the division model (k1, xc, yc) of one image by the "
-                                   "edge-voting search and a least-squares refinement.")
+    p = sub.add_parser("estimate", help="estimate k1, k2 and the centre from one image's straight lines (or several)",
+                       description="Estimate the division model (k1, k2, xc, yc) of one image, or of several "
+                                   "of one focal length jointly: a chessboard by its corners and edges, other "
+                                   "scenes by the edge-voting search, then least-squares fits of the lines' "
+                                   "straightness.")
     p.add_argument("input", nargs="+", metavar="IMAGE",
                    help="distorted image with straight edges or a chessboard; several of one focal length are "
                         "estimated jointly")

@@ -22,6 +22,8 @@ from .edges import to_gray_float
 #: whole board it finds (CALIB_CB_LARGER).
 MIN_PATTERN = (4, 4)
 RNG_SEED = 20150
+#: Frames with a side this long are first searched at half size for a board.
+GATE_SIDE = 1280
 #: A row or column of the grid is used as a line with at least this many corners.
 MIN_LINE_POINTS = 4
 #: A detection is a board with at least MIN_GRID_LINES lines in each direction, straight to
@@ -87,6 +89,8 @@ def find_chessboard(image, pattern=None):
 
     gray = np.clip(to_gray_float(image), 0, 255).astype(np.uint8)
     h, w = gray.shape
+    if max(h, w) >= GATE_SIDE and not _seen_at_half_size(gray, pattern):
+        return None
     # OpenCV's plain detection decides whether a board is there, and mostly finds the whole
     # board; its CALIB_CB_ACCURACY detection places the corners better but now and then
     # returns part of the board or mixes two columns on strongly distorted frames, so it runs
@@ -112,6 +116,19 @@ def find_chessboard(image, pattern=None):
             return None
     most = max(g.lines for g in found)
     return min((g for g in found if g.lines >= most / 2), key=lambda g: g.rms)
+
+
+def _seen_at_half_size(gray, pattern):
+    """Whether OpenCV's plain detection finds a board on the frame at half size: on a frame
+    without one, the full-size search costs several times as much (0.47 s on a 1080p aerial
+    photo) for nothing."""
+    import cv2
+
+    half = cv2.resize(gray, (gray.shape[1] // 2, gray.shape[0] // 2), interpolation=cv2.INTER_AREA)
+    cv2.setRNGSeed(RNG_SEED)
+    if pattern is None:
+        return cv2.findChessboardCornersSBWithMeta(half, MIN_PATTERN, cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_LARGER)[0]
+    return cv2.findChessboardCornersSB(half, tuple(pattern), flags=cv2.CALIB_CB_EXHAUSTIVE)[0]
 
 
 def _board_lines(corners, rows, cols, shape):

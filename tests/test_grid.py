@@ -83,3 +83,22 @@ def test_estimate_by_corners_is_faster_and_as_good_as_by_edges(board_image):
     assert a.method == "chessboard" and b.method == "edges"
     assert a.confident and b.confident
     assert checkpoint_rmse(TRUE, a.model, W, H) < 0.3 and checkpoint_rmse(TRUE, b.model, W, H) < 0.3
+
+
+def test_large_frames_are_first_searched_at_half_size(monkeypatch):
+    """From GATE_SIDE up, a board must be seen at half size before the full-size search runs."""
+    import zoomcorr.calib.grid as grid_mod
+
+    big = render_distorted(lambda x, y: chessboard(x, y, square=90, origin=(11, 7), angle_deg=1.5),
+                           DivisionModel(-3e-7, 810.0, 590.0), 1600, 1200, supersample=1, noise=1.0)
+    calls = []
+    real = grid_mod._seen_at_half_size
+    monkeypatch.setattr(grid_mod, "_seen_at_half_size", lambda g, p: calls.append(g.shape) or real(g, p))
+    g = find_chessboard(big)
+    assert calls == [(1200, 1600)] and g is not None and g.lines >= 20
+    rng = np.random.default_rng(1)
+    texture = (rng.random((1200, 1600)) * 255).astype(np.uint8)
+    assert find_chessboard(texture) is None and len(calls) == 2
+    small = render_distorted(lambda x, y: chessboard(x, y, square=50, origin=(7, 3), angle_deg=1.5),
+                             DivisionModel(-1e-6, 400.0, 300.0), 800, 600, supersample=1, noise=1.0)
+    assert find_chessboard(small) is not None and len(calls) == 2   # under GATE_SIDE: no gate

@@ -562,9 +562,8 @@ def estimate(image, centre="auto", config: SearchConfig = DEFAULT_CONFIG, engine
     return estimate_joint([image], centre, config, engine, pattern, progress)
 
 
-def model_difference(a: DivisionModel, b: DivisionModel, width, height, step=32, rms=False):
-    """Largest (or, with ``rms``, RMS) difference (px) between two corrections over the frame, up to a
-    uniform scale and shift.
+def model_difference(a: DivisionModel, b: DivisionModel, width, height, step=32):
+    """Largest difference (px) between two corrections over the frame, up to a uniform scale and shift.
 
     A uniform scale and shift of the corrected image change no line's
     straightness; what is left is what one model straightens and the other
@@ -577,8 +576,7 @@ def model_difference(a: DivisionModel, b: DivisionModel, width, height, step=32,
     ca, cb = ua.mean(axis=0), ub.mean(axis=0)
     da, db = ua - ca, ub - cb
     s = float(np.sum(da * db) / max(np.sum(db * db), 1e-300))
-    d = np.hypot(*(da - s * db).T)
-    return float(np.sqrt(np.mean(d * d)) if rms else np.max(d))
+    return float(np.max(np.hypot(*(da - s * db).T)))
 
 
 def checkpoint_rmse(true: DivisionModel, est: DivisionModel, width, height, step=16):

@@ -85,8 +85,6 @@ def find_chessboard(image, pattern=None):
     -------
     GridLines or None
     """
-    import cv2
-
     gray = np.clip(to_gray_float(image), 0, 255).astype(np.uint8)
     h, w = gray.shape
     if max(h, w) >= GATE_SIDE and not _seen_at_half_size(gray, pattern):
@@ -98,18 +96,12 @@ def find_chessboard(image, pattern=None):
     # prune_lines) must be at least MIN_GRID_LINES in two directions, straight to
     # GRID_MAX_RMS_PX under a first fit (a grid of thin lines can pass for a board, its
     # crossings for corners, and come out torn); of the two, the straighter is kept, unless it
-    # has under half the other's lines. OpenCV's detector draws
-    # random numbers: seeded, one image always gives one answer.
+    # has under half the other's lines. OpenCV's detector draws random numbers: seeded, one
+    # image always gives one answer.
     found = []
-    for flags in (cv2.CALIB_CB_EXHAUSTIVE, cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY):
-        cv2.setRNGSeed(RNG_SEED)
-        if pattern is None:
-            ok, corners, meta = cv2.findChessboardCornersSBWithMeta(gray, MIN_PATTERN, flags | cv2.CALIB_CB_LARGER)
-            rows, cols = meta.shape if ok else (0, 0)
-        else:
-            cols, rows = pattern
-            ok, corners = cv2.findChessboardCornersSB(gray, (cols, rows), flags=flags)
-        lines = _board_lines(corners, rows, cols, (h, w)) if ok and min(rows, cols) >= MIN_LINE_POINTS else None
+    for accurate in (False, True):
+        got = _detect(gray, pattern, accurate)
+        lines = _board_lines(*got, (h, w)) if got is not None else None
         if lines is not None:
             found.append(lines)
         elif not found:
@@ -118,17 +110,29 @@ def find_chessboard(image, pattern=None):
     return min((g for g in found if g.lines >= most / 2), key=lambda g: g.rms)
 
 
+def _detect(gray, pattern, accurate=False):
+    """OpenCV's detection, seeded: (corners, rows, cols), or None where it finds no board of at
+    least MIN_LINE_POINTS corners each way. ``accurate``: with CALIB_CB_ACCURACY."""
+    import cv2
+
+    flags = cv2.CALIB_CB_EXHAUSTIVE | (cv2.CALIB_CB_ACCURACY if accurate else 0)
+    cv2.setRNGSeed(RNG_SEED)
+    if pattern is None:
+        ok, corners, meta = cv2.findChessboardCornersSBWithMeta(gray, MIN_PATTERN, flags | cv2.CALIB_CB_LARGER)
+        rows, cols = meta.shape if ok else (0, 0)
+    else:
+        cols, rows = pattern
+        ok, corners = cv2.findChessboardCornersSB(gray, (cols, rows), flags=flags)
+    return (corners, rows, cols) if ok and min(rows, cols) >= MIN_LINE_POINTS else None
+
+
 def _seen_at_half_size(gray, pattern):
-    """Whether OpenCV's plain detection finds a board on the frame at half size: on a frame
-    without one, the full-size search costs several times as much (0.47 s on a 1080p aerial
-    photo) for nothing."""
+    """Whether the plain detection finds a board on the frame at half size: on a frame without
+    one, the full-size search costs several times as much for nothing."""
     import cv2
 
     half = cv2.resize(gray, (gray.shape[1] // 2, gray.shape[0] // 2), interpolation=cv2.INTER_AREA)
-    cv2.setRNGSeed(RNG_SEED)
-    if pattern is None:
-        return cv2.findChessboardCornersSBWithMeta(half, MIN_PATTERN, cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_LARGER)[0]
-    return cv2.findChessboardCornersSB(half, tuple(pattern), flags=cv2.CALIB_CB_EXHAUSTIVE)[0]
+    return _detect(half, pattern) is not None
 
 
 def _board_lines(corners, rows, cols, shape):

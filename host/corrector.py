@@ -15,8 +15,12 @@ from .model import RADIAL_N, DivisionModel
 from .pixels import describe, fill_values, frame_layout
 
 
+#: The ISA macros the kernels report (``ZC_ISA_BITS`` of ``kernels/frame.h``), bit by bit.
+ISA_BITS = ("sse4.2", "avx", "avx2", "fma", "avx512f", "avx512bw", "avx512vbmi", "neon")
+
+
 def gathers_in_use(context=None):
-    """Whether uint8 correctors on ``context``'s device read with AVX-512 gathers.
+    """Whether uint8 correctors on ``context``'s device read with vector gathers (AVX2 or AVX-512).
 
     Asked of the corrector's own program (:meth:`Corrector.build_info`), so
     it is the kernel's preprocessor test that answers.
@@ -92,7 +96,13 @@ class Corrector:
         picks (a GPU if present, else PoCL; ``ZOOMCORR_DEVICE`` overrides).
     config : KernelConfig, optional
         How to build and launch the OpenCL kernel; by default
-        ``KernelConfig.for_device(queue.device, dtype)``.
+        ``KernelConfig.for_device(queue.device, dtype, channels=C)``: the shape
+        the autotuner kept for this device, else the device's default.
+    tune : bool
+        Tune first if the autotuner has nothing kept for this device, pixel
+        type and channel count (about 2 s, once per machine; see
+        :mod:`zoomcorr.host.tuner`). For long jobs: the video, pipe,
+        GStreamer and batch paths pass True.
     backend : {"opencl", "vulkan", "auto"}, optional
         Where the kernel runs: OpenCL (``kernels/undistort*.cl``) or Vulkan
         through wgpu (``kernels/undistort.wgsl``, :mod:`zoomcorr.host.vulkan`);
@@ -115,7 +125,7 @@ class Corrector:
     """
 
     def __init__(self, shape, dtype=np.uint8, fit="same", *, fill=0, context=None, queue=None, config=None,
-                 backend=None):
+                 backend=None, tune=False):
         self.height, self.width, self.channels, self.dtype = frame_layout(shape, dtype)
         if self.height * self.width * self.channels >= 2**31:
             raise InputError(f"frame {tuple(shape)} has {self.height * self.width * self.channels} values; "
@@ -137,9 +147,9 @@ class Corrector:
             self._vulkan = VulkanPlan(self.height, self.width, self.channels, self.dtype)
             self.context = self.queue = self.config = None
             return
-        self._init_opencl(context, queue, config)
+        self._init_opencl(context, queue, config, tune)
 
-    def _init_opencl(self, context, queue, config):
+    def _init_opencl(self, context, queue, config, tune):
         import pyopencl as cl
 
         if context is None:
@@ -147,7 +157,11 @@ class Corrector:
             queue = queue or default_queue
         self.context = context
         self.queue = queue or cl.CommandQueue(context)
-        self.config = config or KernelConfig.for_device(self.queue.device, self.dtype)
+        if tune and config is None:
+            from .tuner import ensure_tuned
+
+            ensure_tuned(self.dtype, self.channels, self.context, self.queue)
+        self.config = config or KernelConfig.for_device(self.queue.device, self.dtype, channels=self.channels)
         if not isinstance(self.config, KernelConfig):
             raise InputError(f"config must be a KernelConfig, got {type(self.config).__name__}")
         self._build_info = None
@@ -184,17 +198,20 @@ class Corrector:
         Returns
         -------
         dict
-            ``gathers`` (bool: AVX-512 gathers in use), ``run`` (pixels per
-            run) and ``runs`` (runs per work-item).
+            ``gathers`` (bool: vector gathers in use), ``run`` (pixels per
+            run), ``runs`` (runs per work-item) and ``isa`` (the vector ISA
+            macros the kernel compiler defined, e.g. ``["sse4.2", "avx",
+            "avx2", "fma"]``).
         """
         import pyopencl as cl
 
         if self._build_info is None:
-            res = np.zeros(3, np.int32)
+            res = np.zeros(4, np.int32)
             buf = cl.Buffer(self.context, cl.mem_flags.WRITE_ONLY, res.nbytes)
             cl.Kernel(self.program, "build_info")(self.queue, (1,), None, buf)
             cl.enqueue_copy(self.queue, res, buf)
-            self._build_info = {"gathers": bool(res[0]), "run": int(res[1]), "runs": int(res[2])}
+            isa = [name for bit, name in enumerate(ISA_BITS) if int(res[3]) >> bit & 1]
+            self._build_info = {"gathers": bool(res[0]), "run": int(res[1]), "runs": int(res[2]), "isa": isa}
         return self._build_info
 
     def geometry(self, models):

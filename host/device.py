@@ -14,8 +14,10 @@ from __future__ import annotations
 import functools
 import os
 import re
+import sys
 import tempfile
 import threading
+import warnings
 from importlib import resources
 
 from .errors import DeviceError, InputError, KernelBuildError
@@ -178,6 +180,31 @@ def kernel_source(name):
 
 _programs_lock = threading.Lock()
 _programs = {}
+_logs = {}
+
+
+def build_logs():
+    """The kernel compiler's output of every program built in this process, by (source, options).
+
+    Never printed: a user's stderr is theirs. ``zoomcorr --debug`` (or
+    ``ZOOMCORR_DEBUG=1``) prints each non-empty log as its program is built,
+    and a failed build raises :class:`KernelBuildError` with its log.
+    """
+    return {k[1:]: v for k, v in _logs.items()}
+
+
+def _compiler_log(prg):
+    import pyopencl as cl
+
+    out = []
+    for dev in prg.get_info(cl.program_info.DEVICES):
+        try:
+            text = prg.get_build_info(dev, cl.program_build_info.LOG)
+        except cl.Error:
+            continue
+        if text and text.strip():
+            out.append(text.strip())
+    return "\n".join(out)
 
 
 def build_program(ctx, name, defines):
@@ -203,10 +230,17 @@ def build_program(ctx, name, defines):
         prg = _programs.get(key)
         if prg is None:
             try:
-                prg = cl.Program(ctx, kernel_source(name)).build(options=list(options))
+                with warnings.catch_warnings():
+                    # pyopencl turns any compiler output into a warning on stderr; it is kept instead
+                    warnings.simplefilter("ignore", cl.CompilerWarning)
+                    prg = cl.Program(ctx, kernel_source(name)).build(options=list(options))
             except cl.Error as exc:
                 log = str(exc).strip()
                 raise KernelBuildError(
                     f"building {name} with options {' '.join(options)} failed:\n{log}") from None
+            _logs[key] = log = _compiler_log(prg)
+            if log and os.environ.get("ZOOMCORR_DEBUG"):
+                print(f"zoomcorr: debug: the compiler's output for {name} {' '.join(options)}:\n{log}",
+                      file=sys.stderr)
             _programs[key] = prg
         return prg

@@ -6,20 +6,24 @@ Two device strategies, one file each in ``kernels/``:
     One output pixel per work-item in standard OpenCL C: the readable
     reference build, and the one for GPUs.
 ``tuned`` (``undistort.cl``)
-    The CPU build (PoCL): runs of 16 pixels in AVX-512-wide vectors, four
-    runs per work-item (two for uint16 / float32, whose plain loads make long
-    code that builds slowly), and for uint8 frames AVX-512 gathers where the
-    compiler targets them (the kernel checks). ``zoomcorr bench`` times the
-    gathers on against off (``ZOOMCORR_GATHER=0`` turns them off).
+    The CPU build (PoCL): runs of 4, 8 or 16 pixels in vectors of that width,
+    several runs per work-item, and for uint8 frames whole-word reads of the
+    neighbours, gathered where the compiler targets AVX2 or AVX-512 (the
+    kernel checks its ISA macros).
 
-:meth:`KernelConfig.for_device` picks the strategy by device kind (CPU:
-tuned, others: portable; ``ZOOMCORR_KERNEL=portable|tuned`` overrides) and
-the rest from the pixel type; ``zoomcorr info`` prints it and the
-benchmarks record it.
+The shape follows the device, never a fixed machine: the run is the
+device's native float vector width (PoCL reports 16 on AVX-512, 8 on AVX2,
+4 on SSE and NEON), so no vector is wider than the machine's registers.
+:meth:`KernelConfig.for_device` gives that shape, or the one the autotuner
+(:mod:`zoomcorr.host.tuner`) timed fastest on this device before;
+:meth:`KernelConfig.candidates` lists what the tuner times. ``ZOOMCORR_KERNEL=
+portable|tuned`` overrides the strategy, ``ZOOMCORR_GATHER=0`` turns gathers off;
+``zoomcorr info`` prints the configuration and the benchmarks record it.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from dataclasses import asdict, dataclass
 
@@ -35,6 +39,14 @@ from .pixels import PIXEL_TYPES
 FRAME_PARAMS = ("k1", "k2", "ru2_scale", "xc", "yc", "x0", "y0", "sx", "sy")
 
 STRATEGIES = {"portable": "undistort_portable.cl", "tuned": "undistort.cl"}
+#: Vector widths (pixels per run) the tuned kernel is written for.
+RUN_WIDTHS = (4, 8, 16)
+
+
+def vector_width(device):
+    """The widest of RUN_WIDTHS that the device's native float vectors hold (at least 4)."""
+    native = int(getattr(device, "native_vector_width_float", 0) or 0)
+    return max([w for w in RUN_WIDTHS if w <= native] or [RUN_WIDTHS[0]])
 
 
 @dataclass(frozen=True)
@@ -50,8 +62,8 @@ class KernelConfig:
     runs : int
         Runs per work-item.
     gather : bool
-        Read uint8 neighbours with AVX-512 gathers (tuned kernel; the kernel
-        itself falls back to plain loads where the compiler lacks AVX-512).
+        Read uint8 neighbours with vector gathers (tuned kernel; the kernel
+        itself reads them lane by lane where the compiler has no gathers).
     local_size : (int, int)
         Work-group size, fixed for every launch (PoCL compiles a kernel once
         per work-group size, so a size that followed the frame would recompile).
@@ -66,26 +78,85 @@ class KernelConfig:
     def __post_init__(self):
         if self.strategy not in STRATEGIES:
             raise InputError(f"kernel strategy must be one of {', '.join(STRATEGIES)}, got {self.strategy!r}")
-        if self.strategy == "tuned" and self.run not in (8, 16):
-            raise InputError(f"the tuned kernel's run must be 8 or 16 pixels, got {self.run}")
+        if self.strategy == "tuned" and self.run not in RUN_WIDTHS:
+            raise InputError(f"the tuned kernel's run must be 4, 8 or 16 pixels, got {self.run}")
+        if self.strategy == "tuned" and not 1 <= self.runs <= 8:
+            raise InputError(f"runs per work-item must be 1..8, got {self.runs}")
+        object.__setattr__(self, "local_size", tuple(int(v) for v in self.local_size))
 
     @classmethod
-    def for_device(cls, device, dtype, strategy=None):
+    def _strategy(cls, device, strategy):
+        strategy = strategy or os.environ.get("ZOOMCORR_KERNEL") or ("tuned" if device_kind(device) == "cpu"
+                                                                     else "portable")
+        if strategy not in STRATEGIES:
+            raise InputError(f"ZOOMCORR_KERNEL must be portable or tuned, got {strategy!r}")
+        return strategy
+
+    @classmethod
+    def default_for(cls, device, dtype, strategy=None):
+        """The shape that follows from the device alone (no tuning).
+
+        Runs as wide as the device's native float vectors; four runs per
+        work-item for uint8 (whose word reads make short code), two for
+        uint16 / float32; gathers requested for uint8 (``ZOOMCORR_GATHER=0``:
+        off).
+        """
+        if cls._strategy(device, strategy) == "portable":
+            return cls("portable", 1, 1, False, (32, 8))
+        uchar = np.dtype(dtype) == np.uint8
+        return cls("tuned", vector_width(device), 4 if uchar else 2, uchar and _gathers_allowed(), (16, 8))
+
+    @classmethod
+    def for_device(cls, device, dtype, strategy=None, channels=None):
         """The configuration for ``device`` (a pyopencl.Device) and pixel ``dtype``.
 
-        ``strategy`` defaults to ``ZOOMCORR_KERNEL``, then to ``tuned`` on CPU
-        devices and ``portable`` elsewhere. ``ZOOMCORR_GATHER=0`` turns the
-        tuned kernel's gathers off.
+        The tuner's choice for this device, pixel type and channel count
+        where it has timed one (:func:`zoomcorr.host.tuner.tuned_config`),
+        else :meth:`default_for`. ``strategy`` defaults to ``ZOOMCORR_KERNEL``,
+        then to ``tuned`` on CPU devices and ``portable`` elsewhere.
         """
-        kind = device_kind(device)
-        strategy = strategy or os.environ.get("ZOOMCORR_KERNEL") or ("tuned" if kind == "cpu" else "portable")
-        if strategy == "portable":
-            return cls("portable", 1, 1, False, (32, 8))
-        if strategy != "tuned":
-            raise InputError(f"ZOOMCORR_KERNEL must be portable or tuned, got {strategy!r}")
-        uchar = np.dtype(dtype) == np.uint8
-        gather = uchar and os.environ.get("ZOOMCORR_GATHER", "1") != "0"
-        return cls("tuned", 16, 4 if uchar else 2, gather, (16, 8))
+        default = cls.default_for(device, dtype, strategy)
+        if default.strategy != "tuned" or channels is None:
+            return default
+        from .tuner import tuned_config
+
+        found = tuned_config(device, dtype, channels)
+        if found is None:
+            return default
+        return dataclasses.replace(found, gather=found.gather and _gathers_allowed())
+
+    @classmethod
+    def candidates(cls, device, dtype):
+        """The tuned kernel's shapes the autotuner times, the device's default first.
+
+        Runs per work-item of 1, 2 and 4; for uint8 the word reads gathered
+        and lane by lane; runs of half the native width. None wider than the
+        device's native vectors.
+        """
+        base = cls.default_for(device, dtype, "tuned")
+        out = [base]
+
+        def add(**changes):
+            c = dataclasses.replace(base, **changes)
+            if c not in out:
+                out.append(c)
+
+        add(runs=2 if base.runs != 2 else 4)
+        if base.gather:
+            add(gather=False)
+        add(runs=1)
+        if base.run > RUN_WIDTHS[0]:
+            add(run=base.run // 2, runs=min(8, base.runs * 2))
+        return out
+
+    @classmethod
+    def from_dict(cls, d):
+        """A configuration from :meth:`to_dict`'s output (the tuner's cache)."""
+        try:
+            return cls(str(d["strategy"]), int(d["run"]), int(d["runs"]), bool(d["gather"]),
+                       tuple(int(v) for v in d["local_size"]))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise InputError(f"not a kernel configuration: {d!r} ({exc})") from None
 
     @property
     def source(self):
@@ -115,9 +186,20 @@ class KernelConfig:
         d["source"] = self.source
         return d
 
+    def short(self):
+        """A few words: ``run 8 x 4, gathers, wg 16x8`` (the tuner's table)."""
+        if self.strategy == "portable":
+            return f"portable, wg {self.local_size[0]}x{self.local_size[1]}"
+        return (f"run {self.run} x {self.runs}, {'gathers' if self.gather else 'lane loads'}, "
+                f"wg {self.local_size[0]}x{self.local_size[1]}")
+
     def describe(self):
         """One line for ``zoomcorr info``."""
         if self.strategy == "portable":
             return f"portable kernel ({self.source}): one pixel per work-item, work-groups {self.local_size}"
         return (f"tuned kernel ({self.source}): runs of {self.run} pixels, {self.runs} per work-item, "
                 f"work-groups {self.local_size}, gathers {'requested' if self.gather else 'off'}")
+
+
+def _gathers_allowed():
+    return os.environ.get("ZOOMCORR_GATHER", "1") != "0"

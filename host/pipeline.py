@@ -178,7 +178,7 @@ class FrameCorrection:
             w, h = self.frame_size
             if img.shape[1] != w or img.shape[0] != h:
                 raise InputError(f"frames are {img.shape[1]}x{img.shape[0]}, expected {w}x{h}")
-            self.corrector = Corrector(img.shape, img.dtype, fit=self.geometry or "same", fill=self.fill)
+            self.corrector = Corrector(img.shape, img.dtype, fit=self.geometry or "same", fill=self.fill, tune=True)
         return self.corrector(np.ascontiguousarray(img), self.model(frame.index, frame.time_s), out=out)
 
     def _correct_planes(self, img, model):
@@ -195,7 +195,7 @@ class FrameCorrection:
             # an output chroma sample (i + 0.5) / 2 below luma sample i: the luma geometry, halved
             gc = None if g is None else Geometry(ow // 2, oh // 2, g.x0 / 2 + 0.25 * (g.sx - 1),
                                                  g.y0 / 2 + 0.25 * (g.sy - 1), g.sx, g.sy)
-            self._planes = (Corrector((h, w), dtype, fit=g or "same", fill=y),
+            self._planes = (Corrector((h, w), dtype, fit=g or "same", fill=y, tune=True),
                             Corrector((h // 2, w // 2), dtype, fit=gc or "same", fill=cb),
                             Corrector((h // 2, w // 2), dtype, fit=gc or "same", fill=cr))
         out = np.empty((oh * 3 // 2, ow), dtype)

@@ -20,6 +20,7 @@ from importlib import resources
 
 import numpy as np
 
+from .cache import cache_dir, write_json
 from .errors import DeviceError, InputError
 from .model import RADIAL_N
 
@@ -85,7 +86,11 @@ def probe_adapters(timeout=60):
 
     if "adapters" not in _PROBE:
         found = []
-        if importlib.util.find_spec("wgpu") is not None:
+        fingerprint = _driver_fingerprint()
+        kept = _read_probe(fingerprint)
+        if kept is not None:
+            _PROBE["adapters"] = kept
+        elif importlib.util.find_spec("wgpu") is not None:
             code = "import json; from zoomcorr.host.vulkan import adapters; print(json.dumps(adapters()))"
             try:
                 r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=timeout,
@@ -94,8 +99,50 @@ def probe_adapters(timeout=60):
                     found = json.loads(r.stdout.strip().splitlines()[-1])
             except (OSError, subprocess.TimeoutExpired, ValueError):
                 found = []
-        _PROBE["adapters"] = found
+            else:
+                write_json(cache_dir() / PROBE_CACHE, {"fingerprint": fingerprint, "adapters": found})
+        _PROBE.setdefault("adapters", found)
     return _PROBE["adapters"]
+
+
+#: The probe's answer is kept (a child process costs about 0.7 s) until the drivers change.
+PROBE_CACHE = "vulkan-adapters.json"
+_ICD_DIRS = ("/usr/share/vulkan/icd.d", "/etc/vulkan/icd.d", "/usr/local/share/vulkan/icd.d")
+
+
+def _driver_fingerprint():
+    """What the answer depends on: wgpu's version, the Vulkan driver manifests and the GPU device nodes."""
+    import importlib.metadata
+    import glob
+
+    try:
+        version = importlib.metadata.version("wgpu")
+    except importlib.metadata.PackageNotFoundError:
+        version = None
+    files = [f for d in _ICD_DIRS for f in sorted(glob.glob(os.path.join(d, "*.json")))]
+    for var in ("VK_ICD_FILENAMES", "VK_DRIVER_FILES"):
+        files += [f for f in os.environ.get(var, "").split(os.pathsep) if f]
+    files += sorted(glob.glob("/dev/dri/*")) + sorted(glob.glob("/dev/nvidia*"))
+    stamps = []
+    for f in files:
+        try:
+            stamps.append([f, os.stat(f).st_mtime_ns])
+        except OSError:
+            stamps.append([f, None])
+    return {"wgpu": version, "files": stamps, "env": {v: os.environ.get(v) for v in ("VK_ICD_FILENAMES",
+                                                                                    "VK_DRIVER_FILES")}}
+
+
+def _read_probe(fingerprint):
+    import json
+
+    try:
+        doc = json.loads((cache_dir() / PROBE_CACHE).read_text())
+        if doc.get("fingerprint") == fingerprint and isinstance(doc.get("adapters"), list):
+            return doc["adapters"]
+    except (OSError, ValueError, AttributeError):
+        pass
+    return None
 
 
 def device():

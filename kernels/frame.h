@@ -33,6 +33,50 @@
 #if ZC_NPARAMS != 9
 #error "ZC_NPARAMS must be 9: k1, k2, ru2_scale, xc, yc, x0, y0, sx, sy"
 #endif
+/* The vector ISA the kernel compiler targets, as bits (zoomcorr.host.corrector.ISA_BITS). */
+#if defined(__SSE4_2__)
+#define ZC_ISA_SSE42 1
+#else
+#define ZC_ISA_SSE42 0
+#endif
+#if defined(__AVX__)
+#define ZC_ISA_AVX 2
+#else
+#define ZC_ISA_AVX 0
+#endif
+#if defined(__AVX2__)
+#define ZC_ISA_AVX2 4
+#else
+#define ZC_ISA_AVX2 0
+#endif
+#if defined(__FMA__)
+#define ZC_ISA_FMA 8
+#else
+#define ZC_ISA_FMA 0
+#endif
+#if defined(__AVX512F__)
+#define ZC_ISA_AVX512F 16
+#else
+#define ZC_ISA_AVX512F 0
+#endif
+#if defined(__AVX512BW__)
+#define ZC_ISA_AVX512BW 32
+#else
+#define ZC_ISA_AVX512BW 0
+#endif
+#if defined(__AVX512VBMI__)
+#define ZC_ISA_AVX512VBMI 64
+#else
+#define ZC_ISA_AVX512VBMI 0
+#endif
+#if defined(__ARM_NEON) || defined(__ARM_NEON__)
+#define ZC_ISA_NEON 128
+#else
+#define ZC_ISA_NEON 0
+#endif
+#define ZC_ISA_BITS (ZC_ISA_SSE42 | ZC_ISA_AVX | ZC_ISA_AVX2 | ZC_ISA_FMA | ZC_ISA_AVX512F | ZC_ISA_AVX512BW \
+                     | ZC_ISA_AVX512VBMI | ZC_ISA_NEON)
+
 #define ZC_FRAME_PARAMS(p) (p)[0], (p)[1], (p)[2], (p)[3], (p)[4], (p)[5], (p)[6], (p)[7], (p)[8]
 #define ZC_K2_OF(p) (p)[1]
 

@@ -48,8 +48,8 @@
 #ifndef RUN
 #define RUN 8
 #endif
-#if RUN != 8 && RUN != 16
-#error "RUN must be 8 or 16"
+#if RUN != 4 && RUN != 8 && RUN != 16
+#error "RUN must be 4, 8 or 16"
 #endif
 #ifndef RUNS
 #define RUNS 1
@@ -57,11 +57,28 @@
 #ifndef ZC_GATHER
 #define ZC_GATHER 0
 #endif
-/* Gathers only where the compiler targets AVX-512 (PoCL on such a CPU). */
-#if ZC_GATHER && ZC_X86_BUILTINS && PIXEL_UCHAR && RUN == 16 && defined(__AVX512F__) && defined(__AVX512BW__)
+
+/* Vector gathers of 32-bit words, where the compiler targets them: AVX-512
+ * (16 lanes a gather) or AVX2 (8, or 4 for RUN == 4; a 16-wide run is two
+ * gathers there). ZC_GATHER_ISA says which, 0 where there are none. */
+#if ZC_X86_BUILTINS && RUN == 16 && defined(__AVX512F__)
+#define ZC_GATHER_ISA 512
+#elif ZC_X86_BUILTINS && defined(__AVX2__)
+#define ZC_GATHER_ISA 256
+#else
+#define ZC_GATHER_ISA 0
+#endif
+#if ZC_GATHER && PIXEL_UCHAR && ZC_GATHER_ISA
 #define USE_GATHER 1
 #else
 #define USE_GATHER 0
+#endif
+/* uchar pixels on x86: each lane reads its neighbours as whole words (a
+ * pixel pair of a row in one 4- or 8-byte read), gathered or loaded lane by lane. */
+#if PIXEL_UCHAR && ZC_X86_BUILTINS
+#define USE_WORDS 1
+#else
+#define USE_WORDS 0
 #endif
 
 #define CAT_(a, b) a##b
@@ -70,39 +87,38 @@
 #define VI CAT(int, RUN)
 #define VU CAT(uint, RUN)
 #define VP CAT(PIXEL_T, RUN)
+#define AS_U(v) CAT(as_uint, RUN)(v)
+#define AS_F(v) CAT(as_float, RUN)(v)
+/* Conversions. On x86 (PoCL) the compiler's own, which are instructions:
+ * PoCL's convert_*() are library calls, and a call with a vector wider
+ * than the machine's registers changes the ABI (the compiler warns). */
+#if ZC_X86_BUILTINS
+#define CVT_F(v) __builtin_convertvector((v), VF)
+#define CVT_I(v) __builtin_convertvector((v), VI)
+#define CVT_P(v) __builtin_convertvector((v), VP)
+#else
 #define CVT_F(v) CAT(convert_float, RUN)(v)
 #define CVT_I(v) CAT(convert_int, RUN)(v)
 #define CVT_P(v) CAT(convert_, VP)(v)
-#define AS_U(v) CAT(as_uint, RUN)(v)
+#endif
 
-/* Helpers are inlined: PoCL would otherwise call them (and spill every vector). */
+/* Helpers are inlined: PoCL would otherwise call them (and spill every
+ * vector). None takes or returns a vector by value (pointers, or macros),
+ * so that no call has an ABI that depends on the vector width. */
 #define INLINE __attribute__((always_inline)) inline
 
 /* Lanes of a comparison result (0 or -1 each) and-ed / or-ed together; in
  * place of all() and any(), which PoCL calls as functions. */
-INLINE int lanes_and(VI m)
-{
-#if RUN == 16
-    const int8 m8 = m.lo & m.hi;
-#else
-    const int8 m8 = m;
-#endif
-    const int4 m4 = m8.lo & m8.hi;
-    const int2 m2 = m4.lo & m4.hi;
-    return m2.x & m2.y;
-}
-
-INLINE int lanes_or(VI m)
-{
-#if RUN == 16
-    const int8 m8 = m.lo | m.hi;
-#else
-    const int8 m8 = m;
-#endif
-    const int4 m4 = m8.lo | m8.hi;
-    const int2 m2 = m4.lo | m4.hi;
-    return m2.x | m2.y;
-}
+#define AND2_(m) ((m).s0 & (m).s1)
+#define AND4_(m) AND2_((m).lo & (m).hi)
+#define AND8_(m) AND4_((m).lo & (m).hi)
+#define AND16_(m) AND8_((m).lo & (m).hi)
+#define OR2_(m) ((m).s0 | (m).s1)
+#define OR4_(m) OR2_((m).lo | (m).hi)
+#define OR8_(m) OR4_((m).lo | (m).hi)
+#define OR16_(m) OR8_((m).lo | (m).hi)
+#define LANES_AND(m) CAT(CAT(AND, RUN), _)(m)
+#define LANES_OR(m) CAT(CAT(OR, RUN), _)(m)
 
 /* A run's pixels stored at any element offset. On x86 (PoCL) through an
  * unaligned vector type (one instruction; PoCL's vstore is a call);
@@ -118,17 +134,17 @@ typedef VU __attribute__((aligned(1))) vu_unaligned;
 #endif
 
 /* FOR_LANES(M, P, A): M(k, P, A) for every lane k (a swizzle digit), comma-separated. */
-#if RUN == 8
-#define LANE_STEPS (VF)(0.f, 1.f, 2.f, 3.f, 4.f, 5.f, 6.f, 7.f)
-#define FOR_LANES(M, P, A) M(0, P, A), M(1, P, A), M(2, P, A), M(3, P, A), \
-                           M(4, P, A), M(5, P, A), M(6, P, A), M(7, P, A)
-#else
-#define LANE_STEPS (VF)(0.f, 1.f, 2.f, 3.f, 4.f, 5.f, 6.f, 7.f, 8.f, 9.f, 10.f, 11.f, 12.f, 13.f, 14.f, 15.f)
-#define FOR_LANES(M, P, A) M(0, P, A), M(1, P, A), M(2, P, A), M(3, P, A), \
-                           M(4, P, A), M(5, P, A), M(6, P, A), M(7, P, A), \
-                           M(8, P, A), M(9, P, A), M(a, P, A), M(b, P, A), \
-                           M(c, P, A), M(d, P, A), M(e, P, A), M(f, P, A)
-#endif
+#define LANES4(M, P, A) M(0, P, A), M(1, P, A), M(2, P, A), M(3, P, A)
+#define LANES8(M, P, A) LANES4(M, P, A), M(4, P, A), M(5, P, A), M(6, P, A), M(7, P, A)
+#define LANES16(M, P, A) LANES8(M, P, A), M(8, P, A), M(9, P, A), M(a, P, A), M(b, P, A), \
+                         M(c, P, A), M(d, P, A), M(e, P, A), M(f, P, A)
+#define FOR_LANES(M, P, A) CAT(LANES, RUN)(M, P, A)
+#define LANE_INDEX(k, P, A) (float)0x##k
+#define LANE_STEPS ((VF)(FOR_LANES(LANE_INDEX, _, _)))
+#define LAST_LANE(v) CAT((v).s, CAT(LAST_, RUN))
+#define LAST_4 3
+#define LAST_8 7
+#define LAST_16 f
 /* RUN scalar loads P[A.sk] as one float vector */
 #define LOAD_LANE(k, P, A) (float)(P)[(A).s##k]
 #define LOADF(P, A) ((VF)(FOR_LANES(LOAD_LANE, P, A)))
@@ -140,6 +156,74 @@ typedef VU __attribute__((aligned(1))) vu_unaligned;
 #define SQRTF(V) ((VF)(FOR_LANES(SQRT_LANE, V, _)))
 #else
 #define SQRTF(V) sqrt(V)
+#endif
+
+/* GATHER32(base, idx, scale): RUN 32-bit words at byte offsets idx * scale
+ * from base (no bounds check), as VU. */
+#if ZC_GATHER_ISA == 512
+typedef int zc_v16si __attribute__((vector_size(64)));
+#define GATHER32(base, idx, scale) AS_U(__builtin_ia32_gathersiv16si((zc_v16si)((int16)0), \
+        (const void *)(size_t)(base), (zc_v16si)(idx), (unsigned short)0xffff, scale))
+#elif ZC_GATHER_ISA == 256
+typedef int zc_v8si __attribute__((vector_size(32)));
+typedef int zc_v4si __attribute__((vector_size(16)));
+#define GATHER8_(base, idx, scale) as_uint8(__builtin_ia32_gatherd_d256((zc_v8si)((int8)0), \
+        (const int *)(size_t)(base), (zc_v8si)(idx), (zc_v8si)((int8)-1), scale))
+#if RUN == 4
+#define GATHER32(base, idx, scale) as_uint4(__builtin_ia32_gatherd_d((zc_v4si)((int4)0), \
+        (const int *)(size_t)(base), (zc_v4si)(idx), (zc_v4si)((int4)-1), scale))
+#elif RUN == 8
+#define GATHER32(base, idx, scale) GATHER8_(base, idx, scale)
+#else
+#define GATHER32(base, idx, scale) ((VU)(GATHER8_(base, (idx).lo, scale), GATHER8_(base, (idx).hi, scale)))
+#endif
+#endif
+
+/* GATHER64(base, idx, lo_, hi_): the 8 bytes at byte offset idx of every
+ * lane, their first and last 4 into the VU lo_ and hi_ (a pixel pair of BGR or
+ * BGRA in one read: half the gathered elements of two 32-bit gathers). */
+#if ZC_GATHER_ISA == 512
+typedef int zc_v8si_ __attribute__((vector_size(32)));
+typedef long zc_v8di __attribute__((vector_size(64)));
+#define GATHER64_8_(base, idx) as_uint16(__builtin_ia32_gathersiv8di((zc_v8di)((long8)0), \
+        (const void *)(size_t)(base), (zc_v8si_)(idx), (unsigned char)0xff, 1))
+#define GATHER64(base, idx, lo_, hi_) do { \
+        const uint16 g0_ = GATHER64_8_(base, (idx).lo), g1_ = GATHER64_8_(base, (idx).hi); \
+        (lo_) = (uint16)(g0_.even, g1_.even); (hi_) = (uint16)(g0_.odd, g1_.odd); } while (0)
+#elif ZC_GATHER_ISA == 256
+typedef long zc_v4di __attribute__((vector_size(32)));
+#define GATHER64_4_(base, idx) as_uint8(__builtin_ia32_gatherd_q256((zc_v4di)((long4)0), \
+        (const long *)(size_t)(base), (zc_v4si)(idx), (zc_v4di)((long4)-1), 1))
+#if RUN == 4
+#define GATHER64(base, idx, lo_, hi_) do { const uint8 g_ = GATHER64_4_(base, idx); \
+        (lo_) = g_.even; (hi_) = g_.odd; } while (0)
+#elif RUN == 8
+#define GATHER64(base, idx, lo_, hi_) do { \
+        const uint16 g_ = (uint16)(GATHER64_4_(base, (idx).lo), GATHER64_4_(base, (idx).hi)); \
+        (lo_) = g_.even; (hi_) = g_.odd; } while (0)
+#else
+#define GATHER64(base, idx, lo_, hi_) do { \
+        const uint16 g0_ = (uint16)(GATHER64_4_(base, (idx).s0123), GATHER64_4_(base, (idx).s4567)); \
+        const uint16 g1_ = (uint16)(GATHER64_4_(base, (idx).s89ab), GATHER64_4_(base, (idx).scdef)); \
+        (lo_) = (uint16)(g0_.even, g1_.even); (hi_) = (uint16)(g0_.odd, g1_.odd); } while (0)
+#endif
+#endif
+
+/* WORDS32(base, idx): the 4 bytes at byte offset idx of every lane, as VU;
+ * WORDS64(base, idx, lo_, hi_): the 8 bytes there, their first and last 4.
+ * Gathered where USE_GATHER, else lane by lane. */
+#if USE_GATHER
+#define WORDS32(base, idx) GATHER32(base, idx, 1)
+#define WORDS64(base, idx, lo_, hi_) GATHER64(base, idx, lo_, hi_)
+#elif USE_WORDS
+typedef uint __attribute__((aligned(1))) zc_uint_u;
+typedef ulong __attribute__((aligned(1))) zc_ulong_u;
+#define VL CAT(ulong, RUN)
+#define LOAD32_LANE(k, P, A) *(__global const zc_uint_u *)((P) + (A).s##k)
+#define LOAD64_LANE(k, P, A) *(__global const zc_ulong_u *)((P) + (A).s##k)
+#define WORDS32(base, idx) ((VU)(FOR_LANES(LOAD32_LANE, base, idx)))
+#define WORDS64(base, idx, lo_, hi_) do { const VL w_ = (VL)(FOR_LANES(LOAD64_LANE, base, idx)); \
+        (lo_) = __builtin_convertvector(w_, VU); (hi_) = __builtin_convertvector(w_ >> (VL)32, VU); } while (0)
 #endif
 
 /* Integer results: round to nearest, ties to even. For 0 <= v < 2^22, v +
@@ -161,48 +245,29 @@ typedef VU __attribute__((aligned(1))) vu_unaligned;
 #endif
 
 /* Store channel plane c of a run into the interleaved row: `count` (<= RUN) pixels. */
-INLINE void store_plane(__global PIXEL_T *out, int c, VP p, int count)
+INLINE void store_plane(__global PIXEL_T *out, int c, const VP *p, int count)
 {
 #if CN == 1
     if (count == RUN) {
-        STORE_RUN(p, out);
+        STORE_RUN(*p, out);
         return;
     }
 #endif
     PIXEL_T lanes[RUN] __attribute__((aligned(64)));
-    *(VP *)lanes = p;
+    *(VP *)lanes = *p;
     for (int k = 0; k < count; ++k)
         out[k * CN + c] = lanes[k];
 }
+#define STORE_PLANE(out, c, v, count) do { const VP p_ = (v); store_plane((out), (c), &p_, (count)); } while (0)
 
-#if USE_GATHER
-typedef int zc_v16si __attribute__((vector_size(64)));
+#if USE_WORDS
 typedef char zc_v64qi __attribute__((vector_size(64)));
-/* 16 little-endian 32-bit words at byte offsets `off` from `base` (no bounds check) */
-#define GATHER32(base, off) AS_U(__builtin_ia32_gathersiv16si((zc_v16si)((int16)0), \
-        (const void *)(size_t)(base), (zc_v16si)(off), (unsigned short)0xffff, 1))
 #define BYTE_F(v, i) CVT_F(((v) >> (uint)(8 * (i))) & (VU)0xff)
 
-/* Interior run of uchar pixels: every neighbour in the frame, rows < h - 1,
- * so that each 4-byte word read stays inside the frame's buffer. */
-INLINE void interior_uchar(__global const uchar *src, int src_step, __global uchar *out, int count,
-                           VI ix, VI iy, VF w00, VF w01, VF w10, VF w11, VI use, float4 fill)
+/* Store the packed uchar pixels of a run (channel c in byte c of each lane's word). */
+INLINE void store_packed(__global uchar *out, const VU *bits, int count)
 {
-    const VI a00 = iy * (VI)src_step + ix * (VI)CN;
-#if CN == 1
-    /* both horizontal neighbours from one word */
-    const VU top = GATHER32(src, a00), bot = GATHER32(src, a00 + (VI)src_step);
-    const VF v = w00 * BYTE_F(top, 0) + w01 * BYTE_F(top, 1) + w10 * BYTE_F(bot, 0) + w11 * BYTE_F(bot, 1);
-    store_plane(out, 0, TO_PIXELS(use ? v : (VF)fill.x), count);
-#else
-    const VU p00 = GATHER32(src, a00), p01 = GATHER32(src, a00 + (VI)CN);
-    const VU p10 = GATHER32(src, a00 + (VI)src_step), p11 = GATHER32(src, a00 + (VI)(src_step + CN));
-    VU bits[CN];   /* per channel: the result in each word's low byte */
-#pragma unroll
-    for (int c = 0; c < CN; ++c)
-        bits[c] = ROUND_BITS(use ? w00 * BYTE_F(p00, c) + w01 * BYTE_F(p01, c) + w10 * BYTE_F(p10, c)
-                                   + w11 * BYTE_F(p11, c) : (VF)FILL_C(c));
-#if CN == 3 && defined(__AVX512VBMI__)
+#if CN == 3 && ZC_GATHER_ISA == 512 && defined(__AVX512VBMI__)
     if (count == RUN) {
         /* interleave the low bytes: (c0, c1) by one byte permute, then c2; one 48-byte store */
         const zc_v64qi pick01 = {0, 64, 0, 4, 68, 0, 8, 72, 0, 12, 76, 0, 16, 80, 0, 20, 84, 0, 24, 88, 0, 28, 92, 0, 32, 96, 0, 36, 100, 0, 40, 104, 0, 44, 108, 0, 48, 112, 0, 52, 116, 0, 56, 120, 0, 60, 124, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0}, pick2 = {0, 1, 64, 3, 4, 68, 6, 7, 72, 9, 10, 76, 12, 13, 80, 15, 16, 84, 18, 19, 88, 21, 22, 92, 24, 25, 96, 27, 28, 100, 30, 31, 104, 33, 34, 108, 36, 37, 112, 39, 40, 116, 42, 43, 120, 45, 46, 124, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0};
@@ -218,21 +283,24 @@ INLINE void interior_uchar(__global const uchar *src, int src_step, __global uch
     for (int c = 0; c < CN; ++c)
         packed |= (bits[c] & (VU)0xff) << (uint)(8 * c);
     if (count < RUN) {
+        uint lanes[RUN] __attribute__((aligned(64)));
+        *(VU *)lanes = packed;
         for (int k = 0; k < count; ++k)
             for (int c = 0; c < CN; ++c)
-                out[k * CN + c] = (uchar)(packed[k] >> (8 * c));
+                out[k * CN + c] = (uchar)(lanes[k] >> (8 * c));
         return;
     }
 #if CN == 4
     *(__global vu_unaligned *)out = packed;
 #else
     /* overlapping 4-byte stores in order, the last pixel in 2 + 1 bytes */
+    uint lanes[RUN] __attribute__((aligned(64)));
+    *(VU *)lanes = packed;
 #pragma unroll
     for (int k = 0; k < RUN - 1; ++k)
-        *(__global uint_unaligned *)(out + 3 * k) = packed[k];
-    *(__global ushort_unaligned *)(out + 3 * (RUN - 1)) = (ushort)packed[RUN - 1];
-    out[3 * RUN - 1] = (uchar)(packed[RUN - 1] >> 16);
-#endif
+        *(__global uint_unaligned *)(out + 3 * k) = lanes[k];
+    *(__global ushort_unaligned *)(out + 3 * (RUN - 1)) = (ushort)lanes[RUN - 1];
+    out[3 * RUN - 1] = (uchar)(lanes[RUN - 1] >> 16);
 #endif
 }
 #endif
@@ -243,22 +311,19 @@ typedef struct {
     VI has;      /* has a source (k1 > 0 leaves none beyond a radius) */
 } run_source;
 
-/* The radial table at RUN indices: one AVX-512 gather where the compiler
- * targets it (every index lies in the table), else lane by lane. */
-#if ZC_X86_BUILTINS && RUN == 16 && defined(__AVX512F__)
-typedef int zc_v16i __attribute__((vector_size(64)));
-/* 32-bit words gathered, read as floats */
-#define TABLE_AT(radial, i) CAT(as_float, RUN)(AS_U(__builtin_ia32_gathersiv16si((zc_v16i)((int16)0), \
-        (const void *)(size_t)(radial), (zc_v16i)(i), (unsigned short)0xffff, 4)))
+/* The radial table at RUN indices: gathered where the compiler targets
+ * gathers (every index lies in the table), else lane by lane. */
+#if ZC_GATHER_ISA
+#define TABLE_AT(radial, i) AS_F(GATHER32(radial, i, 4))
 #else
 #define TABLE_AT(radial, i) LOADF(radial, i)
 #endif
 
-/* with_k2 is a constant at each call (the kernels branch once per frame), so
- * each case compiles to its own straight code. */
-INLINE run_source source_of_run(int X0, int Y, __global const float *radial, const int with_k2,
-                                real_t k1, real_t k2, real_t ru2_scale, real_t xc, real_t yc,
-                                real_t x0, real_t y0, real_t sx, real_t sy)
+/* The run's source positions into *s. k2 is the same for the whole frame,
+ * so the branch below goes the same way for every run of a launch. */
+INLINE void source_of_run(run_source *s, int X0, int Y, __global const float *radial,
+                          real_t k1, real_t k2, real_t ru2_scale, real_t xc, real_t yc,
+                          real_t x0, real_t y0, real_t sx, real_t sy)
 {
     /* The coordinate maths in RUN-wide vectors, the per-row terms once.
      * Plain operators rather than select/min/max/floor builtins: PoCL calls
@@ -275,7 +340,7 @@ INLINE run_source source_of_run(int X0, int Y, __global const float *radial, con
     /* inverse_displacement() of division.h, in vectors */
     VF t;
     VI has_source;
-    if (!with_k2) {
+    if (k2 == 0.f) {
         const VF q = (VF)(4.f * k1) * ru2;
         const VF disc = (VF)1.f - q;
         has_source = disc >= (VF)0.f;
@@ -291,73 +356,86 @@ INLINE run_source source_of_run(int X0, int Y, __global const float *radial, con
         const VF a = (VF)k1 * ru2, b = (VF)k2 * ru2 * ru2;
         t = has_source ? ZC_NEWTON_T(t0, a, b) : (VF)-2.f;
     }
-    run_source s;
-    s.xd = xu + t * dx;
-    s.yd = (VF)yu + t * (VF)dy;
-    s.has = has_source;
-    return s;
+    s->xd = xu + t * dx;
+    s->yd = (VF)yu + t * (VF)dy;
+    s->has = has_source;
 }
 
-/* Lanes with a source and at least one neighbour in the frame (the others take the fill). */
-INLINE VI valid_lanes(run_source s, int src_w, int src_h)
-{
-    return s.has & (s.xd > (VF)-1.f) & (s.yd > (VF)-1.f)
-           & (s.xd < (VF)(float)src_w) & (s.yd < (VF)(float)src_h);
-}
+/* Lanes of run_source s with a source and at least one neighbour in the frame (the others take the fill). */
+#define VALID_LANES(s, src_w, src_h) ((s).has & ((s).xd > (VF)-1.f) & ((s).yd > (VF)-1.f) \
+        & ((s).xd < (VF)(float)(src_w)) & ((s).yd < (VF)(float)(src_h)))
 
 /* Lanes whose four neighbours lie inside the frame, in rows < h - 2:
  * 0 <= ix <= w - 2 and 0 <= iy <= h - 3 (a word read there stays in the buffer). */
-INLINE VI interior_lanes(run_source s, int src_w, int src_h)
-{
-    return s.has & (s.xd >= (VF)0.f) & (s.yd >= (VF)0.f)
-           & (s.xd < (VF)(float)(src_w - 1)) & (s.yd < (VF)(float)(src_h - 2));
-}
+#define INTERIOR_LANES(s, src_w, src_h) ((s).has & ((s).xd >= (VF)0.f) & ((s).yd >= (VF)0.f) \
+        & ((s).xd < (VF)(float)((src_w) - 1)) & ((s).yd < (VF)(float)((src_h) - 2)))
 
-/* A run whose lanes are interior where `use` is set, and take the fill
+/* A run whose lanes are interior where *use is set, and take the fill
  * elsewhere (-1 everywhere: the common case; the selects then fold away). */
-INLINE void sample_interior(run_source s, VI use, __global const PIXEL_T *src, int src_step,
+INLINE void sample_interior(const run_source *s, const VI *use_, __global const PIXEL_T *src, int src_step,
                             __global PIXEL_T *out, int count, float4 fill)
 {
+    const VI use = *use_;
     /* xd, yd >= 0: floor is truncation; lanes not used read pixel (0, 0) */
-    const VF xs = use ? s.xd : (VF)0.f, ys = use ? s.yd : (VF)0.f;
+    const VF xs = use ? s->xd : (VF)0.f, ys = use ? s->yd : (VF)0.f;
     const VI ix = CVT_I(xs), iy = CVT_I(ys);
     const VF ax = xs - CVT_F(ix), ay = ys - CVT_F(iy);
     const VF w00 = ((VF)1.f - ax) * ((VF)1.f - ay), w01 = ax * ((VF)1.f - ay);
     const VF w10 = ((VF)1.f - ax) * ay, w11 = ax * ay;
-#if USE_GATHER
-    interior_uchar(src, src_step, out, count, ix, iy, w00, w01, w10, w11, use, fill);
+    const VI a00 = iy * (VI)src_step + ix * (VI)CN;
+#if USE_WORDS
+    /* 32-bit words from each neighbour's first byte: rows < h - 1 keep them in the buffer */
+#if CN == 1
+    /* both horizontal neighbours from one word */
+    const VU top = WORDS32(src, a00), bot = WORDS32(src, a00 + (VI)src_step);
+    const VF v = w00 * BYTE_F(top, 0) + w01 * BYTE_F(top, 1) + w10 * BYTE_F(bot, 0) + w11 * BYTE_F(bot, 1);
+    STORE_PLANE(out, 0, TO_PIXELS(use ? v : (VF)fill.x), count);
 #else
-    const VI a00 = iy * (VI)src_step + ix * (VI)CN, a10 = a00 + (VI)src_step;
+    /* each row's neighbour pair from one 8-byte read: byte c of the left pixel, CN + c of the right */
+    VU lo0, hi0, lo1, hi1;
+    WORDS64(src, a00, lo0, hi0);
+    WORDS64(src, a00 + (VI)src_step, lo1, hi1);
+#define BYTE8_F(lo, hi, i) ((i) < 4 ? BYTE_F(lo, i) : BYTE_F(hi, (i) - 4))
+    VU bits[CN];   /* per channel: the result in each word's low byte */
+#pragma unroll
+    for (int c = 0; c < CN; ++c)
+        bits[c] = ROUND_BITS(use ? w00 * BYTE8_F(lo0, hi0, c) + w01 * BYTE8_F(lo0, hi0, CN + c)
+                                   + w10 * BYTE8_F(lo1, hi1, c) + w11 * BYTE8_F(lo1, hi1, CN + c)
+                                 : (VF)FILL_C(c));
+    store_packed(out, bits, count);
+#endif
+#else
+    const VI a10 = a00 + (VI)src_step;
 #pragma unroll
     for (int c = 0; c < CN; ++c) {
         const VF v = w00 * LOADF(src + c, a00) + w01 * LOADF(src + (CN + c), a00)
                      + w10 * LOADF(src + c, a10) + w11 * LOADF(src + (CN + c), a10);
-        store_plane(out, c, TO_PIXELS(use ? v : (VF)FILL_C(c)), count);
+        STORE_PLANE(out, c, TO_PIXELS(use ? v : (VF)FILL_C(c)), count);
     }
 #endif
 }
 
 /* Sample a run (see the file comment) and store its `count` (<= RUN) pixels at `out`. */
-INLINE void sample_run(run_source s, __global const PIXEL_T *src, int src_step, int src_w, int src_h,
+INLINE void sample_run(const run_source *s, __global const PIXEL_T *src, int src_step, int src_w, int src_h,
                        __global PIXEL_T *out, int count, float4 fill)
 {
-    const VI valid = valid_lanes(s, src_w, src_h);
-    if (!lanes_or(valid)) {
+    const VI valid = VALID_LANES(*s, src_w, src_h);
+    if (!LANES_OR(valid)) {
 #pragma unroll
         for (int c = 0; c < CN; ++c)
-            store_plane(out, c, TO_PIXELS((VF)FILL_C(c)), count);
+            STORE_PLANE(out, c, TO_PIXELS((VF)FILL_C(c)), count);
         return;
     }
     /* every lane interior, or without a source (as at the edge of a pincushion's canvas) */
-    const VI interior = interior_lanes(s, src_w, src_h);
-    if (lanes_and(interior | ~valid)) {
-        sample_interior(s, interior, src, src_step, out, count, fill);
+    const VI interior = INTERIOR_LANES(*s, src_w, src_h);
+    if (LANES_AND(interior | ~valid)) {
+        sample_interior(s, &interior, src, src_step, out, count, fill);
         return;
     }
 
     /* the border: clamped addresses, neighbours outside the frame take the fill */
     /* xs, ys in (-1, w) x (-1, h): floor(v) = (int)(v + 1) - 1 */
-    const VF xs = valid ? s.xd : (VF)0.f, ys = valid ? s.yd : (VF)0.f;
+    const VF xs = valid ? s->xd : (VF)0.f, ys = valid ? s->yd : (VF)0.f;
     const VI ix = CVT_I(xs + (VF)1.f) - (VI)1, iy = CVT_I(ys + (VF)1.f) - (VI)1;
     const VF ax = xs - CVT_F(ix), ay = ys - CVT_F(iy);
     const VF w00 = ((VF)1.f - ax) * ((VF)1.f - ay), w01 = ax * ((VF)1.f - ay);
@@ -377,7 +455,7 @@ INLINE void sample_run(run_source s, __global const PIXEL_T *src, int src_step, 
         const VF v10 = m10 ? LOADF(src + c, a10) : fc;
         const VF v11 = m11 ? LOADF(src + c, a11) : fc;
         const VF v = valid ? w00 * v00 + w01 * v01 + w10 * v10 + w11 * v11 : fc;
-        store_plane(out, c, TO_PIXELS(v), count);
+        STORE_PLANE(out, c, TO_PIXELS(v), count);
     }
 }
 
@@ -387,7 +465,7 @@ INLINE void sample_run(run_source s, __global const PIXEL_T *src, int src_step, 
  * root, division) with the other's. */
 INLINE void undistort_item(__global const PIXEL_T *src, int src_step, int src_w, int src_h,
                            __global PIXEL_T *dst, int dst_step, int dst_w,
-                           int X0, int Y, __global const float *radial, const int with_k2,
+                           int X0, int Y, __global const float *radial,
                            real_t k1, real_t k2, real_t ru2_scale, real_t xc, real_t yc,
                            real_t x0, real_t y0, real_t sx, real_t sy, float4 fill)
 {
@@ -396,17 +474,18 @@ INLINE void undistort_item(__global const PIXEL_T *src, int src_step, int src_w,
     VI inside = (VI)-1;
 #pragma unroll
     for (int r = 0; r < RUNS; ++r) {
-        s[r] = source_of_run(X0 + r * RUN, Y, radial, with_k2, k1, k2, ru2_scale, xc, yc, x0, y0, sx, sy);
-        interior[r] = interior_lanes(s[r], src_w, src_h);
+        source_of_run(&s[r], X0 + r * RUN, Y, radial, k1, k2, ru2_scale, xc, yc, x0, y0, sx, sy);
+        interior[r] = INTERIOR_LANES(s[r], src_w, src_h);
         inside &= interior[r];
     }
     __global PIXEL_T *row = dst + (size_t)Y * dst_step;
     if (X0 + RUNS * RUN <= dst_w) {
-        if (lanes_and(inside)) {
-#if USE_GATHER
+        const VI all = (VI)-1;
+        if (LANES_AND(inside)) {
+#if USE_WORDS
             /* a hint for the next item's source lines: right of this item's last lane, both rows */
-            __global const uchar *next = src + (size_t)(int)s[RUNS - 1].yd.sf * src_step
-                                         + (size_t)(int)s[RUNS - 1].xd.sf * CN;
+            __global const uchar *next = src + (size_t)(int)LAST_LANE(s[RUNS - 1].yd) * src_step
+                                         + (size_t)(int)LAST_LANE(s[RUNS - 1].xd) * CN;
 #pragma unroll
             for (int k = 1; k <= 3; ++k) {
                 __builtin_prefetch(next + 64 * k, 0, 3);
@@ -416,19 +495,19 @@ INLINE void undistort_item(__global const PIXEL_T *src, int src_step, int src_w,
             /* the common case, in one block */
 #pragma unroll
             for (int r = 0; r < RUNS; ++r)
-                sample_interior(s[r], (VI)-1, src, src_step, row + (size_t)(X0 + r * RUN) * CN, RUN, fill);
+                sample_interior(&s[r], &all, src, src_step, row + (size_t)(X0 + r * RUN) * CN, RUN, fill);
             return;
         }
-#if USE_GATHER
+#if USE_WORDS
         /* lanes interior or without a source (a pincushion's canvas edge): together too */
-        VI ok = (VI)-1;
+        VI ok = all;
 #pragma unroll
         for (int r = 0; r < RUNS; ++r)
-            ok &= interior[r] | ~valid_lanes(s[r], src_w, src_h);
-        if (lanes_and(ok)) {
+            ok &= interior[r] | ~VALID_LANES(s[r], src_w, src_h);
+        if (LANES_AND(ok)) {
 #pragma unroll
             for (int r = 0; r < RUNS; ++r)
-                sample_interior(s[r], interior[r], src, src_step, row + (size_t)(X0 + r * RUN) * CN, RUN, fill);
+                sample_interior(&s[r], &interior[r], src, src_step, row + (size_t)(X0 + r * RUN) * CN, RUN, fill);
             return;
         }
 #endif
@@ -438,7 +517,7 @@ INLINE void undistort_item(__global const PIXEL_T *src, int src_step, int src_w,
     for (int r = 0; r < RUNS; ++r) {
         const int x = X0 + r * RUN;
         if (x < dst_w)
-            sample_run(s[r], src, src_step, src_w, src_h, row + (size_t)x * CN,
+            sample_run(&s[r], src, src_step, src_w, src_h, row + (size_t)x * CN,
                        dst_w - x < RUN ? dst_w - x : RUN, fill);
     }
 }
@@ -454,12 +533,8 @@ __kernel void undistort(__global const PIXEL_T *src, int src_step, int src_w, in
     const int X0 = get_global_id(0) * (RUN * RUNS), Y = get_global_id(1);
     if (X0 >= dst_w || Y >= dst_h)
         return;
-    if (k2 == 0.f)
-        undistort_item(src, src_step, src_w, src_h, dst, dst_step, dst_w, X0, Y, radial, 0,
-                       k1, k2, ru2_scale, xc, yc, x0, y0, sx, sy, fill);
-    else
-        undistort_item(src, src_step, src_w, src_h, dst, dst_step, dst_w, X0, Y, radial, 1,
-                       k1, k2, ru2_scale, xc, yc, x0, y0, sx, sy, fill);
+    undistort_item(src, src_step, src_w, src_h, dst, dst_step, dst_w, X0, Y, radial,
+                   k1, k2, ru2_scale, xc, yc, x0, y0, sx, sy, fill);
 }
 
 /* A batch of frames, one per index of dimension 2, each with its own
@@ -475,19 +550,16 @@ __kernel void undistort_batch(__global const PIXEL_T *src, int src_step, int src
     __global const real_t *p = params + ZC_NPARAMS * n;
     __global const PIXEL_T *s = src + (size_t)n * src_frame_step;
     __global PIXEL_T *d = dst + (size_t)n * dst_frame_step;
-    if (ZC_K2_OF(p) == 0.f)
-        undistort_item(s, src_step, src_w, src_h, d, dst_step, dst_w, X0, Y, radial + RADIAL_N * n, 0,
-                       ZC_FRAME_PARAMS(p), fill);
-    else
-        undistort_item(s, src_step, src_w, src_h, d, dst_step, dst_w, X0, Y, radial + RADIAL_N * n, 1,
-                       ZC_FRAME_PARAMS(p), fill);
+    undistort_item(s, src_step, src_w, src_h, d, dst_step, dst_w, X0, Y, radial + RADIAL_N * n,
+                   ZC_FRAME_PARAMS(p), fill);
 }
 
 /* How this program was built, as the preprocessor saw it (for `zoomcorr info`
- * and the benchmark record): out = {USE_GATHER, RUN, RUNS}. */
+ * and the benchmark record): out = {USE_GATHER, RUN, RUNS, ZC_ISA_BITS}. */
 __kernel void build_info(__global int *out)
 {
     out[0] = USE_GATHER;
     out[1] = RUN;
     out[2] = RUNS;
+    out[3] = ZC_ISA_BITS;
 }

@@ -109,10 +109,11 @@ __kernel void undistort_batch(__global const PIXEL_T *src, int src_step, int src
                     ZC_FRAME_PARAMS(p), fill);
 }
 
-/* How this program was built (zoomcorr info, the benchmark record): {gathers, pixels per run, runs}. */
+/* How this program was built (zoomcorr info, the benchmark record): {gathers, pixels per run, runs, ISA bits}. */
 __kernel void build_info(__global int *out)
 {
     out[0] = 0;
     out[1] = 1;
     out[2] = 1;
+    out[3] = ZC_ISA_BITS;
 }

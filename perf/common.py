@@ -89,12 +89,31 @@ def environment(queue=None):
            "cpus": os.cpu_count(), "python": platform.python_version(), "numpy": np.__version__,
            "opencv": cv2.__version__, "opencv_threads": cv2.getNumThreads(),
            "pyopencl": cl.VERSION_TEXT, "pocl_max_pthread_count": os.environ.get("POCL_MAX_PTHREAD_COUNT")}
+    from ..host.cpu import cpu_summary
+
+    env["cpu"] = cpu_summary()
     if queue is not None:
         d = queue.device
         env.update(device=d.name.strip(), device_type=cl.device_type.to_string(d.type),
                    platform=d.platform.name.strip(), platform_version=d.platform.version.strip(),
-                   driver=d.driver_version.strip(), compute_units=d.max_compute_units)
+                   driver=d.driver_version.strip(), device_version=d.version.strip(),
+                   compute_units=d.max_compute_units, kernel_config=kernel_configs(queue))
     return env
+
+
+def kernel_configs(queue):
+    """The corrector kernel's shape in use for uint8 gray and BGR on ``queue``'s device, and where it came from."""
+    from ..host.corrector import Corrector
+    from ..host.tuner import tuned_entry
+
+    out = {}
+    for name, shape in (("uint8_gray", (8, 8)), ("uint8_bgr", (8, 8, 3))):
+        corr = Corrector(shape, np.uint8, context=queue.context, queue=queue, backend="opencl")
+        info = corr.build_info()
+        out[name] = {**corr.config.to_dict(), "gathers_in_use": info["gathers"], "compiler_isa": info["isa"],
+                     "from": "tuner" if tuned_entry(queue.device, np.uint8, len(shape) == 3 and 3 or 1)
+                     else "device default"}
+    return out
 
 
 def write_json(path, data):

@@ -8,7 +8,7 @@ uint8), the median time per frame after warm-up of:
 - ``zoomcorr_k2``: the same with a second coefficient (k2 != 0, the radial
   table and its Newton step), the same sweep of k1;
 - ``zoomcorr_nogather``: the same as ``zoomcorr`` with the tuned kernel's
-  AVX-512 gathers off (plain loads), so the record shows what they bring;
+  gathers off (its word reads lane by lane), so the record shows what they bring;
 - ``zoomcorr_batch``: the same through ``correct_batch`` (8 frames a call);
 - ``zoomcorr_device``: frames already on the device, result left there
   (no host<->device transfers);
@@ -20,7 +20,12 @@ uint8), the median time per frame after warm-up of:
 - ``ffmpeg_lenscorrection``: FFmpeg's own ``lenscorrection`` filter (bilinear),
   on the same frames in an FFmpeg process (see :func:`ffmpeg_lenscorrection`),
   what a user of FFmpeg's filters would otherwise choose;
-- ``numpy_twin``: the NumPy reference (720x576 only, it is slow).
+- ``numpy_twin``: the NumPy reference (720x576 only, it is slow);
+- ``memcpy``: a copy of the frame into the output (``np.copyto``), the floor
+  any corrector that reads and writes the frame once is measured against.
+
+The JSON's ``environment`` names the CPU, its vector ISA and the kernel
+shape in use (tuned or the device's default).
 
 All of a case's contenders are timed in interleaved rounds (each round calls
 each once), so that a shared machine's drifts hit them alike; the ratios are
@@ -177,7 +182,10 @@ def bench_case(w, h, channels, repeats, with_twin, backends=()):
             other(f, m, out=out)
         extra[f"zoomcorr_{name}"] = (zc_other, 1)
 
-    fns = {**extra, "zoomcorr": (zc, 1), "zoomcorr_k2": (zc_k2, 1), "zoomcorr_nogather": (zc_nogather, 1),
+    def memcpy():
+        np.copyto(out, nxt()[0])
+
+    fns = {**extra, "memcpy": (memcpy, 1), "zoomcorr": (zc, 1), "zoomcorr_k2": (zc_k2, 1), "zoomcorr_nogather": (zc_nogather, 1),
            "zoomcorr_device": (zc_device, 1), "zoomcorr_batch": (zc_batch, len(frames)),
            "cv_remap_16sc2": (cv16, 1), "cv_remap_32fc1": (cv32, 1),
            "cv_initmap_remap": (cv_init, 1), "cv_undistort": (cv_und, 1)}
@@ -314,12 +322,11 @@ def main(argv=None):
                   "k2_cost": v["zoomcorr_k2"]["ms"] / v["zoomcorr"]["ms"],
                   "k2_vs_remap_16sc2": v["cv_remap_16sc2"]["ms"] / v["zoomcorr_k2"]["ms"],
                   "gathers_gain": v["zoomcorr_nogather"]["ms"] / v["zoomcorr"]["ms"],
+                  "memcpys": v["zoomcorr"]["ms"] / v["memcpy"]["ms"],
                   "vs_ffmpeg_lenscorrection": (v["ffmpeg_lenscorrection"]["ms"] / v["zoomcorr"]["ms"]
                                                if "ffmpeg_lenscorrection" in v else None)}
               for k, v in results.items()}
-    corr = Corrector((8, 8), np.uint8)
-    env = environment(corr.queue)
-    env["kernel_config"] = {"uint8": corr.config.to_dict(), "avx512_gathers": corr.build_info()["gathers"]}
+    env = environment(Corrector((8, 8), np.uint8, backend="opencl").queue)
     data = {"environment": env, "results": results, "ratios": ratios,
             "command": "zoomcorr bench" + (" --quick" if args.quick else "")}
     out = write_json(args.output, data)

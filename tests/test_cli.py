@@ -34,7 +34,8 @@ def test_info_lists_devices():
     r = run("info")
     assert r.returncode == 0, r.stderr
     assert "platform 0:" in r.stdout and "chosen:" in r.stdout
-    assert "corrector on it (uint8): tuned kernel" in r.stdout and "AVX-512 gathers" in r.stdout
+    assert "corrector on it (uint8 BGR): tuned kernel" in r.stdout and "vector gathers" in r.stdout
+    assert "CPU: " in r.stdout and "vector ISA" in r.stdout and "tuning cache: " in r.stdout
 
 
 def test_gathers_switch(monkeypatch):

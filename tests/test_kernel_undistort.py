@@ -343,8 +343,12 @@ def test_kernel_config_for_device(monkeypatch):
     from zoomcorr import InputError
 
     _, queue = default_context()
+    from zoomcorr.host.kernelconfig import vector_width
+
     cfg = KernelConfig.for_device(queue.device, np.uint8)
-    assert cfg.strategy == "tuned" and cfg.item_pixels == 64 and cfg.gather  # a CPU device (PoCL)
+    # a CPU device (PoCL): runs as wide as its native float vectors, never wider
+    assert cfg.strategy == "tuned" and cfg.run == vector_width(queue.device) and cfg.gather
+    assert cfg.run <= max(4, queue.device.native_vector_width_float) and cfg.item_pixels == 4 * cfg.run
     assert KernelConfig.for_device(queue.device, np.float32).runs == 2
     with pytest.raises(dataclasses.FrozenInstanceError):
         cfg.run = 8

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import re
 import sys
 import time
@@ -67,11 +68,45 @@ def cmd_info(args):
     print(f"backend auto would choose: {choose_backend('auto')} (ZOOMCORR_BACKEND=opencl|vulkan|auto overrides)")
     from .host.corrector import Corrector
 
-    corr = Corrector((16, 16), np.uint8)
+    from .host.cpu import cpu_line
+    from .host.tuner import cache_path, tuned_entry
+
+    print(f"CPU: {cpu_line()}")
+    corr = Corrector((16, 16, 3), np.uint8, backend="opencl")
     info = corr.build_info()
-    print(f"corrector on it (uint8): {corr.config.describe()}; AVX-512 gathers "
-          f"{'in use' if info['gathers'] else 'not in use'} (ZOOMCORR_GATHER=0 turns them off, "
+    kept = tuned_entry(corr.queue.device, np.uint8, 3)
+    source = "kept by the tuner" if kept else "the device's default; `zoomcorr tune` times the others"
+    print(f"corrector on it (uint8 BGR): {corr.config.describe()} ({source}); vector gathers "
+          f"{'in use' if info['gathers'] else 'not in use'}; the kernel compiler targets "
+          f"{' '.join(info['isa']) or 'no vector ISA it reports'} (ZOOMCORR_GATHER=0 turns gathers off, "
           f"ZOOMCORR_KERNEL=portable|tuned picks the kernel)")
+    print(f"tuning cache: {cache_path()} (ZOOMCORR_CACHE_DIR overrides)")
+    return 0
+
+
+def cmd_tune(args):
+    from .host.cpu import cpu_line
+    from .host.device import default_context
+    from .host.pixels import CHANNELS
+    from .host.tuner import cache_path, tune
+
+    _, queue = default_context()
+    print(f"tuning the corrector's kernel on {queue.device.name.strip()}; CPU: {cpu_line()}")
+    dtype = np.dtype(args.dtype)
+    channels = CHANNELS if args.channels is None else (args.channels,)
+    results = []
+    for cn in channels:
+        print(f"{dtype} with {cn} channel{'s' if cn > 1 else ''}, {args.size[0]}x{args.size[1]} frames:")
+        print(f"  {'shape':<36} {'build+first s':>13} {'ms/frame':>9}")
+        res = tune(dtype, cn, shape=(args.size[1], args.size[0]), save=not args.dry_run,
+                   progress=lambda r: print(f"  {r['short']:<36} {r['build_s']:>13.2f} {r['ms']:>9.2f}", flush=True))
+        best = min(res["table"], key=lambda r: r["ms"])
+        default = res["table"][0]
+        print(f"  fastest: {best['short']} ({default['ms'] / best['ms']:.2f}x the device's default)")
+        results.append(res)
+    print(f"{'not kept (--dry-run)' if args.dry_run else f'kept in {cache_path()}'}")
+    if args.json:
+        print(json.dumps(results))
     return 0
 
 
@@ -459,6 +494,20 @@ def build_parser():
                        description="List OpenCL platforms and devices, and the one zoomcorr chooses.")
     p.set_defaults(func=cmd_info)
 
+    p = sub.add_parser("tune", help="time the corrector kernel's shapes on this device and keep the fastest",
+                       description="Time the tuned kernel's candidate shapes (runs per work-item, gathers, "
+                                   "run width) on real-size frames with the parameters changing every frame, "
+                                   "print the table, and keep the fastest per pixel type and channel count in "
+                                   "the tuning cache, which later processes read. Long jobs (video, pipe, "
+                                   "GStreamer, batch) do this on their own at first use; ZOOMCORR_TUNE=0 "
+                                   "turns that off.")
+    p.add_argument("--dtype", choices=("uint8", "uint16", "float32"), default="uint8")
+    p.add_argument("--channels", type=int, choices=(1, 3, 4), help="one channel count (default: 1, 3 and 4)")
+    p.add_argument("--size", type=_size, default=(1920, 1080), metavar="WxH", help="frame size timed (1920x1080)")
+    p.add_argument("--dry-run", action="store_true", help="print the table, keep nothing")
+    p.add_argument("--json", action="store_true", help="the results as JSON on the last line")
+    p.set_defaults(func=cmd_tune)
+
     p = sub.add_parser("correct", help="undistort an image or a video (file or stream)",
                        description="Undistort an image (PNG, JPEG, TIFF, BMP) or a video with the division "
                                    "model x_u = c + (x_d - c) / (1 + k1 r_d^2 + k2 r_d^4): given --k1 [--k2] "
@@ -651,7 +700,9 @@ def main(argv=None):
         args.rest = [a for a in rest if a not in (*kinds, "--")]
     else:
         args = parser.parse_args(argv)
-    if not args.debug:
+    if args.debug:
+        os.environ["ZOOMCORR_DEBUG"] = "1"      # the kernel compiler's output too (host/device.py)
+    else:
         warnings.showwarning = _one_line_warning
     try:
         return args.func(args)

@@ -155,7 +155,9 @@ def run_demo(out_dir="demo-out", log=sys.stderr):
     # 5. correction: the video path end to end, and per-frame error in memory
     video = correct_video(out / "flight_distorted.mp4", out / "flight_corrected.mp4", Calibration.load(out / "lens.json"),
                           focal_log=out / "focal_log.csv", progress=False, log=log)
-    corr = Corrector(frames[0].shape, np.uint8)
+    from .host.cpu import cpu_summary
+
+    corr = Corrector(frames[0].shape, np.uint8, tune=True)     # a long job: tuned (once per machine)
     errors, geom_err, times = [], [], []
     margin = 8
     for fr, truth, f in zip(frames, truths, focals):
@@ -196,6 +198,8 @@ def run_demo(out_dir="demo-out", log=sys.stderr):
         "corrector_frames_per_s": round(1.0 / statistics.median(times[5:]), 1),
         "video": {k: (round(v, 3) if isinstance(v, float) else v) for k, v in video.items()},
         "device": corr.queue.device.name.strip(),
+        "cpu": cpu_summary(),
+        "kernel": corr.config.short() if corr.config is not None else corr.backend,
         "outputs": ["lens.json", "law.png", "before_after.jpg", "flight_distorted.mp4", "flight_corrected.mp4",
                     "focal_log.csv", "summary.json"],
         "seconds": round(time.perf_counter() - t_start, 1),

@@ -151,7 +151,7 @@ class Calibration:
             raise InputError(f"{where}.frame_size must be at least 2x2, got {w}x{h}")
         if "law" not in d:
             raise InputError(f"{where} misses 'law'")
-        law = ZoomLaw.from_dict(d["law"], where + ".law")
+        law = ZoomLaw.from_dict(d["law"], where + ".law").check(w, h, where + ".law")
         samples = d.get("samples", [])
         if not isinstance(samples, list) or not all(isinstance(s, dict) for s in samples):
             raise InputError(f"{where}.samples must be a list of objects")

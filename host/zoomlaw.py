@@ -92,15 +92,22 @@ class Piecewise:
 ZERO = Polynomial((0.0,))
 
 
+def _finite(where, name, value):
+    v = float(value)
+    if not math.isfinite(v):
+        raise InputError(f"{where}.{name} is {value!r}; expected a finite number")
+    return v
+
+
 def curve_from_dict(d, where="curve"):
-    """Rebuild a curve from :meth:`to_dict`'s output, with clear errors."""
+    """Rebuild a curve from :meth:`to_dict`'s output, with clear errors (every number finite)."""
     if not isinstance(d, dict) or "kind" not in d:
         raise InputError(f"{where} must be an object with a 'kind', got {d!r:.80}")
     kind = d["kind"]
     try:
         if kind == "table":
-            f = tuple(float(v) for v in d["focal_mm"])
-            v = tuple(float(v) for v in d["values"])
+            f = tuple(_finite(where, "focal_mm", v) for v in d["focal_mm"])
+            v = tuple(_finite(where, "values", v) for v in d["values"])
             if len(f) != len(v) or len(f) < 1 or any(b <= a for a, b in zip(f, f[1:])):
                 raise InputError(f"{where}: table needs equal-length focal_mm (increasing) and values")
             return Table(f, v)
@@ -108,11 +115,11 @@ def curve_from_dict(d, where="curve"):
             var = d.get("variable", "f")
             if var not in ("f", "1/f"):
                 raise InputError(f"{where}: polynomial variable must be 'f' or '1/f', got {var!r}")
-            return Polynomial(tuple(float(c) for c in d["coeffs"]), var)
+            return Polynomial(tuple(_finite(where, "coeffs", c) for c in d["coeffs"]), var)
         if kind == "rational":
-            return Rational(float(d["a"]), float(d["b"]), float(d["c"]))
+            return Rational(*(_finite(where, k, d[k]) for k in ("a", "b", "c")))
         if kind == "piecewise":
-            return Piecewise(float(d["breakpoint_mm"]), curve_from_dict(d["below"], where + ".below"),
+            return Piecewise(_finite(where, "breakpoint_mm", d["breakpoint_mm"]), curve_from_dict(d["below"], where + ".below"),
                              curve_from_dict(d["above"], where + ".above"))
     except (KeyError, TypeError, ValueError) as exc:
         if isinstance(exc, InputError):
@@ -192,6 +199,33 @@ class ZoomLaw:
             curves[name] = curve_from_dict(d[name], f"{where}.{name}")
         choices = d.get("choices")
         return cls(focal_range_mm=(lo, hi), choices=dict(choices) if isinstance(choices, dict) else None, **curves)
+
+    def check(self, width, height, where="law", n=9):
+        """Refuse a law that is not finite, or leaves the model's domain, over its focal range.
+
+        Evaluated at ``n`` focal lengths spread over the range (in 1/f, as
+        the laws are smooth in it) and at both ends, on a ``width`` x
+        ``height`` frame. Raises :class:`InputError` naming ``where``, the
+        curve or focal length, and what was expected.
+        """
+        lo, hi = self.focal_range_mm
+        for f in sorted({lo, hi, *(1.0 / np.linspace(1.0 / lo, 1.0 / hi, n))}):
+            values = {}
+            for name in self.PARAMETERS:
+                try:
+                    with np.errstate(all="ignore"):
+                        values[name] = float(getattr(self, name)(f))
+                except (ArithmeticError, ValueError) as exc:
+                    raise InputError(f"{where}.{name} cannot be evaluated at {f:g} mm ({type(exc).__name__}: "
+                                     f"{exc}); expected a finite curve over {lo:g}-{hi:g} mm") from None
+                if not math.isfinite(values[name]):
+                    raise InputError(f"{where}.{name} is {values[name]} at {f:g} mm; expected a finite value "
+                                     f"over the focal range {lo:g}-{hi:g} mm")
+            try:
+                DivisionModel(**values).check_domain(width, height)
+            except InputError as exc:
+                raise InputError(f"{where} at {f:g} mm: {str(exc).splitlines()[0]}") from None
+        return self
 
 
 #: The paper's camera: 720x576 (PAL), 3-50 mm, the law of eqs. (15)-(17), with

@@ -69,3 +69,31 @@ def test_table_is_linear_between_samples():
 def test_bad_law_dicts(d, match):
     with pytest.raises(InputError, match=match):
         ZoomLaw.from_dict(d)
+
+
+def _calibration_file(tmp_path, law_changes):
+    from zoomcorr import Calibration
+
+    d = Calibration.paper_camera().to_dict()
+    law_changes(d["law"])
+    path = tmp_path / "lens.json"
+    path.write_text(json.dumps(d))
+    return path
+
+
+@pytest.mark.parametrize("change,field,expected", [
+    (lambda law: law["k1"]["above"].update(a=1e300), "law at", "outside the model's domain"),
+    (lambda law: law["xc"].update(coeffs=[float("nan"), 332.0]), "law.xc.coeffs", "expected a finite number"),
+    (lambda law: law["yc"].update(coeffs=[0.0, 5000.0]), "law at", "outside"),
+    (lambda law: law.update(k1={"kind": "polynomial", "coeffs": [-1e-5]}), "law at", "domain"),
+], ids=["huge-coefficient", "nan-coefficient", "centre-off-frame", "k1-beyond-domain"])
+def test_a_calibration_is_checked_at_load(tmp_path, change, field, expected):
+    """Every number finite and the law inside the model's domain over its range: one line naming the
+    file, the field and what was expected (a coefficient of 1e300 once gave a ZeroDivisionError)."""
+    from zoomcorr import Calibration
+
+    path = _calibration_file(tmp_path, change)
+    with pytest.raises(InputError) as info:
+        Calibration.load(path)
+    msg = str(info.value)
+    assert "lens.json" in msg and field in msg and expected in msg and "\n" not in msg, msg

@@ -90,8 +90,7 @@ def run_synthetic(quick, aero):
                 rows.append({"set": set_name, "source": src_name, "true": [m.k1, m.xc, m.yc],
                              "estimate": [est.k1, est.xc, est.yc],
                              "rmse": checkpoint_rmse(m, est.model, W, H), "confident": est.confident,
-                             "reasons": est.reasons, "seconds": est.seconds,
-                             "search_seconds": est.search_seconds})
+                             "reasons": est.reasons, "seconds": est.seconds})
                 print(f"{set_name} {src_name:8s} k1={m.k1: .3e} c=({m.xc:.1f},{m.yc:.1f}) "
                       f"rmse={rows[-1]['rmse']:.3f} conf={est.confident} {est.seconds:.2f}s", flush=True)
     return rows

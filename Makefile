@@ -20,7 +20,7 @@ install: $(STAMP)
 	$(PY) -m pip install -q --disable-pip-version-check --no-deps --no-build-isolation --force-reinstall .
 
 # The Vulkan backend's tests run in a process of their own: Mesa's lavapipe and PoCL
-# each bring an LLVM, and one process holding both aborted once (host/vulkan.py).
+# each bring an LLVM, and one process holding both aborted once (host/backends/vulkan.py).
 test: install
 	cd tests && ../$(VENV)/bin/pytest -q -p no:cacheprovider --ignore=test_vulkan.py
 	cd tests && ../$(VENV)/bin/pytest -q -p no:cacheprovider test_vulkan.py

@@ -2,79 +2,33 @@
 
 from __future__ import annotations
 
-import os
 import threading
 
 import numpy as np
 
-from .device import build_program, default_context
+from .backends import BACKENDS, choose_backend, make_backend  # noqa: F401 - BACKENDS, choose_backend re-exported
 from .errors import InputError
 from .geometry import Geometry, resolve_geometry
-from .kernelconfig import FRAME_PARAMS, KernelConfig
+from .kernelconfig import FRAME_PARAMS
 from .model import RADIAL_N, DivisionModel
 from .pixels import describe, fill_values, frame_layout
 
 
-#: The ISA macros the kernels report (``ZC_ISA_BITS`` of ``kernels/frame.h``), bit by bit.
-ISA_BITS = ("sse4.2", "avx", "avx2", "fma", "avx512f", "avx512bw", "avx512vbmi", "neon")
-
-
 def gathers_in_use(context=None):
-    """Whether uint8 correctors on ``context``'s device read with vector gathers (AVX2 or AVX-512).
+    """Whether uint8 correctors on ``context``'s OpenCL device read with vector gathers (AVX2 or AVX-512).
 
     Asked of the corrector's own program (:meth:`Corrector.build_info`), so
     it is the kernel's preprocessor test that answers.
     """
-    if context is None:
-        context, _ = default_context()
-    return Corrector((16, 16), np.uint8, context=context).build_info()["gathers"]
-
-
-BACKENDS = ("opencl", "vulkan", "auto")
-
-
-def choose_backend(backend=None, context=None):
-    """The backend a Corrector runs on: ``backend``, else ``ZOOMCORR_BACKEND``, else "auto".
-
-    "auto": OpenCL when a context is given or its chosen device is a GPU;
-    else Vulkan when wgpu sees a GPU adapter; else OpenCL on the CPU.
-    """
-    backend = backend or os.environ.get("ZOOMCORR_BACKEND") or "auto"
-    if backend not in BACKENDS:
-        raise InputError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
-    if backend != "auto":
-        if backend == "vulkan" and context is not None:
-            raise InputError("an OpenCL context was given with backend='vulkan'; use one or the other")
-        return backend
-    if context is not None:
-        return "opencl"
-    import pyopencl as cl
-
-    from .device import choose_device
-
-    try:
-        if choose_device().type & cl.device_type.GPU:
-            return "opencl"
-    except Exception:  # noqa: BLE001, S110 - no OpenCL at all: see whether Vulkan has a GPU
-        pass
-    from .vulkan import probe_adapters
-
-    if any(a["type"] in ("DiscreteGPU", "IntegratedGPU") for a in probe_adapters()):
-        return "vulkan"
-    return "opencl"
-
-
-def _round_up(n, m):
-    return (n + m - 1) // m * m
+    return Corrector((16, 16), np.uint8, context=context, backend="opencl").build_info()["gathers"]
 
 
 class Corrector:
-    """Undistort frames of one shape and dtype on an OpenCL device.
+    """Undistort frames of one shape and dtype, on the backend chosen (OpenCL, Vulkan or the NumPy twin).
 
-    A plan: the program is built, the kernels made and the device buffers
-    allocated once; every call then only copies the frame, sets the frame's
-    parameters as kernel arguments and launches. The parameters may change on
-    every frame.
+    A plan: the backend builds its kernel and buffers once; every call then
+    only checks the frame, computes the frame's parameters and hands them to
+    the backend. The parameters may change on every frame.
 
     Parameters
     ----------
@@ -103,12 +57,13 @@ class Corrector:
         type and channel count (about 2 s, once per machine; see
         :mod:`zoomcorr.host.tuner`). For long jobs: the video, pipe,
         GStreamer and batch paths pass True.
-    backend : {"opencl", "vulkan", "auto"}, optional
-        Where the kernel runs: OpenCL (``kernels/undistort*.cl``) or Vulkan
-        through wgpu (``kernels/undistort.wgsl``, :mod:`zoomcorr.host.vulkan`);
+    backend : {"opencl", "vulkan", "numpy", "auto"}, optional
+        Where the kernel runs (:mod:`zoomcorr.host.backends`): OpenCL
+        (``kernels/undistort*.cl``), Vulkan through wgpu
+        (``kernels/undistort.wgsl``), or the NumPy twin (slow; for checks);
         "auto" (default, or ``ZOOMCORR_BACKEND``): a GPU through whichever API
         has one, else OpenCL on the CPU. ``corr.backend`` says which runs.
-        Everything but the launch is shared: geometry, model, checks.
+        Everything but the kernel is shared: geometry, model, checks.
 
     Notes
     -----
@@ -141,78 +96,41 @@ class Corrector:
         self._lock = threading.Lock()
         self._same = Geometry.same(self.width, self.height)
         self.backend = choose_backend(backend, context)
-        if self.backend == "vulkan":
-            from .vulkan import VulkanPlan
+        self._backend = make_backend(self.backend, self.height, self.width, self.channels, self.dtype,
+                                     context=context, queue=queue, config=config, tune=tune)
 
-            self._vulkan = VulkanPlan(self.height, self.width, self.channels, self.dtype)
-            self.context = self.queue = self.config = None
-            return
-        self._init_opencl(context, queue, config, tune)
+    # -- what runs it ----------------------------------------------------------
+    @property
+    def context(self):
+        """The OpenCL context (device arrays live there); None on the other backends."""
+        return self._backend.context
 
-    def _init_opencl(self, context, queue, config, tune):
-        import pyopencl as cl
+    @property
+    def queue(self):
+        """The OpenCL queue; None on the other backends."""
+        return self._backend.queue
 
-        if context is None:
-            context, default_queue = default_context()
-            queue = queue or default_queue
-        self.context = context
-        self.queue = queue or cl.CommandQueue(context)
-        if tune and config is None:
-            from .tuner import ensure_tuned
-
-            ensure_tuned(self.dtype, self.channels, self.context, self.queue)
-        self.config = config or KernelConfig.for_device(self.queue.device, self.dtype, channels=self.channels)
-        if not isinstance(self.config, KernelConfig):
-            raise InputError(f"config must be a KernelConfig, got {type(self.config).__name__}")
-        self._build_info = None
-        self.program = build_program(context, self.config.source, self.config.defines(self.dtype, self.channels))
-        # Kernel objects are kept: each `program.name` lookup makes a new one.
-        image_args = [None, np.int32, np.int32, np.int32, None, np.int32, np.int32, np.int32]
-        self._k_frame = cl.Kernel(self.program, "undistort")
-        self._k_frame.set_scalar_arg_dtypes(image_args + [None] + [np.float32] * len(FRAME_PARAMS) + [None])
-        self._k_batch = cl.Kernel(self.program, "undistort_batch")
-        self._k_batch.set_scalar_arg_dtypes(image_args + [np.int32, np.int32, None, None, None])
-        # the radial table of a k2 = 0 frame is never read
-        self._no_table = cl.Buffer(context, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR,
-                                   hostbuf=np.zeros(RADIAL_N, np.float32))
-        self._frame_elems = self.height * self.width * self.channels
-        self._buffers = {}
-        # CPU devices (PoCL) share the host's memory: frames are used in place there
-        dev = self.queue.device
-        self._host_memory = bool(dev.type & cl.device_type.CPU) and os.environ.get("ZOOMCORR_ZERO_COPY", "1") != "0"
-
-    # -- helpers -----------------------------------------------------------
-    def _buffer(self, key, nbytes, flags):
-        """A device buffer of at least ``nbytes``, reused between calls."""
-        import pyopencl as cl
-
-        buf = self._buffers.get(key)
-        if buf is None or buf.size < nbytes:
-            buf = cl.Buffer(self.context, flags, max(int(nbytes), 1))
-            self._buffers[key] = buf
-        return buf
+    @property
+    def config(self):
+        """The OpenCL kernel's :class:`KernelConfig`; None on the other backends."""
+        return self._backend.config
 
     def build_info(self):
-        """How the plan's program was built, as its preprocessor saw it.
+        """What the backend built: ``backend``, ``device``, ``kernel`` (a line), and its own details.
 
-        Returns
-        -------
-        dict
-            ``gathers`` (bool: vector gathers in use), ``run`` (pixels per
-            run), ``runs`` (runs per work-item) and ``isa`` (the vector ISA
-            macros the kernel compiler defined, e.g. ``["sse4.2", "avx",
-            "avx2", "fma"]``).
+        On OpenCL, as the program's preprocessor saw it: ``gathers`` (vector
+        gathers in use), ``run``, ``runs`` and ``isa`` (the vector ISA macros
+        the kernel compiler defined).
         """
-        import pyopencl as cl
+        return self._backend.build_info()
 
-        if self._build_info is None:
-            res = np.zeros(4, np.int32)
-            buf = cl.Buffer(self.context, cl.mem_flags.WRITE_ONLY, res.nbytes)
-            cl.Kernel(self.program, "build_info")(self.queue, (1,), None, buf)
-            cl.enqueue_copy(self.queue, res, buf)
-            isa = [name for bit, name in enumerate(ISA_BITS) if int(res[3]) >> bit & 1]
-            self._build_info = {"gathers": bool(res[0]), "run": int(res[1]), "runs": int(res[2]), "isa": isa}
-        return self._build_info
+    def describe(self):
+        """One line: the backend, its device and its kernel."""
+        return self._backend.describe()
+
+    def device_name(self):
+        """The device the kernel runs on."""
+        return self._backend.device_name()
 
     def geometry(self, models):
         """The output :class:`Geometry` for one model or a batch of them."""
@@ -235,8 +153,9 @@ class Corrector:
 
         want = tuple(lead) + self.shape
         on_device = isinstance(frames, cla.Array)
-        if on_device and self.backend == "vulkan":
-            raise InputError("the Vulkan backend takes NumPy frames; device arrays are pyopencl's (backend='opencl')")
+        if on_device and not self._backend.device_arrays:
+            raise InputError(f"the {self.backend} backend takes NumPy frames; device arrays are pyopencl's "
+                             "(backend='opencl')")
         if not on_device and not isinstance(frames, np.ndarray):
             raise InputError(f"frame must be a NumPy or pyopencl array, got {type(frames).__name__}")
         if frames.dtype != self.dtype or tuple(frames.shape) != want:
@@ -246,27 +165,21 @@ class Corrector:
             raise InputError(
                 f"frame must be C-contiguous, got a strided {describe(frames)} view; "
                 "pass np.ascontiguousarray(frame)")
-        if on_device and frames.context != self.context:
-            raise InputError("device frame lives in another OpenCL context than the Corrector")
+        if on_device:
+            self._backend.check_device_frame(frames)
         return on_device
 
     def _output(self, out, shape, on_device):
         import pyopencl.array as cla
 
         if out is None:
-            return cla.empty(self.queue, shape, self.dtype) if on_device else np.empty(shape, self.dtype)
+            return self._backend.empty(shape, self.dtype) if on_device else np.empty(shape, self.dtype)
         kind = cla.Array if on_device else np.ndarray
         if not isinstance(out, kind) or out.dtype != self.dtype or tuple(out.shape) != shape \
                 or not out.flags.c_contiguous:
             where = "pyopencl" if on_device else "NumPy"
             raise InputError(f"out must be a C-contiguous {where} array {self.dtype} {shape}, got {describe(out)}")
         return out
-
-    def _global_size(self, geometry, n=None):
-        lx, ly = self.config.local_size
-        # each work-item writes config.item_pixels consecutive pixels of a row
-        g = (_round_up(-(-geometry.width // self.config.item_pixels), lx), _round_up(geometry.height, ly))
-        return (g + (n,), (lx, ly, 1)) if n is not None else (g, (lx, ly))
 
     def radial_table(self, model):
         """``model.radial_table`` for this plan's frame size (the last one is kept)."""
@@ -280,55 +193,6 @@ class Corrector:
         values = {"k1": model.k1, "k2": model.k2, "ru2_scale": scale, "xc": model.xc, "yc": model.yc,
                   "x0": geometry.x0, "y0": geometry.y0, "sx": geometry.sx, "sy": geometry.sy}
         return [values[name] for name in FRAME_PARAMS], table
-
-    def _small_buffer(self, key, array):
-        """A reused device buffer holding ``array`` (copied, blocking: it is small)."""
-        import pyopencl as cl
-
-        buf = self._buffer(key, array.nbytes, cl.mem_flags.READ_ONLY)
-        cl.enqueue_copy(self.queue, buf, array, is_blocking=True)
-        return buf
-
-    def _launch(self, frames, result, on_device, geometry, scalars, n=None):
-        """Run one launch, a frame (``n`` None) or a batch of ``n``, and bring the result back.
-
-        ``scalars`` are the kernel's arguments after the images: for a frame
-        the radial table buffer and the frame's parameters, for a batch the
-        tables, the parameter rows and the fill. On CPU devices host arrays
-        are used in place (zero copy); elsewhere they are copied to reused
-        device buffers and back.
-        """
-        import pyopencl as cl
-
-        mf = cl.mem_flags
-        zero_copy = not on_device and self._host_memory
-        if on_device:
-            src, dst = frames.data, result.data
-        elif zero_copy:
-            src = cl.Buffer(self.context, mf.READ_ONLY | mf.USE_HOST_PTR, hostbuf=frames)
-            dst = cl.Buffer(self.context, mf.WRITE_ONLY | mf.USE_HOST_PTR, hostbuf=result)
-        else:
-            src = self._buffer("src", frames.nbytes, mf.READ_ONLY)
-            cl.enqueue_copy(self.queue, src, frames, is_blocking=False)
-            dst = self._buffer("dst", result.nbytes, mf.WRITE_ONLY)
-        gsize, lsize = self._global_size(geometry, n)
-        images = (src, self.width * self.channels, self.width, self.height,
-                  dst, geometry.width * self.channels, geometry.width, geometry.height)
-        if n is None:
-            self._k_frame(self.queue, gsize, lsize, *images, *scalars)
-        else:
-            out_elems = geometry.width * geometry.height * self.channels
-            self._k_batch(self.queue, gsize, lsize, *images, self._frame_elems, out_elems, *scalars)
-        if zero_copy:
-            # wait for the kernel; the map makes its writes visible in `result` (the rule for USE_HOST_PTR)
-            mapped, _ = cl.enqueue_map_buffer(self.queue, dst, cl.map_flags.READ, 0, result.shape,
-                                              result.dtype, is_blocking=True)
-            del mapped
-            src.release()
-            dst.release()
-        elif not on_device:
-            cl.enqueue_copy(self.queue, result, dst, is_blocking=True)
-        return result
 
     # -- correction ----------------------------------------------------------
     def __call__(self, frame, model, out=None):
@@ -355,10 +219,7 @@ class Corrector:
         with self._lock:
             result = self._output(out, shape, on_device)
             params, table = self._frame_params(model, geometry)
-            if self.backend == "vulkan":
-                return self._vulkan.correct(frame, result, geometry, params, table, self._fill4)
-            radial = self._no_table if table is None else self._small_buffer("radial", table)
-            return self._launch(frame, result, on_device, geometry, [radial, *params, self._fill4])
+            return self._backend.frame(frame, result, on_device, geometry, params, table, self._fill4)
 
     def correct_batch(self, frames, models, out=None):
         """Undistort a stack of frames in one launch, each with its own parameters.
@@ -391,13 +252,6 @@ class Corrector:
         models = [self._check_model(m) for m in models]
         geometry = self.geometry(models)
         shape = (n,) + self.output_shape(geometry)
-        if self.backend == "vulkan":                 # frame by frame, one geometry for all
-            with self._lock:
-                result = self._output(out, shape, on_device)
-                for i, m in enumerate(models):
-                    params, table = self._frame_params(m, geometry)
-                    self._vulkan.correct(frames[i], result[i], geometry, params, table, self._fill4)
-            return result
         params = np.zeros((n, len(FRAME_PARAMS)), np.float32)
         tables = np.zeros((n, RADIAL_N), np.float32)
         for i, m in enumerate(models):
@@ -407,15 +261,7 @@ class Corrector:
                 tables[i] = table
         with self._lock:
             result = self._output(out, shape, on_device)
-            scalars = [self._small_buffer("tables", tables), self._small_buffer("params", params), self._fill4]
-            return self._launch(frames, result, on_device, geometry, scalars, n)
-
-    def device_name(self):
-        """The device the kernel runs on."""
-        if self.backend == "vulkan":
-            from .vulkan import adapter_name
-            return adapter_name()
-        return self.queue.device.name.strip()
+            return self._backend.batch(frames, result, on_device, geometry, params, tables, self._fill4)
 
     def __repr__(self):
         return (f"Corrector(shape={self.shape}, dtype={self.dtype}, fit={self.fit!r}, backend={self.backend!r}, "

@@ -94,8 +94,13 @@ class FrameCorrection:
     """
 
     def __init__(self, params, focal=None, frame_size=None, *, crop=None, fit="same", size=None, fill=0,
-                 strict=False, pix_fmt=None):
+                 strict=False, pix_fmt=None, backend=None):
+        from .backends import BACKENDS
         from .calibration import Calibration
+
+        if backend is not None and backend not in BACKENDS:
+            raise InputError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+        self.backend = backend
 
         if fit not in ("same", "full", "crop"):
             raise InputError(f"fit must be 'same', 'full' or 'crop', got {fit!r}")
@@ -138,6 +143,14 @@ class FrameCorrection:
         """Frames so far whose focal length lay outside the calibrated range (the nearest end was used)."""
         return self._outside[0]
 
+    def set_model(self, model):
+        """New fixed parameters for the frames to come, the same corrector (fit "same" only)."""
+        if self.fixed is None:
+            raise InputError("set_model is for fixed parameters; a calibration's model follows the focal length")
+        if self.fit != "same":
+            raise InputError("set_model keeps the output geometry: it needs fit 'same'")
+        self.fixed = model.check_domain(*self.frame_size)
+
     def _geometry(self):
         if self.fit == "same":
             return None
@@ -178,7 +191,8 @@ class FrameCorrection:
             w, h = self.frame_size
             if img.shape[1] != w or img.shape[0] != h:
                 raise InputError(f"frames are {img.shape[1]}x{img.shape[0]}, expected {w}x{h}")
-            self.corrector = Corrector(img.shape, img.dtype, fit=self.geometry or "same", fill=self.fill, tune=True)
+            self.corrector = Corrector(img.shape, img.dtype, fit=self.geometry or "same", fill=self.fill, tune=True,
+                                       backend=self.backend)
         return self.corrector(np.ascontiguousarray(img), self.model(frame.index, frame.time_s), out=out)
 
     def _correct_planes(self, img, model):
@@ -195,9 +209,9 @@ class FrameCorrection:
             # an output chroma sample (i + 0.5) / 2 below luma sample i: the luma geometry, halved
             gc = None if g is None else Geometry(ow // 2, oh // 2, g.x0 / 2 + 0.25 * (g.sx - 1),
                                                  g.y0 / 2 + 0.25 * (g.sy - 1), g.sx, g.sy)
-            self._planes = (Corrector((h, w), dtype, fit=g or "same", fill=y, tune=True),
-                            Corrector((h // 2, w // 2), dtype, fit=gc or "same", fill=cb),
-                            Corrector((h // 2, w // 2), dtype, fit=gc or "same", fill=cr))
+            self._planes = (Corrector((h, w), dtype, fit=g or "same", fill=y, tune=True, backend=self.backend),
+                            Corrector((h // 2, w // 2), dtype, fit=gc or "same", fill=cb, backend=self.backend),
+                            Corrector((h // 2, w // 2), dtype, fit=gc or "same", fill=cr, backend=self.backend))
         out = np.empty((oh * 3 // 2, ow), dtype)
         q, qo = h * w // 4, oh * ow // 4
         flat_in, flat_out = img.reshape(-1), out.reshape(-1)
@@ -435,7 +449,7 @@ class RawSink:
 
 
 def correct_pipe(stdin, stdout, width, height, params, pix_fmt="bgr24", focal=None, fps=None, crop=None,
-                 fit="same", fill=0, strict=False, log=sys.stderr):
+                 fit="same", fill=0, strict=False, log=sys.stderr, backend=None):
     """Correct raw frames from ``stdin`` to ``stdout`` (the ``pipe`` command); returns frames done.
 
     The output frames have the input's size and format: ``fit`` is "same"
@@ -448,7 +462,7 @@ def correct_pipe(stdin, stdout, width, height, params, pix_fmt="bgr24", focal=No
         raise InputError(f"{focal.name} is keyed by time: give --fps for the raw frames")
     source = RawSource(stdin, width, height, pix_fmt, fps)
     stage = FrameCorrection(params, focal, (width, height), crop=crop, fit=fit, fill=fill, strict=strict,
-                            pix_fmt=pix_fmt if pix_fmt in PLANAR_420 else None)
+                            pix_fmt=pix_fmt if pix_fmt in PLANAR_420 else None, backend=backend)
     sink = RawSink(stdout)
     try:
         n = run_pipeline(source, stage, sink)

@@ -297,7 +297,7 @@ class VideoSink:
 
 def correct_video(src, dst, params, focal=None, focal_log=None, *, fit="same", size=None, crop=None, fill=0,
                   codec=None, crf=None, bitrate=None, preset=None, strict=False, progress=True,
-                  planes=True, threads=None, on_frame=None, segment=None, log=sys.stderr):
+                  planes=True, threads=None, on_frame=None, segment=None, log=sys.stderr, backend=None):
     """Correct a video (a file or a network stream) into a file, streaming.
 
     Decoding, correction and encoding run overlapped, one frame at a time:
@@ -359,7 +359,7 @@ def correct_video(src, dst, params, focal=None, focal_log=None, *, fit="same", s
         if planes and source.native in PLANAR_420 and fit != "full" and even:
             source.pix_fmt = source.native
         stage = FrameCorrection(params, focal_src, (source.width, source.height), crop=crop, fit=fit, size=size,
-                                fill=fill, strict=strict,
+                                fill=fill, strict=strict, backend=backend,
                                 pix_fmt=source.pix_fmt if source.pix_fmt in PLANAR_420 else None)
         bar = Progress(source.frames_hint, enabled=progress, file=log)
         with output_file(dst, suffixes=None) as tmp:

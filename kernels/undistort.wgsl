@@ -1,4 +1,4 @@
-// Undistort one frame: the WGSL (WebGPU) kernel of the Vulkan backend (zoomcorr.host.vulkan).
+// Undistort one frame: the WGSL (WebGPU) kernel of the Vulkan backend (zoomcorr.host.backends.vulkan).
 //
 // The same per-pixel computation as undistort_portable.cl, its maths mirrored
 // from division.h (read it for the derivation): the undistorted point an output
@@ -13,14 +13,9 @@
 // may belong to two pixels; each is computed in full). The host prepends the
 // constants CN (channels), KIND (0 uint8, 1 uint16, 2 float32) and RADIAL_N.
 
-struct Params {
-    src_w: u32, src_h: u32, dst_w: u32, dst_h: u32,
-    n_values: u32, groups_x: u32, pad0: u32, pad1: u32,
-    k1: f32, k2: f32, ru2_scale: f32, xc: f32,
-    yc: f32, x0: f32, y0: f32, sx: f32,
-    sy: f32, pad2: f32, pad3: f32, pad4: f32,
-    fill: vec4<f32>,
-}
+// struct Params (the per-frame block: an integer header, the frame's scalars in the
+// order of FRAME_PARAMS, the fill) is prepended by the host as well, generated from
+// the list the OpenCL kernels take (zoomcorr.host.backends.vulkan.params_struct).
 
 @group(0) @binding(0) var<storage, read> src: array<u32>;
 @group(0) @binding(1) var<storage, read_write> dst: array<u32>;

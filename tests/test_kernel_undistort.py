@@ -194,11 +194,11 @@ def test_plan_reused_across_changing_parameters():
     shape = (48, 64, 3)
     frame = textured(shape, np.uint8)
     corr = Corrector(shape, np.uint8)
-    prg = corr.program
+    prg = corr._backend.program
     for frac in np.linspace(-0.8, 0.8, 9):
         m = model_for(shape, frac)
         assert_close(corr(frame, m), undistort_reference(frame, m), np.uint8, f"frac {frac}")
-    assert corr.program is prg
+    assert corr._backend.program is prg
 
 
 def test_read_only_frame_and_copy_path_agree(monkeypatch):

@@ -11,7 +11,7 @@ import pytest
 from conftest import assert_close, textured
 from zoomcorr.host.imageio import read_image
 from zoomcorr.host.reference import undistort_reference
-from zoomcorr.host.vulkan import adapters
+from zoomcorr.host.backends.vulkan import adapters
 
 from zoomcorr import Corrector, DivisionModel, InputError
 from zoomcorr.demo import SAMPLE_K1, sample_path
@@ -79,7 +79,7 @@ def test_backend_from_the_environment_and_bad_choices(monkeypatch):
     monkeypatch.setenv("ZOOMCORR_BACKEND", "opencl")
     assert Corrector((8, 8)).backend == "opencl"
     monkeypatch.setenv("ZOOMCORR_BACKEND", "metal")
-    with pytest.raises(InputError, match="backend must be one of opencl, vulkan, auto"):
+    with pytest.raises(InputError, match="backend must be one of opencl, vulkan, numpy, auto"):
         Corrector((8, 8))
     monkeypatch.delenv("ZOOMCORR_BACKEND")
     # auto: lavapipe is a CPU adapter, so OpenCL on the CPU (as before) unless a GPU is there
@@ -88,7 +88,7 @@ def test_backend_from_the_environment_and_bad_choices(monkeypatch):
     import pyopencl.array as cla
     cl = Corrector((8, 8), backend="opencl")
     dev = cla.to_device(cl.queue, np.zeros((8, 8), np.uint8))
-    with pytest.raises(InputError, match="Vulkan backend takes NumPy frames"):
+    with pytest.raises(InputError, match="vulkan backend takes NumPy frames"):
         Corrector((8, 8), backend="vulkan")(dev, DivisionModel(0, 3.5, 3.5))
 
 
@@ -100,3 +100,36 @@ def test_info_lists_vulkan_adapters_and_the_auto_choice():
     assert "Vulkan adapter 0:" in r.stdout and ADAPTERS[0]["name"] in r.stdout
     assert "backend auto would choose:" in r.stdout
     assert "XDG_RUNTIME_DIR" not in r.stderr
+
+
+def test_the_parameter_block_follows_frame_params():
+    """The WGSL struct is generated from FRAME_PARAMS, as ZC_NPARAMS is for OpenCL."""
+    from zoomcorr.host.backends.vulkan import PARAMS_BYTES, _source, pack_params, params_struct
+    from zoomcorr.host.device import kernel_source
+    from zoomcorr.host.kernelconfig import FRAME_PARAMS
+
+    text = params_struct()
+    assert ", ".join(f"{n}: f32" for n in FRAME_PARAMS) in text
+    assert "struct Params {" not in kernel_source("undistort.wgsl")
+    assert text in _source(3, 0)
+    assert len(pack_params(range(8), list(range(len(FRAME_PARAMS))), [1, 2, 3, 4])) == PARAMS_BYTES
+
+
+def test_a_batch_is_one_submission(monkeypatch):
+    shape = (33, 50, 3)
+    frames = [textured(shape, np.uint8, seed=s) for s in range(5)]
+    models = [DivisionModel(k, 24.5, 16.5) for k in (-2e-4, -1e-4, 0.0, 1e-4, 2e-4)]
+    vk = Corrector(shape, np.uint8, backend="vulkan")
+    queue = vk._backend.device.queue
+    calls = []
+    real = type(queue).submit
+    monkeypatch.setattr(type(queue), "submit", lambda self, bufs: (calls.append(len(bufs)), real(self, bufs))[1])
+    batch = vk.correct_batch(frames, models)
+    in_batch = len(calls)
+    calls.clear()
+    vk(frames[0], models[0])
+    assert in_batch == len(calls) <= 2          # one for the kernels, one (wgpu's own) for the read back
+    for f, m, b in zip(frames, models, batch):
+        np.testing.assert_array_equal(b, vk(f, m))
+    info = vk.build_info()
+    assert info["backend"] == "vulkan" and "undistort.wgsl" in info["kernel"]

@@ -58,7 +58,7 @@ def cmd_info(args):
     chosen = choose_device()
     print(f"chosen: {chosen.name.strip()} (set ZOOMCORR_DEVICE to override)")
     from .host.corrector import choose_backend
-    from .host.vulkan import probe_adapters
+    from .host.backends.vulkan import probe_adapters
 
     found = probe_adapters()
     for i, a in enumerate(found):
@@ -81,6 +81,8 @@ def cmd_info(args):
           f"{' '.join(info['isa']) or 'no vector ISA it reports'} (ZOOMCORR_GATHER=0 turns gathers off, "
           f"ZOOMCORR_KERNEL=portable|tuned picks the kernel)")
     print(f"tuning cache: {cache_path()} (ZOOMCORR_CACHE_DIR overrides)")
+    chosen = Corrector((16, 16, 3), np.uint8)
+    print(f"a Corrector here runs: {chosen.describe()} (backend {chosen.backend})")
     return 0
 
 
@@ -170,7 +172,7 @@ def cmd_correct(args):
         stats = correct_video(args.input, args.output, params, focal_log=focal, fit=args.fit, size=args.size,
                               crop=args.crop, fill=args.fill, codec=args.codec, crf=args.crf,
                               bitrate=args.bitrate, preset=args.preset, strict=args.strict,
-                              progress=not args.quiet)
+                              progress=not args.quiet, backend=args.backend)
         focal_txt = (f", focal {stats['focal_mm'][0]:g}-{stats['focal_mm'][1]:g} mm" if stats["focal_mm"] else "")
         print(f"{args.input} -> {args.output}: {stats['frames']} frames {stats['size'][0]}x{stats['size'][1]} "
               f"{stats['codec']}, {stats['copied_streams']} other stream(s) copied, "
@@ -192,7 +194,7 @@ def cmd_correct(args):
             raise InputError("--size needs --fit full or --fit crop (--fit same keeps the input's size)")
         fit = (Geometry.full if fit == "full" else Geometry.crop)(model, w, h, size=args.size)
     t0 = time.perf_counter()
-    corr = Corrector(img.shape, img.dtype, fit=fit, fill=args.fill)
+    corr = Corrector(img.shape, img.dtype, fit=fit, fill=args.fill, backend=args.backend)
     out = corr(img, model)
     seconds = time.perf_counter() - t0
     write_image(args.output, out, inputs=[args.input])
@@ -207,7 +209,8 @@ def cmd_pipe(args):
     w, h = args.size
     params, focal = _params(args, w, h)
     n = correct_pipe(sys.stdin.buffer, sys.stdout.buffer, w, h, params, pix_fmt=args.pix_fmt, focal=focal,
-                     fps=args.fps, crop=args.crop, fit=args.fit, fill=args.fill, strict=args.strict)
+                     fps=args.fps, crop=args.crop, fit=args.fit, fill=args.fill, strict=args.strict,
+                     backend=args.backend)
     if not args.quiet:
         print(f"zoomcorr pipe: {n} frames {w}x{h} {args.pix_fmt}", file=sys.stderr)
     return 0
@@ -342,6 +345,14 @@ def _add_params(p):
                    help="refuse focal lengths outside the calibrated range, and frames the focal log does not cover")
     p.add_argument("--fill", type=_fill, default=0.0, metavar="V[,V,V]",
                    help="value of pixels with no source (default 0)")
+    _add_backend(p)
+
+
+def _add_backend(p):
+    from .host.backends import BACKENDS
+
+    p.add_argument("--backend", choices=BACKENDS, help="where the kernel runs (default: ZOOMCORR_BACKEND, else auto: "
+                                                      "a GPU through OpenCL or Vulkan, else OpenCL on the CPU)")
 
 
 def _check_json_output(path):
@@ -457,7 +468,8 @@ def cmd_batch(args):
     from .batch import SOME_FAILED, SUMMARY, correct_many
 
     options = {k: v for k, v in {"fit": args.fit, "crop": args.crop, "codec": args.codec, "crf": args.crf,
-                                 "bitrate": args.bitrate, "preset": args.preset, "strict": args.strict or None}.items()
+                                 "bitrate": args.bitrate, "preset": args.preset, "strict": args.strict or None,
+                                 "backend": args.backend}.items()
                if v is not None}
     summary = correct_many(args.inputs, args.output, calib=args.calib, calib_map=args.calib_map, focal=args.focal,
                            focal_logs=args.focal_logs, address=args.address, workers=args.workers,
@@ -662,6 +674,7 @@ def build_parser():
                    help="the part of the calibrated frame the videos show (then scaled to their size)")
     _add_encoding(p)
     p.add_argument("--strict", action="store_true", help="refuse focal lengths outside the calibrated range")
+    _add_backend(p)
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar (progress lines still go to a log)")
     p.set_defaults(func=cmd_batch)
 

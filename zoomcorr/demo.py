@@ -197,7 +197,7 @@ def run_demo(out_dir="demo-out", log=sys.stderr):
         "flight_geometric_error_px": {"max": round(max(geom_err), 4), "mean": round(statistics.mean(geom_err), 4)},
         "corrector_frames_per_s": round(1.0 / statistics.median(times[5:]), 1),
         "video": {k: (round(v, 3) if isinstance(v, float) else v) for k, v in video.items()},
-        "device": corr.queue.device.name.strip(),
+        "device": corr.device_name(),
         "cpu": cpu_summary(),
         "kernel": corr.config.short() if corr.config is not None else corr.backend,
         "outputs": ["lens.json", "law.png", "before_after.jpg", "flight_distorted.mp4", "flight_corrected.mp4",

@@ -55,12 +55,15 @@ class ZoomcorrFilter(GstBase.BaseTransform):
                                "center (then scaled to the frame size)"), None, RW),
         "fill": (float, "fill", "value of pixels with no source", 0.0, 65535.0, 0.0, RW),
         "strict": (bool, "strict", "refuse focal lengths outside the calibrated range", False, RW),
+        "backend": (str, "backend", ("where the kernel runs: opencl, vulkan, numpy or auto (default: "
+                                     "ZOOMCORR_BACKEND, else auto)"), None, RW),
     }
 
     def __init__(self):
         super().__init__()
         self.props_ = {"calib": None, "focal-mm": 0.0, "k1": 0.0, "k2": 0.0, "center-x": -1.0,
-                       "center-y": -1.0, "fit": "same", "crop": None, "fill": 0.0, "strict": False}
+                       "center-y": -1.0, "fit": "same", "crop": None, "fill": 0.0, "strict": False,
+                       "backend": None}
         self.calibration = None
         self.stage = None
         self._key = None
@@ -92,7 +95,6 @@ class ZoomcorrFilter(GstBase.BaseTransform):
     def _stage(self):
         from zoomcorr.host.calibration import Calibration, parse_crop
         from zoomcorr.host.errors import InputError
-        from zoomcorr.host.model import DivisionModel
         from zoomcorr.host.pipeline import FrameCorrection
 
         w, h, _, _ = self.layout
@@ -105,11 +107,18 @@ class ZoomcorrFilter(GstBase.BaseTransform):
             if self.calibration is None:
                 self.calibration = Calibration.load(p["calib"])
             return FrameCorrection(self.calibration, _Focal(self), (w, h), crop=parse_crop(p["crop"]), fit=p["fit"],
-                                   fill=p["fill"], strict=p["strict"])
+                                   fill=p["fill"], strict=p["strict"], backend=p["backend"])
+        return FrameCorrection(self._fixed_model(), frame_size=(w, h), fit=p["fit"], fill=p["fill"],
+                               backend=p["backend"])
+
+    def _fixed_model(self):
+        from zoomcorr.host.model import DivisionModel
+
+        w, h, _, _ = self.layout
+        p = self.props_
         xc = p["center-x"] if p["center-x"] >= 0 else (w - 1) / 2
         yc = p["center-y"] if p["center-y"] >= 0 else (h - 1) / 2
-        return FrameCorrection(DivisionModel(p["k1"], xc, yc, p["k2"]), frame_size=(w, h), fit=p["fit"],
-                               fill=p["fill"])
+        return DivisionModel(p["k1"], xc, yc, p["k2"])
 
     def _fixed_key(self):
         p = self.props_
@@ -121,7 +130,7 @@ class ZoomcorrFilter(GstBase.BaseTransform):
         try:
             key = self._fixed_key()
             if self.stage is not None and key != self._key and key is not None and self.props_["fit"] == "same":
-                self.stage.fixed = self._stage().fixed      # new parameters, the same corrector
+                self.stage.set_model(self._fixed_model())   # new parameters, the same corrector
                 self._key = key
             if self.stage is None or key != self._key:
                 self.stage, self._key = self._stage(), key

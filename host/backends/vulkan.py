@@ -1,11 +1,12 @@
 """The Vulkan backend of the corrector: wgpu (wgpu-native) running ``kernels/undistort.wgsl``.
 
 Runs on Vulkan, Metal or D3D12 through wgpu; here on Mesa's lavapipe (the CPU
-Vulkan driver, Debian's mesa-vulkan-drivers). :class:`VulkanPlan` is the
-backend's half of :class:`~zoomcorr.host.corrector.Corrector`: built for one
-frame layout, it uploads a frame, runs the kernel with the frame's parameters
-and brings the result back. The geometry, the model and every check stay in the
-Corrector, shared with the OpenCL backend.
+Vulkan driver, Debian's mesa-vulkan-drivers). :class:`VulkanBackend` is built
+for one frame layout: it uploads the frames, runs the kernel once per frame
+with each frame's parameters, a whole batch in one submission, and brings the
+results back. The kernel's parameter block (``struct Params``) is generated
+from :data:`~zoomcorr.host.kernelconfig.FRAME_PARAMS`, as the OpenCL kernels'
+``ZC_NPARAMS`` is, so that host and kernel cannot drift apart.
 
 Supports uint8 (gray, BGR, BGRA, packed four to a 32-bit word), uint16 (two to
 a word) and float32 frames; frames stay on the host between calls (no device
@@ -20,9 +21,11 @@ from importlib import resources
 
 import numpy as np
 
-from .cache import cache_dir, write_json
-from .errors import DeviceError, InputError
-from .model import RADIAL_N
+from ..cache import cache_dir, write_json
+from ..errors import DeviceError, InputError
+from ..kernelconfig import FRAME_PARAMS
+from ..model import RADIAL_N
+from . import Backend
 
 KINDS = {np.dtype(np.uint8): 0, np.dtype(np.uint16): 1, np.dtype(np.float32): 2}
 _DEVICE = {}
@@ -91,7 +94,7 @@ def probe_adapters(timeout=60):
         if kept is not None:
             _PROBE["adapters"] = kept
         elif importlib.util.find_spec("wgpu") is not None:
-            code = "import json; from zoomcorr.host.vulkan import adapters; print(json.dumps(adapters()))"
+            code = "import json; from zoomcorr.host.backends.vulkan import adapters; print(json.dumps(adapters()))"
             try:
                 r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=timeout,
                                    env=dict(os.environ, PYTHONSAFEPATH="1"), check=False)
@@ -164,82 +167,126 @@ def adapter_name():
     return f"{info.get('device', '?')} ({info.get('backend_type', '?')}, {info.get('adapter_type', '?')})"
 
 
+#: The parameter block's integer header (u32), then FRAME_PARAMS as f32 padded to whole vec4s, then the fill.
+HEADER = ("src_w", "src_h", "dst_w", "dst_h", "n_values", "groups_x", "pad0", "pad1")
+_N_FLOATS = -(-len(FRAME_PARAMS) // 4) * 4
+PARAMS_BYTES = 4 * len(HEADER) + 4 * _N_FLOATS + 16
+#: Offsets of bindings within one buffer (WebGPU's largest offset alignment).
+ALIGN = 256
+
+
+def params_struct():
+    """The WGSL ``struct Params`` of the kernel, from HEADER and FRAME_PARAMS."""
+    floats = list(FRAME_PARAMS) + [f"pad_f{i}" for i in range(_N_FLOATS - len(FRAME_PARAMS))]
+    return ("struct Params {\n    " + ", ".join(f"{n}: u32" for n in HEADER) + ",\n    "
+            + ", ".join(f"{n}: f32" for n in floats) + ",\n    fill: vec4<f32>,\n}\n")
+
+
+def pack_params(header, params, fill4):
+    """One frame's parameter block as bytes, in the layout of :func:`params_struct`."""
+    floats = np.zeros(_N_FLOATS + 4, np.float32)
+    floats[:len(FRAME_PARAMS)] = params
+    floats[_N_FLOATS:] = fill4
+    return np.asarray(header, np.uint32).tobytes() + floats.tobytes()
+
+
 def _source(channels, kind):
     text = resources.files("zoomcorr.kernels").joinpath("undistort.wgsl").read_text()
-    return f"const CN: u32 = {channels}u;\nconst KIND: u32 = {kind}u;\nconst RADIAL_N: u32 = {RADIAL_N}u;\n" + text
+    return (f"const CN: u32 = {channels}u;\nconst KIND: u32 = {kind}u;\nconst RADIAL_N: u32 = {RADIAL_N}u;\n"
+            + params_struct() + text)
 
 
-def _words(nbytes):
-    return max(4, (int(nbytes) + 3) // 4 * 4)
+def _aligned(nbytes):
+    return max(ALIGN, -(-int(nbytes) // ALIGN) * ALIGN)
 
 
-class VulkanPlan:
+class VulkanBackend(Backend):
     """The kernel built for frames of ``height x width x channels`` of ``dtype``, with its buffers."""
 
+    name = "vulkan"
     GROUPS_X = 65535
 
     def __init__(self, height, width, channels, dtype):
+        super().__init__(height, width, channels, np.dtype(dtype))
         wgpu = _wgpu()
-        self.dtype = np.dtype(dtype)
         if self.dtype not in KINDS:
             raise InputError(f"the Vulkan backend takes uint8, uint16 or float32 frames, got {self.dtype}")
-        self.height, self.width, self.channels = height, width, channels
         self.device = device()
         module = self.device.create_shader_module(code=_source(channels, KINDS[self.dtype]))
         self.pipeline = self.device.create_compute_pipeline(layout="auto",
                                                             compute={"module": module, "entry_point": "undistort"})
-        usage = wgpu.BufferUsage
-        self._usage = usage
-        nbytes = height * width * channels * self.dtype.itemsize
-        self.src = self.device.create_buffer(size=_words(nbytes), usage=usage.STORAGE | usage.COPY_DST)
-        self.table = self.device.create_buffer(size=4 * RADIAL_N, usage=usage.STORAGE | usage.COPY_DST)
-        self.params = self.device.create_buffer(size=96, usage=usage.UNIFORM | usage.COPY_DST)   # struct Params
-        self._dst = (None, None, None)          # size, buffer, bind group
+        self._usage = wgpu.BufferUsage
+        self._src_bytes = height * width * channels * self.dtype.itemsize
+        self._plan = None               # (n, output bytes) -> buffers and bind groups
 
-    def _output(self, nbytes):
-        if self._dst[0] != nbytes:
-            u = self._usage
-            buf = self.device.create_buffer(size=_words(nbytes), usage=u.STORAGE | u.COPY_SRC)
-            group = self.device.create_bind_group(layout=self.pipeline.get_bind_group_layout(0), entries=[
-                {"binding": 0, "resource": {"buffer": self.src}},
-                {"binding": 1, "resource": {"buffer": buf}},
-                {"binding": 2, "resource": {"buffer": self.table}},
-                {"binding": 3, "resource": {"buffer": self.params}}])
-            self._dst = (nbytes, buf, group)
-        return self._dst[1], self._dst[2]
+    def device_name(self):
+        return adapter_name()
 
-    def correct(self, frame, out, geometry, params, table, fill4):
-        """Undistort ``frame`` into ``out`` (host arrays) with one frame's parameters.
+    def build_info(self):
+        return {"backend": self.name, "device": self.device_name(),
+                "kernel": "undistort.wgsl, one 32-bit output word per invocation, work-groups of 64"}
 
-        ``params`` are the kernel scalars in the order of FRAME_PARAMS
-        (k1, k2, ru2_scale, xc, yc, x0, y0, sx, sy), ``table`` the radial
-        table or None (k2 = 0), ``fill4`` the fill of up to 4 channels.
-        """
+    def _buffers(self, n, dst_bytes):
+        """Buffers for ``n`` frames, each frame's part at an aligned offset, and one bind group per frame."""
+        if self._plan is not None and self._plan[0] == (n, dst_bytes):
+            return self._plan[1]
+        u = self._usage
+        src_step, dst_step, table_step, par_step = (_aligned(self._src_bytes), _aligned(dst_bytes),
+                                                    _aligned(4 * RADIAL_N), _aligned(PARAMS_BYTES))
+        src = self.device.create_buffer(size=n * src_step, usage=u.STORAGE | u.COPY_DST)
+        dst = self.device.create_buffer(size=n * dst_step, usage=u.STORAGE | u.COPY_SRC)
+        table = self.device.create_buffer(size=n * table_step, usage=u.STORAGE | u.COPY_DST)
+        par = self.device.create_buffer(size=n * par_step, usage=u.UNIFORM | u.COPY_DST)
+        layout = self.pipeline.get_bind_group_layout(0)
+
+        def part(buf, step, size, i):
+            return {"buffer": buf, "offset": i * step, "size": -(-size // 4) * 4}
+
+        groups = [self.device.create_bind_group(layout=layout, entries=[
+            {"binding": 0, "resource": part(src, src_step, self._src_bytes, i)},
+            {"binding": 1, "resource": part(dst, dst_step, dst_bytes, i)},
+            {"binding": 2, "resource": part(table, table_step, 4 * RADIAL_N, i)},
+            {"binding": 3, "resource": part(par, par_step, PARAMS_BYTES, i)}]) for i in range(n)]
+        plan = {"src": src, "dst": dst, "table": table, "par": par, "groups": groups,
+                "steps": (src_step, dst_step, table_step, par_step)}
+        self._plan = ((n, dst_bytes), plan)
+        return plan
+
+    def frame(self, frame, result, on_device, geometry, params, table, fill4):
+        tables = np.zeros((1, RADIAL_N), np.float32) if table is None else np.asarray(table, np.float32)[None]
+        self.batch(frame[None], result[None], on_device, geometry, np.asarray([params], np.float32), tables, fill4)
+        return result
+
+    def batch(self, frames, result, on_device, geometry, params, tables, fill4):
+        """Every frame's dispatch in one command buffer, one submission, one read back."""
+        n = len(params)
+        dst_bytes = result[0].nbytes
+        plan = self._buffers(n, dst_bytes)
+        src_step, dst_step, table_step, par_step = plan["steps"]
         q = self.device.queue
-        data = np.ascontiguousarray(frame).view(np.uint8).reshape(-1)
-        if data.size % 4:
-            data = np.concatenate([data, np.zeros(4 - data.size % 4, np.uint8)])
-        q.write_buffer(self.src, 0, data)
-        if table is not None:
-            q.write_buffer(self.table, 0, np.ascontiguousarray(table, np.float32))
-        n_values = out.size
-        per_word = 4 // self.dtype.itemsize
-        words = -(-n_values // per_word)
+        staged = np.zeros((n, src_step), np.uint8)
+        staged[:, :self._src_bytes] = np.ascontiguousarray(frames).view(np.uint8).reshape(n, -1)
+        q.write_buffer(plan["src"], 0, staged)
+        staged_tables = np.zeros((n, table_step // 4), np.float32)
+        staged_tables[:, :RADIAL_N] = tables
+        q.write_buffer(plan["table"], 0, staged_tables)
+        n_values = result[0].size
+        words = -(-n_values // (4 // self.dtype.itemsize))
         groups = -(-words // 64)
         gx, gy = min(groups, self.GROUPS_X), -(-groups // self.GROUPS_X)
-        header = np.array([self.width, self.height, geometry.width, geometry.height, n_values, gx, 0, 0], np.uint32)
-        floats = np.zeros(16, np.float32)
-        floats[:9] = params
-        floats[12:16] = fill4
-        q.write_buffer(self.params, 0, header.tobytes() + floats.tobytes())
-        dst, group = self._output(out.nbytes)
+        header = (self.width, self.height, geometry.width, geometry.height, n_values, gx, 0, 0)
+        blocks = np.zeros((n, par_step), np.uint8)
+        for i in range(n):
+            blocks[i, :PARAMS_BYTES] = np.frombuffer(pack_params(header, params[i], fill4), np.uint8)
+        q.write_buffer(plan["par"], 0, blocks)
         encoder = self.device.create_command_encoder()
         pass_ = encoder.begin_compute_pass()
         pass_.set_pipeline(self.pipeline)
-        pass_.set_bind_group(0, group)
-        pass_.dispatch_workgroups(gx, gy, 1)
+        for group in plan["groups"]:
+            pass_.set_bind_group(0, group)
+            pass_.dispatch_workgroups(gx, gy, 1)
         pass_.end()
         q.submit([encoder.finish()])
-        raw = q.read_buffer(dst, 0, _words(out.nbytes))
-        out.reshape(-1).view(np.uint8)[:] = np.frombuffer(raw, np.uint8, count=out.nbytes)
-        return out
+        raw = np.frombuffer(q.read_buffer(plan["dst"], 0, n * dst_step), np.uint8).reshape(n, dst_step)
+        result.reshape(n, -1).view(np.uint8)[:] = raw[:, :dst_bytes]
+        return result

@@ -582,7 +582,7 @@ def model_difference(a: DivisionModel, b: DivisionModel, width, height, step=32)
 def checkpoint_rmse(true: DivisionModel, est: DivisionModel, width, height, step=16):
     """RMSE (px) between true and estimated undistortion of a grid of checkpoints.
 
-    The paper's eq. (13), as corrected in NOTES.md:
+    The paper's eq. (13), as corrected in docs/paper-errata.md:
     ``sqrt(mean((x_p - x_b)^2 + (y_p - y_b)^2))`` over checkpoints every
     ``step`` px of the distorted frame.
     """

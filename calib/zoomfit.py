@@ -8,7 +8,7 @@ kinds as k1; a law whose samples all have k2 = 0 keeps k2 = 0):
 ``paper``
     Eqs. (15)-(17): for k1 a quadratic in f below a breakpoint and
     a / (f + b)^2 + c above it, the breakpoint chosen by the fit; a straight
-    line in f for the centre (eq. 17 as corrected in NOTES.md).
+    line in f for the centre (eq. 17 as corrected in docs/paper-errata.md).
 ``inverse``
     A polynomial in 1/f (degree 2 for k1, 1 for the centre): on real zoom
     lenses distortion coefficients follow roughly 1/f.

@@ -281,4 +281,4 @@ class Calibration:
     def paper_camera(cls):
         """The built-in default: the paper's camera (720x576, 3-50 mm, eqs. 15-17)."""
         return cls(PAPER_FRAME_SIZE, PAPER_LAW, [],
-                   {"source": "Zhou & Liu 2015, eqs. (15)-(17), eq. (17) as corrected in NOTES.md"})
+                   {"source": "Zhou & Liu 2015, eqs. (15)-(17), eq. (17) as corrected in docs/paper-errata.md"})

@@ -39,7 +39,7 @@ def inverse_radial_scale(k1, ru2):
     """Ratio ``r_d / r_u`` of the one-parameter inverse map, for squared undistorted radii ``ru2``.
 
     Solves eq. (4), ``r_u = r_d / (1 + k1 r_d^2)``, for ``r_d``. The paper's
-    eq. (7) takes the negative root for barrel distortion (NOTES.md); the root
+    eq. (7) takes the negative root for barrel distortion (docs/paper-errata.md); the root
     used here, ``r_d = 2 r_u / (1 + sqrt(1 - 4 k1 r_u^2))``, is the positive
     one for every sign of ``k1``, needs no division by ``k1`` or ``r_u``, and
     does not cancel near ``k1 = 0``.

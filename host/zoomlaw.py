@@ -229,7 +229,7 @@ class ZoomLaw:
 
 
 #: The paper's camera: 720x576 (PAL), 3-50 mm, the law of eqs. (15)-(17), with
-#: eq. (17) as corrected in NOTES.md (x_c = m1 f + n1, y_c = m2 f + n2).
+#: eq. (17) as corrected in docs/paper-errata.md (x_c = m1 f + n1, y_c = m2 f + n2).
 PAPER_FRAME_SIZE = (720, 576)
 PAPER_LAW = ZoomLaw(
     k1=Piecewise(13.0,

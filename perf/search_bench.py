@@ -8,7 +8,7 @@ Protocol (after the paper's section 3.1), 640x480 frames:
 - sources: rendered chessboards and a rectangle pattern (analytic, no border
   effects) and the real aerial photo (sampled, reflected at its border);
 - metric: RMSE of checkpoints every 16 px between the true and the estimated
-  undistortion (eq. 13 as corrected in NOTES.md);
+  undistortion (eq. 13 as corrected in docs/paper-errata.md);
 - speed: edge detection plus the full (k1, xc, yc) search, and the search alone,
   on 1 and 2 cores (POCL_MAX_PTHREAD_COUNT, three alternating subprocesses each,
   medians of their 15 repeats), and one search level against the NumPy twin.

@@ -106,3 +106,30 @@ def test_kernel_build_failure_reports_options_and_log():
     with pytest.raises(zoomcorr.KernelBuildError, match="-DCN=2") as info:
         build_program(ctx, "undistort.cl", {"PIXEL_T": "uchar", "CN": 2})
     assert "CN must be 1, 3 or 4" in str(info.value)
+
+
+def test_every_name_the_readme_api_cites_exists():
+    """README's API section names only names that import."""
+    import importlib
+    import re
+    from pathlib import Path
+
+    import zoomcorr
+
+    text = (Path(__file__).resolve().parent.parent / "README.md").read_text()
+    api = text[text.index("## The API in five lines"):text.index("## Command line")]
+    names = set(re.findall(r"`(zoomcorr(?:\.\w+)+)", api))
+    assert len(names) > 10
+    for dotted in sorted(names):
+        parts = dotted.split(".")
+        for cut in range(len(parts), 0, -1):
+            try:
+                obj = importlib.import_module(".".join(parts[:cut]))
+            except ImportError:
+                continue
+            for attr in parts[cut:]:
+                assert hasattr(obj, attr), f"README cites {dotted}, which does not exist"
+                obj = getattr(obj, attr)
+            break
+    for name in zoomcorr.__all__:
+        assert getattr(zoomcorr, name) is not None

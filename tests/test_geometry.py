@@ -56,7 +56,7 @@ def test_full_holds_every_source_pixel(frac):
 
 
 def test_full_bounds_pincushion_come_from_edge_midpoints():
-    """For pincushion the corrected border's extremes are not at the corners (NOTES.md)."""
+    """For pincushion the corrected border's extremes are not at the corners (docs/paper-errata.md)."""
     m = model(0.6)
     corners = np.array([[0, 0], [W - 1, 0], [0, H - 1], [W - 1, H - 1]], float)
     cu = m.undistort_points(corners)

@@ -41,7 +41,7 @@ def test_eq3_by_hand():
 
 
 def test_positive_root_for_every_sign():
-    """NOTES.md: the paper's eq. (7) root is negative for k1 < 0; ours is the positive one."""
+    """docs/paper-errata.md: the paper's eq. (7) root is negative for k1 < 0; ours is the positive one."""
     ru = 300.0
     for k1 in (-2e-6, -1e-7, 1e-7, 2e-6):
         s = inverse_radial_scale(k1, ru * ru)

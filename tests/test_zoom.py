@@ -53,7 +53,7 @@ def test_auto_picks_a_parametric_form_when_extrapolating():
     f, k, x, y = paper_samples()
     law = fit_zoom_law(f, k, x, y, kind="auto", focal_range_mm=(3.0, 50.0))
     assert law.choices["k1"] != "table"
-    assert abs(law.at(3.6).k1 - PAPER_LAW.at(3.6).k1) < 1e-8   # NOTES.md test vector -3.084e-7
+    assert abs(law.at(3.6).k1 - PAPER_LAW.at(3.6).k1) < 1e-8   # docs/paper-errata.md test vector -3.084e-7
 
 
 def test_outside_range_is_flagged():

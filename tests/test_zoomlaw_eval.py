@@ -1,4 +1,4 @@
-"""Evaluating zoom laws per frame; the paper's law against NOTES.md's test vectors."""
+"""Evaluating zoom laws per frame; the paper's law against the test vectors of docs/paper-errata.md."""
 
 import json
 import warnings
@@ -11,7 +11,7 @@ from zoomcorr.host.zoomlaw import (PAPER_FRAME_SIZE, PAPER_LAW, FocalRangeWarnin
                                    Polynomial)
 
 
-# NOTES.md, "Test vectors from the paper's own law" (eqs. 15-17, eq. 17 corrected)
+# docs/paper-errata.md, "Test vectors" (eqs. 15-17, eq. 17 corrected)
 @pytest.mark.parametrize("f,k1,xc,yc", [
     (3.6, -3.084e-7, 335.73, 318.35),
     (5.0, -2.422e-7, 336.92, 316.50),

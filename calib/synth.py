@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..host.geometry import point_map, remap_maps
 from ..host.model import DivisionModel
 
 
@@ -46,12 +47,10 @@ def render_distorted(pattern, model: DivisionModel, width, height, supersample=3
     s = supersample
     offs = (np.arange(s) + 0.5) / s - 0.5
     acc = np.zeros((height, width), np.float64)
-    ys, xs = np.mgrid[0:height, 0:width].astype(np.float64)
     for oy in offs:
         for ox in offs:
-            p = np.column_stack([(xs + ox).ravel(), (ys + oy).ravel()])
-            u = model.undistort_points(p)
-            acc += pattern(u[:, 0], u[:, 1]).reshape(height, width)
+            u = point_map(model, width, height, shift=(ox, oy))
+            acc += pattern(u[..., 0], u[..., 1])
     img = acc / (s * s)
     if noise:
         img = img + np.random.default_rng(seed).normal(0, noise, img.shape)
@@ -79,8 +78,5 @@ def distort_image(source, model: DivisionModel, size=None, offset=(0.0, 0.0)):
     import cv2
 
     w, h = size if size is not None else (source.shape[1], source.shape[0])
-    ys, xs = np.mgrid[0:h, 0:w].astype(np.float64)
-    u = model.undistort_points(np.column_stack([xs.ravel(), ys.ravel()]))
-    mapx = (u[:, 0] + offset[0]).reshape(h, w).astype(np.float32)
-    mapy = (u[:, 1] + offset[1]).reshape(h, w).astype(np.float32)
+    mapx, mapy = remap_maps(point_map(model, w, h), offset)
     return cv2.remap(source, mapx, mapy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT_101)

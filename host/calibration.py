@@ -203,13 +203,10 @@ class Calibration:
         mapx, mapy : ndarray, float32, shape (H, W)
             Source (x, y) of every output pixel; -1 where there is none.
         """
-        import numpy as np
+        from .geometry import point_map, remap_maps
 
         model, (w, h) = self.model_at(focal_mm, size, strict)
-        ys, xs = np.mgrid[0:h, 0:w].astype(np.float64)
-        src = model.distort_points(np.column_stack([xs.ravel(), ys.ravel()]), invalid="nan")
-        src = np.where(np.isfinite(src), src, -1.0)
-        return (src[:, 0].reshape(h, w).astype(np.float32), src[:, 1].reshape(h, w).astype(np.float32))
+        return remap_maps(point_map(model, w, h, to="distorted"))
 
     def model_at(self, focal_mm, size=None, strict=False, crop=None):
         """The :class:`DivisionModel` at ``focal_mm`` for frames of ``size`` (see :meth:`frames`)."""

@@ -54,6 +54,50 @@ def border_points(width, height):
     return np.concatenate([top, bottom, left, right])
 
 
+def pixel_grid(width, height, shift=(0.0, 0.0)):
+    """Every pixel (x, y) of a ``width`` x ``height`` frame, plus ``shift``: an (H, W, 2) float64 array."""
+    ys, xs = np.mgrid[0:height, 0:width].astype(np.float64)
+    return np.stack([xs + shift[0], ys + shift[1]], axis=-1)
+
+
+def point_map(model, width, height, to="undistorted", shift=(0.0, 0.0)):
+    """Where ``model`` sends every pixel of a ``width`` x ``height`` frame: an (H, W, 2) float64 array.
+
+    The one "pixel grid -> coordinates through a model" of zoomcorr (the
+    OpenCV maps, the synthetic renderings, the demo, the benchmarks).
+
+    Parameters
+    ----------
+    model : DivisionModel
+    width, height : int
+    to : {"undistorted", "distorted"}
+        "undistorted": each pixel taken as a distorted point, its undistorted
+        point (what a lens shows there: rendering). "distorted": each pixel
+        taken as an undistorted point, its source in the distorted frame (a
+        correction's map), NaN where it has none.
+    shift : (float, float)
+        Added to every pixel first (sub-pixel samples).
+    """
+    grid = pixel_grid(width, height, shift).reshape(-1, 2)
+    if to == "undistorted":
+        out = model.undistort_points(grid)
+    elif to == "distorted":
+        out = model.distort_points(grid, invalid="nan")
+    else:
+        raise InputError(f"to must be 'undistorted' or 'distorted', got {to!r}")
+    return out.reshape(height, width, 2)
+
+
+def remap_maps(points, offset=(0.0, 0.0), invalid=-1.0):
+    """``cv2.remap`` maps (mapx, mapy, float32) of an (H, W, 2) point map, plus ``offset``.
+
+    Points that are not finite become ``invalid`` (-1: outside any frame;
+    None keeps them as they are).
+    """
+    pts = points if invalid is None else np.where(np.isfinite(points), points, invalid)
+    return ((pts[..., 0] + offset[0]).astype(np.float32), (pts[..., 1] + offset[1]).astype(np.float32))
+
+
 def _check_size(size, what="size"):
     try:
         w, h = (int(v) for v in size)

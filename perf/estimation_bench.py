@@ -39,7 +39,7 @@ from ..calib.importers import (
     lensfun_unit,
 )
 from ..calib.refine import straightness_residuals
-from ..calib.synth import chessboard
+from ..calib.synth import chessboard, render_distorted
 from ..host.errors import InputError
 from .common import finish_figure, lensfun_parser, write_json
 
@@ -85,15 +85,7 @@ def line_grid(xu, yu, spacing, width=3.0, origin=(0.0, 0.0), contrast=(30, 220))
 
 def render(pattern, lens, width, height, supersample=2, noise=1.5, seed=0):
     """The scene ``pattern(xu, yu)`` as the lens sees it, uint8, box-filtered, with sensor noise."""
-    offs = (np.arange(supersample) + 0.5) / supersample - 0.5
-    acc = np.zeros((height, width), np.float64)
-    ys, xs = np.mgrid[0:height, 0:width].astype(np.float64)
-    for oy in offs:
-        for ox in offs:
-            u = lens.undistort_points(np.column_stack([(xs + ox).ravel(), (ys + oy).ravel()]))
-            acc += pattern(u[:, 0], u[:, 1]).reshape(height, width)
-    img = acc / supersample ** 2 + np.random.default_rng(seed).normal(0, noise, acc.shape)
-    return np.clip(np.rint(img), 0, 255).astype(np.uint8)
+    return render_distorted(pattern, lens, width, height, supersample=supersample, noise=noise, seed=seed)
 
 
 def test_lines(lens, width, height, n=9, samples=400):

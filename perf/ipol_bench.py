@@ -46,6 +46,7 @@ from ..calib.edges import Edges
 from ..calib.estimate import checkpoint_rmse, equivalent_k1, estimate, observe
 from ..calib.refine import refine
 from ..calib.synth import distort_image
+from ..host.geometry import point_map, remap_maps
 from ..host.imageio import read_image
 from ..host.model import DivisionModel
 from .common import add_output, finish_figure, write_json
@@ -103,11 +104,9 @@ def resynthesised(folder, rows):
         h, w = photo.shape[:2]
         est = DivisionModel(r["k1_model"], r["xc"], r["yc"], r["k2"])
         # the straight scene: scene(u) = photo(distort(u)) over the frame's coordinates
-        ys, xs = np.mgrid[0:h, 0:w].astype(np.float64)
-        d = est.distort_points(np.column_stack([xs.ravel(), ys.ravel()]), invalid="nan")
         import cv2
-        scene = cv2.remap(photo, d[:, 0].reshape(h, w).astype(np.float32), d[:, 1].reshape(h, w).astype(np.float32),
-                          cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT_101)
+        mapx, mapy = remap_maps(point_map(est, w, h, to="distorted"), invalid=None)
+        scene = cv2.remap(photo, mapx, mapy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT_101)
         R = np.hypot(w, h) / 2
         for a, b, (ox, oy) in KNOWN:
             true = DivisionModel(a / R ** 2, (w - 1) / 2 + ox * w, (h - 1) / 2 + oy * h, b / R ** 4)

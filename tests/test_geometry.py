@@ -107,3 +107,21 @@ def test_bad_geometry():
         Geometry(10, 10, sx=-1)
     with pytest.raises(InputError, match="fit must be"):
         Corrector((H, W), np.uint8, fit="wide")
+
+
+def test_the_one_coordinate_map():
+    """point_map: pixel grid -> points through a model, both ways; remap_maps: OpenCV's maps of it."""
+    from zoomcorr.host.geometry import pixel_grid, point_map, remap_maps
+
+    m = DivisionModel(-4e-6, 30.2, 21.7)
+    g = pixel_grid(61, 45, shift=(0.25, -0.5))
+    assert g.shape == (45, 61, 2) and g[3, 7].tolist() == [7.25, 2.5]
+    u = point_map(m, 61, 45)
+    np.testing.assert_allclose(u.reshape(-1, 2), m.undistort_points(pixel_grid(61, 45).reshape(-1, 2)))
+    d = point_map(m, 61, 45, to="distorted")
+    np.testing.assert_allclose(m.undistort_points(d.reshape(-1, 2)), pixel_grid(61, 45).reshape(-1, 2), atol=1e-9)
+    pin = DivisionModel(2e-4, 30, 22)                     # strong pincushion: corners without a source
+    mx, my = remap_maps(point_map(pin, 61, 45, to="distorted"))
+    assert mx.dtype == np.float32 and (mx[0, 0], my[0, 0]) == (-1.0, -1.0)
+    with pytest.raises(InputError, match="undistorted' or 'distorted"):
+        point_map(m, 4, 4, to="sideways")

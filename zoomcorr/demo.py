@@ -97,8 +97,9 @@ def flight_views(photo, focals, size):
 
     w, h = size
     ph, pw = photo.shape[:2]
-    ys, xs = np.mgrid[0:h, 0:w].astype(np.float64)
-    pix = np.column_stack([xs.ravel(), ys.ravel()])
+    from .host.geometry import pixel_grid, point_map, remap_maps
+
+    pix = pixel_grid(w, h)
     truths, frames = [], []
     for i, f in enumerate(focals):
         s = (0.78 * pw / w) * (FLIGHT_FOCALS_MM[0] / f) ** 0.6   # photo px per frame px
@@ -106,12 +107,11 @@ def flight_views(photo, focals, size):
         cy = ph / 2 + 0.04 * ph * np.cos(2 * np.pi * i / len(focals))
 
         def to_photo(u, cx=cx, cy=cy, s=s):
-            return ((cx + (u[:, 0] - (w - 1) / 2) * s).reshape(h, w).astype(np.float32),
-                    (cy + (u[:, 1] - (h - 1) / 2) * s).reshape(h, w).astype(np.float32))
+            return remap_maps((u - [(w - 1) / 2, (h - 1) / 2]) * s + [cx, cy])
 
         mx, my = to_photo(pix)
         truths.append(cv2.remap(photo, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT_101))
-        mx, my = to_photo(PAPER_LAW.at(f).undistort_points(pix))
+        mx, my = to_photo(point_map(PAPER_LAW.at(f), w, h))
         frames.append(cv2.remap(photo, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT_101))
     return truths, frames
 

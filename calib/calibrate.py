@@ -12,7 +12,7 @@ from ..host.calibration import Calibration
 from ..host.errors import InputError
 from ..host.imageio import output_file
 from .estimate import estimate_joint
-from .zoomfit import _candidates, fit_zoom_law, leave_one_out
+from .zoomfit import candidates, fit_zoom_law, leave_one_out
 
 
 def _grouped(templates):
@@ -41,6 +41,35 @@ def sample_of(focal, est):
     return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in s.items()}
 
 
+def templates_from(templates=(), folder=None, focals=None):
+    """(name, path, focal mm) of templates given as ``PATH@FOCAL_MM`` texts, or a folder with a CSV of
+    ``file,focal_mm`` rows (a focal length may repeat: several shots of one zoom setting)."""
+    import csv
+
+    from ..host.focal import path_at_focal
+
+    items = []
+    for t in templates:
+        path, f = path_at_focal(t, "template", "board.png@4.1")
+        items.append((path, Path(path), f))
+    if folder:
+        if not focals:
+            raise InputError("--folder needs --focals CSV (columns: file, focal_mm)")
+        try:
+            rows = list(csv.DictReader(Path(focals).read_text().splitlines()))
+        except OSError as exc:
+            raise InputError(f"cannot read {focals!r}: {exc.strerror or exc}") from None
+        for n, row in enumerate(rows, start=2):
+            try:
+                items.append((row["file"], Path(folder) / row["file"], float(row["focal_mm"])))
+            except (KeyError, TypeError, ValueError):
+                raise InputError(f"{focals} line {n}: expected columns file, focal_mm; got {row}") from None
+    if not items:
+        raise InputError("no templates: give PATH@FOCAL_MM arguments, --folder with --focals, "
+                         "or --video with --focal-log")
+    return items
+
+
 def calibrate_templates(templates, kind="auto", focal_range_mm=None, progress=True, log=None, centre="auto",
                         pattern=None):
     """Estimate each focal length from its templates, jointly, and fit the zoom law to the confident ones.
@@ -60,7 +89,7 @@ def calibrate_templates(templates, kind="auto", focal_range_mm=None, progress=Tr
         A progress line per focal length on ``log``.
     centre : {"auto", "fit", "fixed"}
     pattern : (int, int), "auto" or "none", optional
-        The chessboard's inner corners (see :func:`~zoomcorr.calib.estimate.observe`).
+        The chessboard's inner corners (see :func:`~zoomcorr.calib.observe.observe`).
 
     Returns
     -------
@@ -140,8 +169,8 @@ def sweep_frames(video, focal, count=SWEEP_FRAMES, progress=True):
     list of (name, image, focal_mm)
         At most ``count`` frames, by focal length; bands no frame fell in are left out.
     """
-    from ..host.pipeline import Frame, Progress
-    from ..host.video import VideoSource
+    from ..host.stream.av import VideoSource
+    from ..host.stream.runner import Frame, Progress
 
     if int(count) < 1:
         raise InputError(f"frames to pick must be at least 1, got {count}")
@@ -212,7 +241,7 @@ def plot_law(calibration, path, reference=None):
         v = np.array([s[name] for s in good])
         order = np.argsort(f)
         label = (law.choices or {}).get(name)
-        fitter = dict(_candidates(len(f), name, True)).get(label)
+        fitter = dict(candidates(len(f), name, True)).get(label)
         if fitter is not None and len(f) >= 3:
             res = leave_one_out(f[order], v[order], fitter)
             axes[1, j].stem(f[order][1:-1], res)

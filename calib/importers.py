@@ -26,6 +26,7 @@ from __future__ import annotations
 import glob
 import math
 import os
+import warnings
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -327,6 +328,16 @@ def find_lens(name, db=None):
     if not hits:
         raise InputError(f"no lens matching {name!r} with distortion data in the lensfun database")
     hits.sort(key=lambda ln: (-len(ln["distortion"]), ln["model"]))
+    full = [f"{ln['maker']} {ln['model']}" for ln in hits]
+    exact = [ln for ln, f in zip(hits, full) if f.lower() == " ".join(words) or ln["model"].lower() == " ".join(words)]
+    if exact:
+        return exact[0]
+    others = sorted(set(full[1:]) - {full[0]})
+    if others:
+        shown = "; ".join(others[:5]) + (f"; and {len(others) - 5} more" if len(others) > 5 else "")
+        warnings.warn(f"{len(others) + 1} lenses match {name!r}: took {full[0]!r} (the most calibrated focal "
+                      f"lengths); the others: {shown} (give more of the name to choose)", RuntimeWarning,
+                      stacklevel=3)
     return hits[0]
 
 

@@ -100,13 +100,13 @@ MERGE_RMS_PX = 0.4
 MERGE_ANGLE_DEG = 1.0
 
 
-def _moments(p):
+def moments(p):
     """(n, sum x, sum y, sum xx, sum xy, sum yy) of points ``p``."""
     x, y = p[:, 0], p[:, 1]
     return np.array([len(p), x.sum(), y.sum(), (x * x).sum(), (x * y).sum(), (y * y).sum()])
 
 
-def _line_fit(mom):
+def line_fit(mom):
     """RMS distance of the points behind ``mom`` to their total-least-squares line, and its direction."""
     n, sx, sy, sxx, sxy, syy = mom
     cxx, cxy, cyy = sxx / n - (sx / n) ** 2, sxy / n - sx * sy / n ** 2, syy / n - (sy / n) ** 2
@@ -135,7 +135,7 @@ def merge_collinear(u, groups):
     mom = np.zeros((n, 6))
     np.add.at(mom, groups[sel], np.column_stack([np.ones(sel.sum()), u[sel, 0], u[sel, 1], u[sel, 0] ** 2,
                                                   u[sel, 0] * u[sel, 1], u[sel, 1] ** 2]))
-    angle = np.array([_line_fit(m)[1] for m in mom])
+    angle = np.array([line_fit(m)[1] for m in mom])
     parent = list(range(n))
     acc = {q: mom[q].copy() for q in range(n)}
 
@@ -153,7 +153,7 @@ def merge_collinear(u, groups):
             if ra == rb:
                 continue
             both = acc[ra] + acc[rb]
-            if _line_fit(both)[0] <= MERGE_RMS_PX:
+            if line_fit(both)[0] <= MERGE_RMS_PX:
                 parent[rb] = ra
                 acc[ra] = both
     roots = np.array([root(q) for q in range(n)])
@@ -176,8 +176,8 @@ def _split_by_polarity(seg, polarity, u, min_points):
     points. A side too short to be a line is dropped."""
     up = polarity > 0
     if up.sum() >= 3 and (~up).sum() >= 3:
-        both = _line_fit(_moments(u))[0]
-        sides = max(_line_fit(_moments(u[up]))[0], _line_fit(_moments(u[~up]))[0])
+        both = line_fit(moments(u))[0]
+        sides = max(line_fit(moments(u[up]))[0], line_fit(moments(u[~up]))[0])
         if both > POLARITY_SPLIT_PX and both > 2 * sides:
             return [part for part in (seg[up], seg[~up]) if len(part) >= min_points]
     return [seg] if len(seg) >= min_points else []

@@ -170,10 +170,11 @@ def search(engine, centre="search", progress=None):
 
 
 def stderr_progress(level, n_levels, best):
-    """A one-line progress indicator on stderr."""
+    """A progress indicator on stderr: one line redrawn on a terminal; on a log, only the last level's line."""
     k, x, y = best["best"]
-    sys.stderr.write(f"\rsearch level {level}/{n_levels}: k1={k:.4g} centre=({x:.1f}, {y:.1f}) "
-                     f"votes={best['votes']:.1f}   ")
-    if level >= n_levels:
-        sys.stderr.write("\n")
+    text = f"search level {level}/{n_levels}: k1={k:.4g} centre=({x:.1f}, {y:.1f}) votes={best['votes']:.1f}"
+    if sys.stderr.isatty():
+        sys.stderr.write(f"\r{text}   " + ("\n" if level >= n_levels else ""))
+    elif level >= n_levels:
+        sys.stderr.write(text + "\n")
     sys.stderr.flush()

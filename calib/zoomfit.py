@@ -41,7 +41,7 @@ K1_PREFERENCE = ("poly2(1/f)", "poly1(1/f)", "rational", "poly3(1/f)", "paper", 
 K1_TOLERANCE = 1.25
 
 
-def _poly(f, v, degree, variable, w=None):
+def poly(f, v, degree, variable, w=None):
     x = f if variable == "f" else 1.0 / f
     return Polynomial(tuple(float(c) for c in np.polyfit(x, v, degree, w=w)), variable)
 
@@ -89,7 +89,7 @@ def _paper_k1(f, v):
     f, v = f[order], v[order]
     best = None
     for i in range(3, len(f) - 2):  # at least 3 samples each side
-        below = _poly(f[:i], v[:i], 2, "f")
+        below = poly(f[:i], v[:i], 2, "f")
         above = _rational(f[i:], v[i:])
         # the breakpoint: where the branches meet between the two samples
         # (the law stays continuous), else where they come closest
@@ -111,14 +111,14 @@ PAPER_MAX_SAMPLES = 12
 COEFFICIENTS = ("k1", "k2")
 
 
-def _candidates(n, name, with_table):
+def candidates(n, name, with_table):
     """(label, fitter) pairs for 'auto', as the sample count allows; fitters take (f, v, w)."""
     out = []
     coefficient = name in COEFFICIENTS
     for variable, degree in itertools.product(("f", "1/f"), (0, 1, 2, 3)):
         if n >= degree + 2 and not (degree == 0 and coefficient) and not (degree == 0 and variable == "1/f"):
             out.append((f"poly{degree}({variable})",
-                        lambda f, v, w=None, d=degree, var=variable: _poly(f, v, d, var, w)))
+                        lambda f, v, w=None, d=degree, var=variable: poly(f, v, d, var, w)))
     if coefficient and n >= 4:
         out.append(("rational", lambda f, v, w=None: _rational(f, v)))
     # leave-one-out still leaves 3 samples each side; beyond PAPER_MAX_SAMPLES the breakpoint
@@ -180,15 +180,15 @@ def _fit_one(name, f, v, kind, with_table, w=None):
     if kind == "table":
         return Table(tuple(map(float, f)), tuple(map(float, v))), "table"
     if kind == "paper":
-        return (_paper_k1(f, v), "paper") if coefficient else (_poly(f, v, 1, "f", w), "paper (line)")
+        return (_paper_k1(f, v), "paper") if coefficient else (poly(f, v, 1, "f", w), "paper (line)")
     if kind == "inverse":
         deg = 2 if coefficient else 1
-        return _poly(f, v, min(deg, len(f) - 1), "1/f", w), f"poly{deg}(1/f)"
+        return poly(f, v, min(deg, len(f) - 1), "1/f", w), f"poly{deg}(1/f)"
     if kind == "rational":
-        return (_rational(f, v), "rational") if coefficient else (_poly(f, v, 1, "f", w), "line")
+        return (_rational(f, v), "rational") if coefficient else (poly(f, v, 1, "f", w), "line")
     # auto: smallest RMS leave-one-out error
     scores = []
-    for label, fitter in _candidates(len(f), name, with_table):
+    for label, fitter in candidates(len(f), name, with_table):
         e = _loo_errors(label, fitter, f, v, w, ends=not with_table)
         scores.append((float(np.sqrt(np.mean(e ** 2))) if len(e) else math.inf, label, fitter))
     label, fitter = _choose(scores, name, len(f))
@@ -271,7 +271,7 @@ def _fit_coefficients_jointly(f, k1, k2, with_table, radius_px):
     sel = slice(None) if ends else slice(1, len(f) - 1)
     truth = r / (1 + np.outer(k1[sel], r * r) + np.outer(k2[sel], r ** 4))
     scores = []
-    for label, fitter in _candidates(len(f), "k1", with_table):
+    for label, fitter in candidates(len(f), "k1", with_table):
         p1 = k1[sel] + _loo_errors(label, fitter, f, k1, None, ends)
         p2 = k2[sel] + _loo_errors(label, fitter, f, k2, None, ends)
         with np.errstate(invalid="ignore", over="ignore"):
@@ -291,7 +291,7 @@ def _few_samples_law(f, vals, focal_range):
         if name == "k2" and not np.any(v):
             curves[name], choices[name] = ZERO, "zero"
         elif len(f) == 2 and name in COEFFICIENTS:
-            curves[name], choices[name] = _poly(f, v, 1, "1/f"), "poly1(1/f)"
+            curves[name], choices[name] = poly(f, v, 1, "1/f"), "poly1(1/f)"
         else:
             curves[name], choices[name] = Polynomial((float(np.mean(v)),), "f"), "constant"
     return ZoomLaw(focal_range_mm=tuple(map(float, focal_range)), choices=choices, **curves)

@@ -85,7 +85,7 @@ class FrameView:
         x, y, cw, ch = box
         if abs((h / ch) / (w / cw) - 1) > 1.5 / min(h, ch):
             what = "the calibration's" if crop is None else f"the crop {cw:g}x{ch:g} of the calibration's"
-            hint = "; give the part of the calibrated frame the video shows (--crop X,Y,W,H or --crop center)" \
+            hint = "; give the part of the calibrated frame the frames show (--crop X,Y,W,H or --crop center)" \
                 if crop is None else ""
             raise InputError(f"frames of {w}x{h} are not {what} {w0}x{h0} frame at another scale "
                              f"(aspect {w / h:.4f}, expected {cw / ch:.4f}){hint}")

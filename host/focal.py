@@ -116,7 +116,7 @@ class FocalLog(FocalSource):
         lo, hi = self.span
         return (f"{self._n_outside} frame(s) lie outside {self.name}, which covers {self._describe(lo)} to "
                 f"{self._describe(hi)}: frames {i0}-{i1} ({t0:.3f}-{t1:.3f} s) held the nearest entry "
-                f"(--strict refuses this)")
+                f"(strict mode refuses this: --strict, or the element's strict property)")
 
     def __repr__(self):
         return f"FocalLog({self.name}, {self.keys.size} entries by {self.key})"
@@ -215,3 +215,16 @@ def focal_source(focal=None, focal_log=None, strict=False):
     if isinstance(focal_log, FocalSource):
         return focal_log
     return ConstantFocal(focal) if focal is not None else read_focal_log(focal_log, strict=strict)
+
+
+def path_at_focal(text, what, example, default=None):
+    """(path, focal mm) from ``PATH@FOCAL_MM``; ``default`` where the text has no ``@``."""
+    path, sep, focal = text.rpartition("@")
+    if not sep:
+        if default is None:
+            raise InputError(f"{what} {text!r} must be PATH@FOCAL_MM, e.g. {example}")
+        path, focal = text, default
+    try:
+        return path, float(focal)
+    except ValueError:
+        raise InputError(f"{what} {text!r}: focal length {focal!r} is not a number (mm)") from None

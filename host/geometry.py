@@ -143,6 +143,15 @@ class Geometry:
         """Output ``(height, width)``."""
         return (int(self.height), int(self.width))
 
+    def chroma(self):
+        """This geometry for the half-size chroma planes of 4:2:0 frames, in half-size pixels.
+
+        A chroma sample (i + 0.5) / 2 below luma sample i: an output chroma
+        sample shows the luma geometry's point there, halved.
+        """
+        return Geometry(self.width // 2, self.height // 2, self.x0 / 2 + 0.25 * (self.sx - 1),
+                        self.y0 / 2 + 0.25 * (self.sy - 1), self.sx, self.sy)
+
     # -- constructors --------------------------------------------------------
     @classmethod
     def same(cls, width, height):

@@ -65,6 +65,16 @@ def _first_positive_root(c0, c1, c2):
     return min(roots) if roots else math.inf
 
 
+
+def _normalised_hint(k1, width, height):
+    """A hint when k1 looks normalised (as in tools that measure radii in units of the frame)."""
+    if abs(k1) < 1e-3:
+        return ""
+    half_diag2 = (width * width + height * height) / 4.0
+    return (f" (k1 is in px^-2; a k1 of {k1:g} in units of the half-diagonal is "
+            f"{k1 / half_diag2:.4g} px^-2 on this frame)")
+
+
 @dataclass(frozen=True)
 class DivisionModel:
     """Radial distortion ``x_u = c + (x_d - c) / (1 + k1 r_d^2 + k2 r_d^4)`` (paper eq. 3, plus k2).
@@ -187,7 +197,8 @@ class DivisionModel:
             if not abs(self.k1) < kmax:
                 raise DomainError(
                     f"k1 = {self.k1:.6g} px^-2 is outside the model's domain for a {width}x{height} frame "
-                    f"with centre ({self.xc:g}, {self.yc:g}): expected |k1| < 1/r_max^2 = {kmax:.6g}")
+                    f"with centre ({self.xc:g}, {self.yc:g}): expected |k1| < 1/r_max^2 = {kmax:.6g}"
+                    + _normalised_hint(self.k1, width, height))
             return self
         r_max, r_lim = self.r_max(width, height), self.radial_limit()
         if not r_lim > r_max:
@@ -197,7 +208,7 @@ class DivisionModel:
             raise DomainError(
                 f"k1 = {self.k1:.6g} px^-2, k2 = {self.k2:.6g} px^-4 is outside the model's domain for a "
                 f"{width}x{height} frame with centre ({self.xc:g}, {self.yc:g}): {why} at r = {r_lim:.1f} px, "
-                f"expected beyond the frame's r_max = {r_max:.1f} px")
+                f"expected beyond the frame's r_max = {r_max:.1f} px" + _normalised_hint(self.k1, width, height))
         return self
 
     # -- points -----------------------------------------------------------

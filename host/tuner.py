@@ -198,16 +198,11 @@ def tune(dtype=np.uint8, channels=3, shape=None, context=None, queue=None, budge
     dict
         ``{"key", "config" (the fastest, as a dict), "table": [{"config", "build_s", "ms"}], "frame", ...}``
     """
-    from .device import default_context, device_kind
+    from .device import device_kind
     from .kernelconfig import KernelConfig
     from .pixels import frame_layout
 
-    if context is None:
-        context, default_queue = default_context()
-        queue = queue or default_queue
-    if queue is None:
-        import pyopencl as cl
-        queue = cl.CommandQueue(context)
+    context, queue = _context_queue(context, queue)
     device = queue.device
     if device_kind(device) != "cpu":
         raise InputError(f"the tuner shapes the CPU kernel; {device.name.strip()} runs the portable one")
@@ -252,17 +247,30 @@ def ensure_tuned(dtype, channels, context=None, queue=None):
     CPU devices only (GPUs run the portable kernel); never raises for a
     timing problem, which leaves the device's default in use.
     """
-    from .device import default_context, device_kind
+    from .device import device_kind
 
     if not first_use_tuning() or os.environ.get("ZOOMCORR_KERNEL"):
         return None
-    if context is None:
-        context, default_queue = default_context()
-        queue = queue or default_queue
-    elif queue is None:
-        import pyopencl as cl
-        queue = cl.CommandQueue(context)
+    context, queue = _context_queue(context, queue)
     device = queue.device
     if device_kind(device) != "cpu" or tuned_entry(device, dtype, channels) is not None:
         return None
-    return tune(dtype, channels, context=context, queue=queue, budget_s=FIRST_USE_BUDGET_S)
+    try:
+        return tune(dtype, channels, context=context, queue=queue, budget_s=FIRST_USE_BUDGET_S)
+    except Exception as exc:  # noqa: BLE001 - tuning only speeds things up: the default shape serves
+        warnings.warn(f"tuning the kernel failed ({str(exc).splitlines()[0] if str(exc) else type(exc).__name__}); "
+                      "the device's default shape is used", RuntimeWarning, stacklevel=2)
+        return None
+
+
+def _context_queue(context, queue):
+    """The context and queue to tune on: the given ones, else the default device's."""
+    from .device import default_context
+
+    if context is None:
+        context, default_queue = default_context()
+        return context, queue or default_queue
+    if queue is None:
+        import pyopencl as cl
+        queue = cl.CommandQueue(context)
+    return context, queue

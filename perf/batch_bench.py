@@ -32,9 +32,10 @@ _STAGES = r"""
 import json, statistics, sys, time
 import numpy as np
 from zoomcorr.host.calibration import Calibration
-from zoomcorr.host.pipeline import Frame, FrameCorrection
+from zoomcorr.host.stream.runner import Frame
+from zoomcorr.host.stream.stage import FrameCorrection
 from zoomcorr.host.focal import read_focal_log
-from zoomcorr.host.video import VideoSink, VideoSource
+from zoomcorr.host.stream.av import VideoSink, VideoSource
 clip, lens, log, out = sys.argv[1:5]
 src = VideoSource(clip, threads=1)
 src.pix_fmt = src.native

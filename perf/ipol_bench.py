@@ -8,7 +8,7 @@ determine it, else fixed) and the reference k1 is that method's (its centre
 fixed at the image centre): another method's answer, not ground truth.
 Where the estimate keeps k2, its k1 is not the one-parameter k1: the figure
 compared is the one-parameter k1 closest to its correction over the frame
-(:func:`~zoomcorr.calib.estimate.equivalent_k1`, up to a uniform scale).
+(:func:`~zoomcorr.calib.metrics.equivalent_k1`, up to a uniform scale).
 Reported per photo: k1 against the reference, the relative difference,
 confident or not and why, the centre fitted or fixed. An answer agrees with
 the reference where its k1 is within 10 %. Since a two-parameter answer with
@@ -43,7 +43,9 @@ from pathlib import Path
 import numpy as np
 
 from ..calib.edges import Edges
-from ..calib.estimate import checkpoint_rmse, equivalent_k1, estimate, observe
+from ..calib.estimate import estimate
+from ..calib.metrics import checkpoint_rmse, equivalent_k1
+from ..calib.observe import observe
 from ..calib.refine import refine
 from ..calib.synth import distort_image
 from ..host.geometry import point_map, remap_maps

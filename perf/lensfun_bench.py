@@ -39,7 +39,7 @@ from ..calib.importers import (
     lensfun_lenses,
     lensfun_unit,
 )
-from ..calib.zoomfit import _poly, fit_zoom_law
+from ..calib.zoomfit import fit_zoom_law, poly
 from ..host.errors import InputError
 from .common import finish_figure, lensfun_parser, write_json
 
@@ -69,7 +69,7 @@ def predict(kind, f, k1, k2, x):
     if kind == "kf_hermite":
         return hermite_kf(f, k1, x), hermite_kf(f, k2, x) if np.any(k2) else 0.0
     if kind == "quadratic_f":
-        return float(_poly(f, k1, 2, "f")(x)), float(_poly(f, k2, 2, "f")(x)) if np.any(k2) else 0.0
+        return float(poly(f, k1, 2, "f")(x)), float(poly(f, k2, 2, "f")(x)) if np.any(k2) else 0.0
     c = np.full(len(f), (W - 1) / 2)
     law = fit_zoom_law(f, k1, c, c, kind=kind, k2=k2, frame_size=(W, H))
     m = law.at(x)

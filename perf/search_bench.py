@@ -29,7 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..calib.estimate import checkpoint_rmse, estimate
+from ..calib.estimate import estimate
+from ..calib.metrics import checkpoint_rmse
 from ..calib.synth import chessboard, distort_image, render_distorted
 from ..host.imageio import read_image
 from ..host.model import DivisionModel

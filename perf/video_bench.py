@@ -68,7 +68,7 @@ def flight_frames(w, h, n, seed=0):
 def make_clip(folder, w, h, n, fps=25):
     """An H.264 + AAC clip, its calibration (the paper camera, scaled) and a focal log over it."""
     from ..host.calibration import Calibration
-    from ..host.video import write_video
+    from .clips import write_video
 
     folder = Path(folder)
     # long clips repeat a 250-frame flight (the frames are held in memory to be written)
@@ -83,7 +83,7 @@ def make_clip(folder, w, h, n, fps=25):
 
 def _native(src):
     """Frames handed on in the decoder's own 4:2:0 format, as ``correct_video`` corrects them."""
-    from ..host.pipeline import PLANAR_420
+    from ..host.stream.stage import PLANAR_420
 
     if src.native in PLANAR_420:
         src.pix_fmt = src.native
@@ -91,8 +91,8 @@ def _native(src):
 
 
 def _decode(clip):
-    from ..host.pipeline import Frame
-    from ..host.video import VideoSource
+    from ..host.stream.runner import Frame
+    from ..host.stream.av import VideoSource
 
     src = _native(VideoSource(clip))
     try:
@@ -103,8 +103,8 @@ def _decode(clip):
 
 def _decode_encode(clip, out):
     from ..host.imageio import output_file
-    from ..host.pipeline import run_pipeline
-    from ..host.video import VideoSink, VideoSource
+    from ..host.stream.runner import run_pipeline
+    from ..host.stream.av import VideoSink, VideoSource
 
     src = _native(VideoSource(clip))
     try:
@@ -120,7 +120,7 @@ def _decode_encode(clip, out):
 
 def _zoomcorr(clip, out, lens, log, crop, planes=True):
     from ..host.calibration import Calibration
-    from ..host.video import correct_video
+    from ..host.stream.av import correct_video
 
     return correct_video(clip, out, Calibration.load(lens), focal_log=log, crop=crop, progress=False,
                          planes=planes, **ENCODER)["frames"]
@@ -166,7 +166,7 @@ def time_loops(clip, lens, log, n, rounds, folder):
 _MEMORY_SCRIPT = """
 import sys
 from zoomcorr.host.calibration import Calibration
-from zoomcorr.host.video import correct_video
+from zoomcorr.host.stream.av import correct_video
 r = correct_video(sys.argv[1], sys.argv[2], Calibration.load(sys.argv[3]), focal_log=sys.argv[4], progress=False)
 peak = [line.split()[1] for line in open("/proc/self/status") if line.startswith("VmHWM")]
 print(r["frames"], peak[0])

@@ -108,7 +108,8 @@ def test_the_command_line_chooses_a_backend_as_the_api_does(tmp_path):
 
 
 def test_the_stage_takes_a_backend_and_a_new_model():
-    from zoomcorr.host.pipeline import Frame, FrameCorrection
+    from zoomcorr.host.stream.runner import Frame
+    from zoomcorr.host.stream.stage import FrameCorrection
 
     frame = textured((30, 44), np.uint8, seed=1)
     m1, m2 = DivisionModel(-3e-4, 21.5, 14.5), DivisionModel(2e-4, 22.0, 14.0)

@@ -10,8 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 from zoomcorr.host.calibration import Calibration
-from zoomcorr.host.pipeline import Frame
-from zoomcorr.host.video import VideoSource, write_video
+from zoomcorr.host.stream.runner import Frame
+from zoomcorr.host.stream.av import VideoSource
+from zoomcorr.perf.clips import write_video
 from zoomcorr.perf.video_bench import flight_frames
 
 ray = pytest.importorskip("ray", reason="Ray is the optional extra zoomcorr[cluster] (pip install ray)")
@@ -53,7 +54,9 @@ def test_batch_equals_correct_skips_on_rerun_and_redoes_what_changed(flights, tm
     summary = json.loads((out / "zoomcorr-batch.json").read_text())
     status = {Path(k).name: v["status"] for k, v in summary["inputs"].items()}
     assert status == {"flight0.mp4": "done", "flight1.mp4": "done", "flight2.mp4": "done", "broken.mp4": "failed"}
-    assert "could not be opened as a video" in summary["inputs"][str(flights / "broken.mp4")]["reason"]
+    broken = summary["inputs"][str(flights / "broken.mp4")]
+    assert "could not be opened as a video" in broken["reason"] and "Errno" not in broken["reason"]
+    assert "output" not in broken                            # nothing was written for it
     assert "broken.mp4: failed" in r.stderr
     for i in range(3):                                       # as `zoomcorr correct` gives
         single = tmp_path / f"single{i}.mp4"
@@ -66,6 +69,7 @@ def test_batch_equals_correct_skips_on_rerun_and_redoes_what_changed(flights, tm
     r = run("batch", flights, "-o", out, "--calib", flights / "lens.json", "--crf", "0", "-q")
     summary = json.loads((out / "zoomcorr-batch.json").read_text())
     assert (summary["done"], summary["skipped"], summary["failed"]) == (0, 3, 1)
+    assert not (out / ".zoomcorr-parts").exists()
     assert {p.name: p.stat().st_mtime_ns for p in out.glob("*.mp4")} == stamps
     (flights / "flight1.csv").write_text("frame,focal_mm\n0,9\n39,12\n")   # a changed focal log: redone
     r = run("batch", flights / "flight0.mp4", flights / "flight1.mp4", "-o", out, "--calib",
@@ -74,19 +78,47 @@ def test_batch_equals_correct_skips_on_rerun_and_redoes_what_changed(flights, tm
     summary = json.loads((out / "zoomcorr-batch.json").read_text())
     assert {Path(k).name: v["status"] for k, v in summary["inputs"].items()} == \
         {"flight0.mp4": "skipped", "flight1.mp4": "done"}
+    r = run("batch", flights / "flight0.mp4", "-o", out, "--calib", flights / "lens.json", "--crf", "0", "-q")
+    summary = json.loads((out / "zoomcorr-batch.json").read_text())
+    assert r.returncode == 0 and summary["skipped"] == 1 and "workers" not in summary   # nothing to do: no Ray
+
+
+def _worker_pids():
+    """Ray's worker processes of this machine running zoomcorr's batch actor."""
+    r = subprocess.run(["pgrep", "-f", "ray::_Worker"], capture_output=True, text=True, check=False)
+    return [int(p) for p in r.stdout.split()]
 
 
 def test_a_killed_worker_loses_nothing(flights, tmp_path):
+    """A worker killed from outside while it writes a video: Ray restarts it, the job is redone, and no
+    partial file is left under any name."""
+    import signal
+    import time
+
+    if shutil.which("pgrep") is None:
+        pytest.skip("pgrep (procps) is needed to find Ray's worker processes")
+    long = tmp_path / "long.mp4"
+    write_video(long, flight_frames(W, H, 300, seed=7), fps=25)
     out = tmp_path / "out"
-    sentinel = tmp_path / "killed"
-    r = run("batch", *[flights / f"flight{i}.mp4" for i in range(3)], "-o", out, "--calib", flights / "lens.json",
-            "-q", "--segment-seconds", "0", env={"ZOOMCORR_TEST_KILL_ONCE": str(sentinel)})
-    assert r.returncode == 0, r.stderr
-    assert sentinel.exists()                                 # a worker did exit mid-video, and was replaced
+    proc = subprocess.Popen([EXE, "batch", str(long), str(flights / "flight0.mp4"), "-o", str(out), "--calib",
+                             str(flights / "lens.json"), "--focal", "8", "-q", "--segment-seconds", "0"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    killed = None
+    deadline = time.monotonic() + 300
+    while killed is None and proc.poll() is None and time.monotonic() < deadline:
+        if out.is_dir() and any(p.name.startswith(".long.") for p in out.iterdir()):   # long.mp4 being written
+            pids = _worker_pids()
+            if pids:
+                killed = max(pids)
+                os.kill(killed, signal.SIGKILL)
+        time.sleep(0.05)
+    stdout, stderr = proc.communicate(timeout=600)
+    assert killed is not None, "no worker was seen writing"
+    assert proc.returncode == 0, stderr
     summary = json.loads((out / "zoomcorr-batch.json").read_text())
-    assert summary["done"] == 3
-    for i, n in enumerate((30, 40, 50)):
-        assert len(frames_of(out / f"flight{i}.mp4")) == n
+    assert summary["done"] == 2
+    assert len(frames_of(out / "long.mp4")) == 300 and len(frames_of(out / "flight0.mp4")) == 30
+    assert not [p for p in out.rglob("*") if ".part" in p.name]
     assert not [p.name for p in out.rglob("*") if ".part" in p.name]
 
 
@@ -111,7 +143,7 @@ def test_a_long_video_is_corrected_in_parts_and_joined_by_stream_copy(flights, t
     corr = Corrector((H, W, 3), np.uint8)
     want = [corr(img, cal.model_at(6, (W, H))[0]) for _, img in a]
     assert max(np.abs(img.astype(int) - w).mean() for (_, img), w in zip(b, want)) < 3.0
-    assert not list((out / ".zoomcorr-parts").iterdir())
+    assert not (out / ".zoomcorr-parts").exists()             # the parts gone, and their folder
 
 
 def test_calibration_map_and_missing_focal_logs(flights, tmp_path):

@@ -8,7 +8,8 @@ import pytest
 
 from zoomcorr import DivisionModel
 from zoomcorr.calib.edges import detect_edges
-from zoomcorr.calib.estimate import checkpoint_rmse, estimate
+from zoomcorr.calib.estimate import estimate
+from zoomcorr.calib.metrics import checkpoint_rmse
 from zoomcorr.calib.hough import fast_atan2
 from zoomcorr.calib.search import SearchConfig, search, subsample
 from zoomcorr.calib.vote_engine import NumpyVoteEngine, OpenCLVoteEngine
@@ -162,6 +163,10 @@ def test_cli_estimate_json(tmp_path):
     assert "board.png: chessboard" in r.stderr
     for name in ("edges.png", "lines.png", "corrected.png", "votes_k1.png"):
         assert (tmp_path / "d" / name).stat().st_size > 1000
+    # the search's progress, into a log that is not a terminal: whole lines, no carriage returns
+    r = subprocess.run([exe, "estimate", str(p), "--pattern", "none"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert "\r" not in r.stderr and r.stderr.count("search level") == 1, r.stderr
 
 
 def test_estimate_two_parameters():
@@ -182,12 +187,12 @@ def test_estimate_two_parameters():
 
 def test_estimate_at_reduced_size(monkeypatch):
     """Frames over MAX_SIDE are estimated reduced and the answer scaled back to their pixels."""
-    import zoomcorr.calib.estimate as estimate_mod
+    import zoomcorr.calib.observe as observe_mod
 
     true = DivisionModel(-1.2e-6, 330.0, 232.0)
     img = render_distorted(board, true, 640, 480, noise=1.0)
-    monkeypatch.setattr(estimate_mod, "MAX_SIDE", 400)
-    est = estimate_mod.estimate(img, pattern="none")   # the edges path (a chessboard's corners are found at full size)
+    monkeypatch.setattr(observe_mod, "MAX_SIDE", 400)
+    est = estimate(img, pattern="none")   # the edges path (a chessboard's corners are found at full size)
     assert est.reduced_by == 2.0 and (est.width, est.height) == (640, 480)
     assert est.confident, est.reasons
     assert checkpoint_rmse(true, est.model, 640, 480) < 0.5

@@ -113,7 +113,9 @@ def test_demo(tmp_path):
     """The main job end to end: templates -> calibration -> flight -> corrected video and figures."""
     r = run("demo", "-o", tmp_path / "out")
     assert r.returncode == 0, r.stderr
-    summary = json.loads(r.stdout.strip().splitlines()[-1])
+    lines = r.stdout.strip().splitlines()
+    assert len(lines) == 3 and "before_after.jpg" in lines[-1] and "grey levels" in lines[1]   # for a person
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     for name in summary["outputs"]:
         assert (tmp_path / "out" / name).stat().st_size > 100, name
     assert summary["samples_used"] == 9

@@ -77,7 +77,7 @@ def test_prune_drops_a_wrong_line():
 
 
 def test_estimate_by_corners_is_faster_and_as_good_as_by_edges(board_image):
-    from zoomcorr.calib.estimate import checkpoint_rmse
+    from zoomcorr.calib.metrics import checkpoint_rmse
     a = estimate(board_image)
     b = estimate(board_image, pattern="none")
     assert a.method == "chessboard" and b.method == "edges"

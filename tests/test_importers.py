@@ -85,3 +85,20 @@ def test_import_opencv(tmp_path):
     r = subprocess.run([EXE, "import-opencv", str(bad), "--focal", "6", "-o", str(tmp_path / "m.json")],
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "camera_matrix" in r.stderr
+
+
+def test_several_matching_lenses_are_named(tmp_path):
+    """A name that several lenses match: the one taken and the others in one warning line; an exact
+    name takes its lens without a word."""
+    import warnings
+
+    one = XML.split("<lens>")[1].split("</lens>")[0]
+    two = one.replace("Zoomar 4-48mm", "Zoomar 4-48mm II").replace('focal="48"', 'focal="40"')
+    (tmp_path / "db.xml").write_text(f'<lensdatabase version="1">\n  <lens>{one}</lens>\n  <lens>{two}</lens>\n'
+                                     "</lensdatabase>\n")
+    with pytest.warns(RuntimeWarning, match=r"2 lenses match 'testar zoomar': took .*the others: .*Zoomar"):
+        import_lensfun("testar zoomar", 720, 576, db=str(tmp_path / "db.xml"))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        cal = import_lensfun("Testar Zoomar 4-48mm II", 720, 576, db=str(tmp_path / "db.xml"))
+    assert cal.law.focal_range_mm == (4.0, 40.0)

@@ -253,7 +253,7 @@ def test_correct_with_k2_and_conflicting_options(tmp_path):
 
 
 def test_polynomial_leave_one_out_in_closed_form():
-    from zoomcorr.calib.zoomfit import _poly, leave_one_out, poly_leave_one_out
+    from zoomcorr.calib.zoomfit import leave_one_out, poly, poly_leave_one_out
 
     rng = np.random.default_rng(4)
     f = np.sort(rng.uniform(3, 60, 15))
@@ -262,7 +262,7 @@ def test_polynomial_leave_one_out_in_closed_form():
     for degree, variable in [(1, "f"), (2, "1/f"), (3, "1/f")]:
         for ends in (False, True):
             for wt in (None, w):
-                slow = leave_one_out(f, v, lambda a, b, c=None, d=degree, x=variable: _poly(a, b, d, x, c), wt, ends)
+                slow = leave_one_out(f, v, lambda a, b, c=None, d=degree, x=variable: poly(a, b, d, x, c), wt, ends)
                 fast = poly_leave_one_out(f, v, degree, variable, wt, ends)
                 np.testing.assert_allclose(np.abs(fast), np.abs(slow), rtol=1e-6, atol=1e-20)
 

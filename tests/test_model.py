@@ -187,3 +187,12 @@ def test_k2_normals_follow_the_jacobian():
     want /= np.linalg.norm(want, axis=1, keepdims=True)
     got = m.undistort_normals(p, normal)
     assert np.abs(np.abs(np.sum(got * want, axis=1)) - 1).max() < 1e-9
+
+
+def test_a_normalised_k1_gets_a_hint_about_units():
+    """k1 = -0.25 (a normalised coefficient, as other tools use): the domain error says k1 is in px^-2."""
+    with pytest.raises(DomainError, match=r"k1 is in px\^-2; a k1 of -0.25 in units of the half-diagonal is"):
+        DivisionModel(-0.25, 359.5, 287.5).check_domain(720, 576)
+    with pytest.raises(DomainError) as info:
+        DivisionModel(-9e-6, 359.5, 287.5).check_domain(720, 576)
+    assert "half-diagonal" not in str(info.value)

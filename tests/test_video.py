@@ -12,8 +12,10 @@ import numpy as np
 import pytest
 from zoomcorr.host.calibration import Calibration
 from zoomcorr.host.imageio import read_image
-from zoomcorr.host.pipeline import Frame, FrameCorrection, correct_stream, run_pipeline
-from zoomcorr.host.video import VideoSource, write_video
+from zoomcorr.host.stream.runner import Frame, run_pipeline
+from zoomcorr.host.stream.stage import FrameCorrection, correct_stream
+from zoomcorr.host.stream.av import VideoSource
+from zoomcorr.perf.clips import write_video
 
 from zoomcorr import Corrector, DivisionModel, InputError
 from zoomcorr.demo import sample_path
@@ -372,7 +374,7 @@ def test_size_for_fit_full_and_crop(tmp_path):
         assert r.returncode == 0, r.stderr
         assert read_image(tmp_path / f"{fit}.png").shape[:2] == (300, 400)
     r = run("correct", img, "-o", tmp_path / "s.png", "--k1", "-2e-7", "--size", "400x300")
-    assert r.returncode == 2 and "--size needs --fit full or --fit crop" in r.stderr.decode()
+    assert r.returncode == 2 and "an output size needs fit 'full' or 'crop'" in r.stderr.decode()
 
 
 def test_outputs_get_the_umask_mode(tmp_path):
@@ -417,7 +419,7 @@ def test_video_bench_quick_writes_into_the_folder_given(tmp_path):
 @pytest.mark.parametrize("fit", ["same", "crop"])
 def test_planar_420_is_corrected_plane_by_plane(fit):
     import cv2
-    from zoomcorr.host.pipeline import ycbcr_fill
+    from zoomcorr.host.stream.stage import ycbcr_fill
 
     bgr = views(1, 720, 576)[0]
     w, h = 720, 576
@@ -444,7 +446,7 @@ def test_planar_420_is_corrected_plane_by_plane(fit):
 
 def test_progress_bar_only_on_a_terminal():
     import io
-    from zoomcorr.host.pipeline import Progress
+    from zoomcorr.host.stream.runner import Progress
 
     class Terminal(io.StringIO):
         def isatty(self):

@@ -191,7 +191,7 @@ def test_one_and_two_samples(tmp_path):
 
 def test_calibrate_from_a_zoom_sweep(tmp_path):
     """calibrate --video --focal-log: the sharpest frame in each band of the focal range, then the law."""
-    from zoomcorr.host.video import write_video
+    from zoomcorr.perf.clips import write_video
 
     focals = np.geomspace(4.1, 43.0, 10)
     frames = [render_distorted(board, PAPER_LAW.at(f), 720, 576, noise=1.0, seed=i) for i, f in enumerate(focals)]

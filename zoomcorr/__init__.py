@@ -13,6 +13,7 @@ Public names::
     calibrate_templates  a Calibration from template images at several focal lengths
     calibrate_video      a Calibration from a zoom sweep and its focal log
     correct_video        correct a video file or stream, streaming (FFmpeg's libraries)
+    correct_image        correct one image (a calibration at a focal length, or a fixed model)
     FrameCorrection      one frame's correction in a pipeline (a calibration and a focal source)
     run_pipeline         decode -> correct -> encode with bounded queues
     focal_source         a focal length per frame: a constant, a CSV or an SRT log
@@ -41,7 +42,7 @@ __version__ = "0.1.0"
 _LAZY = {
     "estimate": ".calib.estimate", "estimate_joint": ".calib.estimate", "fit_zoom_law": ".calib.zoomfit",
     "calibrate_templates": ".calib.calibrate", "calibrate_video": ".calib.calibrate",
-    "correct_video": ".host.video", "FrameCorrection": ".host.pipeline", "run_pipeline": ".host.pipeline",
+    "correct_video": ".host.stream.av", "correct_image": ".host.stream.stage", "FrameCorrection": ".host.stream.stage", "run_pipeline": ".host.stream.runner",
     "focal_source": ".host.focal", "correct_many": ".batch", "tune": ".host.tuner",
 }
 

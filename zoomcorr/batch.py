@@ -25,6 +25,7 @@ Ray is an optional extra: ``pip install zoomcorr[cluster]``.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import hashlib
 import json
@@ -54,7 +55,6 @@ class Job:
     focal_log: str = None
     options: dict = field(default_factory=dict)
     key: dict = field(default_factory=dict)     # what the manifest compares
-    kill_once: str = None                       # tests: a worker exits at frame 10 once
     segment: tuple = None                       # a part: (start_pts, end_pts, index0, origin_pts)
     parts: list = None                          # a long video: its parts' jobs, joined into ``output``
 
@@ -119,7 +119,7 @@ def _focal_log_for(video, focal_logs):
 
 def split(job, seconds, folder):
     """Give ``job`` keyframe-aligned parts of about ``seconds`` each, if it is at least two parts long."""
-    from .host.video import keyframe_segments
+    from .host.stream.segments import keyframe_segments
 
     try:
         parts = keyframe_segments(job.input, seconds)
@@ -129,7 +129,7 @@ def split(job, seconds, folder):
         return job
     out = Path(job.output)
     job.parts = [Job(job.input, str(Path(folder) / f"{out.stem}.{k:04d}{out.suffix}"), job.calib, job.focal,
-                     job.focal_log, job.options, job.key, job.kill_once if k == 1 else None, seg)
+                     job.focal_log, job.options, job.key, seg)
                  for k, seg in enumerate(parts)]
     return job
 
@@ -186,7 +186,7 @@ def plan(inputs, outdir, calib=None, calib_map=None, focal=None, focal_logs=None
         key = {"size": st.st_size, "mtime_ns": st.st_mtime_ns, "calib_sha256": hashes[cal],
                "focal": focal if log is None else hashes[str(log)], "options": dict(options or {})}
         jobs.append(Job(str(video.resolve()), str(out), cal, focal, str(log) if log else None,
-                        dict(options or {}), key, os.environ.get("ZOOMCORR_TEST_KILL_ONCE")))
+                        dict(options or {}), key))
     return jobs, failed
 
 
@@ -244,16 +244,13 @@ class _Worker:
         import io
 
         from .host.calibration import Calibration
-        from .host.video import correct_video
+        from .host.stream.av import correct_video
 
         t0 = time.perf_counter()
         log = io.StringIO()
         sent = [0]
 
         def on_frame(n):
-            if job.kill_once and n == 10 and not Path(job.kill_once).exists():
-                Path(job.kill_once).write_text(str(os.getpid()))
-                os._exit(1)                          # a worker dying mid-video (tests)
             if n - sent[0] >= 25:
                 progress.add.remote(n - sent[0])
                 sent[0] = n
@@ -352,7 +349,7 @@ def correct_many(inputs, outdir, *, calib=None, calib_map=None, focal=None, foca
         Worker processes (default: the cluster's CPUs / ``threads``) and the
         threads of each (default 1).
     options : dict
-        :func:`~zoomcorr.host.video.correct_video` options (fit, crop, codec,
+        :func:`~zoomcorr.host.stream.av.correct_video` options (fit, crop, codec,
         crf, preset, strict, ...).
     segment_s : float or None
         Videos at least twice this long (s) are split at keyframes into parts
@@ -381,15 +378,17 @@ def correct_many(inputs, outdir, *, calib=None, calib_map=None, focal=None, foca
             outcome[job.input] = {"status": "skipped", "output": job.output, "frames": entry.get("frames")}
         else:
             todo.append(job)
-    if segment_s:
-        parts = outdir / ".zoomcorr-parts"
+    parts = outdir / ".zoomcorr-parts"
+    if segment_s and todo:
         parts.mkdir(exist_ok=True)
         todo = [split(job, segment_s, parts) for job in todo]
     _remove_stale_parts(todo)
     run = {}
-    if todo:
+    if todo:           # Ray starts only when there is something to do
         run = _run(todo, outcome, manifest, outdir, address, workers, threads, retries, progress, log)
     _remove_stale_parts(todo)
+    with contextlib.suppress(OSError):
+        parts.rmdir()                                  # only if empty
     summary = {"inputs": outcome, "ok": all(o["status"] != "failed" for o in outcome.values()),
                "done": sum(o["status"] == "done" for o in outcome.values()),
                "skipped": sum(o["status"] == "skipped" for o in outcome.values()),
@@ -401,7 +400,7 @@ def correct_many(inputs, outdir, *, calib=None, calib_map=None, focal=None, foca
 
 
 def _run(todo, outcome, manifest, outdir, address, workers, threads, retries, progress, log):
-    from .host.pipeline import Progress
+    from .host.stream.runner import Progress
 
     ray = _start_ray(address, None if address else os.cpu_count(), outdir)
     cpus = int(ray.cluster_resources().get("CPU", 1))
@@ -435,9 +434,9 @@ def _run(todo, outcome, manifest, outdir, address, workers, threads, retries, pr
                 if len(results[id(job)]) < len(job.units()):
                     continue                              # more parts of this video to come
                 res = _finish(job, results[id(job)])
-                res["output"] = job.output
                 outcome[job.input] = res
                 if res["status"] == "done":
+                    res["output"] = job.output                # a failed input has no output
                     manifest[Path(job.output).name] = {"input": job.input, "key": job.key, "frames": res["frames"],
                                                        "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
                     _write_json(outdir / MANIFEST, {"schema": "zoomcorr.batch-manifest", "outputs": manifest})
@@ -460,7 +459,7 @@ def _run(todo, outcome, manifest, outdir, address, workers, threads, retries, pr
 
 def _finish(job, results):
     """One video's outcome from its jobs' results: parts joined (stream copy) when all succeeded."""
-    from .host.video import join_segments
+    from .host.stream.segments import join_segments
 
     failed = [r for r in results if r["status"] != "done"]
     if failed:
@@ -482,7 +481,7 @@ def _finish(job, results):
 
 
 def _frames_hint(path):
-    from .host.video import VideoSource
+    from .host.stream.av import VideoSource
 
     try:
         src = VideoSource(path)

@@ -40,49 +40,9 @@ def _fill(text):
 
 
 def cmd_info(args):
-    import pyopencl as cl
+    from .report import system_report
 
-    from .host.device import choose_device, list_devices
-
-    print(f"zoomcorr {__import__('zoomcorr').__version__}, pyopencl {cl.VERSION_TEXT}, "
-          f"numpy {np.__version__}")
-    devices = list_devices()
-    last = None
-    for pi, di, p, d in devices:
-        if pi != last:
-            print(f"platform {pi}: {p.name.strip()} ({p.version.strip()})")
-            last = pi
-        kind = cl.device_type.to_string(d.type)
-        print(f"  device {pi}:{di}: {d.name.strip()} [{kind}] {d.max_compute_units} compute units, "
-              f"{d.global_mem_size // 2**20} MiB, driver {d.driver_version.strip()}")
-    chosen = choose_device()
-    print(f"chosen: {chosen.name.strip()} (set ZOOMCORR_DEVICE to override)")
-    from .host.corrector import choose_backend
-    from .host.backends.vulkan import probe_adapters
-
-    found = probe_adapters()
-    for i, a in enumerate(found):
-        print(f"Vulkan adapter {i}: {a['name']} [{a['type']}, {a['backend']}] driver {a['driver']}")
-    if not found:
-        print("no Vulkan adapter (the Vulkan backend needs wgpu and a driver, e.g. mesa-vulkan-drivers)")
-    print(f"backend auto would choose: {choose_backend('auto')} (ZOOMCORR_BACKEND=opencl|vulkan|auto overrides)")
-    from .host.corrector import Corrector
-
-    from .host.cpu import cpu_line
-    from .host.tuner import cache_path, tuned_entry
-
-    print(f"CPU: {cpu_line()}")
-    corr = Corrector((16, 16, 3), np.uint8, backend="opencl")
-    info = corr.build_info()
-    kept = tuned_entry(corr.queue.device, np.uint8, 3)
-    source = "kept by the tuner" if kept else "the device's default; `zoomcorr tune` times the others"
-    print(f"corrector on it (uint8 BGR): {corr.config.describe()} ({source}); vector gathers "
-          f"{'in use' if info['gathers'] else 'not in use'}; the kernel compiler targets "
-          f"{' '.join(info['isa']) or 'no vector ISA it reports'} (ZOOMCORR_GATHER=0 turns gathers off, "
-          f"ZOOMCORR_KERNEL=portable|tuned picks the kernel)")
-    print(f"tuning cache: {cache_path()} (ZOOMCORR_CACHE_DIR overrides)")
-    chosen = Corrector((16, 16, 3), np.uint8)
-    print(f"a Corrector here runs: {chosen.describe()} (backend {chosen.backend})")
+    print("\n".join(system_report()))
     return 0
 
 
@@ -121,8 +81,12 @@ def _crop(text):
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
-def _params(args, w, h):
-    """(Calibration or DivisionModel, focal source or None) from --calib/--focal/--focal-log or --k1/--k2/--center."""
+def _params(args, size=None):
+    """(parameters, focal source or None) from --calib/--focal/--focal-log or --k1/--k2/--center.
+
+    The parameters: a Calibration, or a DivisionModel (for frames of ``size``), or, without ``size``,
+    a function of the frames' width and height giving one (the default centre is the frame's).
+    """
     from .host.focal import focal_source
     from .host.model import DivisionModel
 
@@ -139,36 +103,24 @@ def _params(args, w, h):
     if focal_given or args.crop is not None:
         what = ", ".join(focal_given + (["--crop"] if args.crop is not None else []))
         raise InputError(f"{what} needs --calib; with --k1 the parameters are those of the frames as given")
-    xc, yc = args.center if args.center is not None else ((w - 1) / 2, (h - 1) / 2)
-    return DivisionModel(args.k1, xc, yc, args.k2 or 0.0), None
+    def model(w, h):
+        xc, yc = args.center if args.center is not None else ((w - 1) / 2, (h - 1) / 2)
+        return DivisionModel(args.k1, xc, yc, args.k2 or 0.0)
+
+    return (model(*size) if size is not None else model), None
 
 
 def cmd_correct(args):
     from pathlib import Path
 
-    from .host.calibration import Calibration
-    from .host.corrector import Corrector
-    from .host.geometry import Geometry
-    from .host.imageio import (
-        IMAGE_SUFFIXES,
-        check_output_path,
-        is_image_file,
-        read_image,
-        write_image,
-    )
-    from .host.video import correct_video, is_url
+    from .host.imageio import IMAGE_SUFFIXES, check_output_path, is_image_file, read_image, write_image
+    from .host.stream.av import correct_video, is_url
+    from .host.stream.stage import correct_image
 
     named_image = Path(args.input).suffix.lower() in IMAGE_SUFFIXES
     if is_url(args.input) or (Path(args.input).is_file() and not named_image and not is_image_file(args.input)):
         # a video (or a stream): anything FFmpeg opens that is not an image
-        size = (0, 0)
-        if args.calib is None and args.center is None:   # the default centre needs the frame size
-            from .host.video import VideoSource
-
-            src = VideoSource(args.input)
-            size = (src.width, src.height)
-            src.close()
-        params, focal = _params(args, *size)
+        params, focal = _params(args)
         stats = correct_video(args.input, args.output, params, focal_log=focal, fit=args.fit, size=args.size,
                               crop=args.crop, fill=args.fill, codec=args.codec, crf=args.crf,
                               bitrate=args.bitrate, preset=args.preset, strict=args.strict,
@@ -181,21 +133,10 @@ def cmd_correct(args):
     check_output_path(args.output, args.input)
     img = read_image(args.input)
     h, w = img.shape[:2]
-    params, focal = _params(args, w, h)
-    if isinstance(params, Calibration):
-        if args.focal is None:
-            raise InputError("an image needs --focal F (mm) with --calib (--focal-log is for videos)")
-        model, _ = params.model_at(args.focal, (w, h), strict=args.strict, crop=args.crop)
-    else:
-        model = params
-    fit = args.fit
-    if args.size is not None:
-        if fit == "same":
-            raise InputError("--size needs --fit full or --fit crop (--fit same keeps the input's size)")
-        fit = (Geometry.full if fit == "full" else Geometry.crop)(model, w, h, size=args.size)
+    params, _ = _params(args)
     t0 = time.perf_counter()
-    corr = Corrector(img.shape, img.dtype, fit=fit, fill=args.fill, backend=args.backend)
-    out = corr(img, model)
+    out, model = correct_image(img, params, args.focal, fit=args.fit, size=args.size, crop=args.crop,
+                               fill=args.fill, strict=args.strict, backend=args.backend)
     seconds = time.perf_counter() - t0
     write_image(args.output, out, inputs=[args.input])
     print(f"{args.input}: {w}x{h} -> {args.output}: {out.shape[1]}x{out.shape[0]} "
@@ -204,10 +145,10 @@ def cmd_correct(args):
 
 
 def cmd_pipe(args):
-    from .host.pipeline import correct_pipe
+    from .host.stream.raw import correct_pipe
 
     w, h = args.size
-    params, focal = _params(args, w, h)
+    params, focal = _params(args, (w, h))
     n = correct_pipe(sys.stdin.buffer, sys.stdout.buffer, w, h, params, pix_fmt=args.pix_fmt, focal=focal,
                      fps=args.fps, crop=args.crop, fit=args.fit, fill=args.fill, strict=args.strict,
                      backend=args.backend)
@@ -216,50 +157,13 @@ def cmd_pipe(args):
     return 0
 
 
-def _parse_templates(args):
-    """(name, path, focal) from TEMPLATE@FOCAL arguments or --folder with --focals CSV."""
-    import csv
-    from pathlib import Path
-
-    items = []
-    for t in args.templates:
-        path, sep, focal = t.rpartition("@")
-        if not sep:
-            raise InputError(f"template {t!r} must be PATH@FOCAL_MM, e.g. board.png@4.1")
-        try:
-            f = float(focal)
-        except ValueError:
-            raise InputError(f"template {t!r}: focal length {focal!r} is not a number (mm)") from None
-        items.append((path, Path(path), f))
-    if args.folder:
-        if not args.focals:
-            raise InputError("--folder needs --focals CSV (columns: file, focal_mm)")
-        try:
-            rows = list(csv.DictReader(Path(args.focals).read_text().splitlines()))
-        except OSError as exc:
-            raise InputError(f"cannot read {args.focals!r}: {exc.strerror or exc}") from None
-        for n, row in enumerate(rows, start=2):
-            try:
-                items.append((row["file"], Path(args.folder) / row["file"], float(row["focal_mm"])))
-            except (KeyError, TypeError, ValueError):
-                raise InputError(f"{args.focals} line {n}: expected columns file, focal_mm; got {row}") from None
-    if not items:
-        raise InputError("no templates: give PATH@FOCAL_MM arguments, --folder with --focals, "
-                         "or --video with --focal-log")
-    return items
-
-
 def cmd_calibrate(args):
     from pathlib import Path
 
     from .calib.calibrate import calibrate_templates, plot_law
     from .host.imageio import read_image
 
-    out = Path(args.output)
-    if out.suffix.lower() != ".json":
-        raise InputError(f"output {args.output!r} must end in .json")
-    if not out.parent.resolve().is_dir():
-        raise InputError(f"output folder {str(out.parent)!r} does not exist")
+    out = _check_json_output(args.output)
     options = {"kind": args.law, "focal_range_mm": args.focal_range, "progress": not args.quiet,
                "centre": args.center, "pattern": args.pattern}
     if args.video or args.focal_log:
@@ -271,7 +175,9 @@ def cmd_calibrate(args):
         from .host.focal import read_focal_log
         cal = calibrate_video(args.video, read_focal_log(args.focal_log), count=args.frames, **options)
     else:
-        items = _parse_templates(args)
+        from .calib.calibrate import templates_from
+
+        items = templates_from(args.templates, args.folder, args.focals)
         cal = calibrate_templates([(name, read_image(p), f) for name, p, f in items], **options)
     cal.save(out)
     plot = Path(args.plot) if args.plot else out.with_suffix(".png")
@@ -348,6 +254,22 @@ def _add_params(p):
     _add_backend(p)
 
 
+def _add_law(p):
+    from .calib.zoomfit import KINDS
+
+    p.add_argument("--law", default="auto", choices=("auto", *(k for k in KINDS if k != "auto")),
+                   help="zoom law kind (default auto: the forms with the smallest leave-one-out error; "
+                        "table: linear between the samples; paper: eqs. 15-17; inverse: polynomials in "
+                        "1/f; rational: a / (f + b)^2 + c)")
+
+
+def _add_model(p):
+    from .calib.importers import MODEL_CHOICES
+
+    p.add_argument("--model", choices=MODEL_CHOICES, default="best",
+                   help="division model coefficients (default best: k2 only where it fits better)")
+
+
 def _add_backend(p):
     from .host.backends import BACKENDS
 
@@ -388,20 +310,13 @@ def cmd_import_lensfun(args):
 
 def cmd_import_opencv(args):
     from .calib.importers import import_opencv
+    from .host.focal import path_at_focal
 
     out = _check_json_output(args.output)
     w, h = args.size if args.size else (None, None)
-    items = []
-    for text in args.inputs:
-        path, sep, focal = text.rpartition("@")
-        if not sep:
-            if args.focal is None or len(args.inputs) > 1:
-                raise InputError(f"{text!r}: give each file as CALIB.yaml@FOCAL_MM (or one file with --focal)")
-            path, focal = text, args.focal
-        try:
-            items.append((path, float(focal)))
-        except ValueError:
-            raise InputError(f"{text!r}: focal length {focal!r} is not a number (mm)") from None
+    single = args.focal if len(args.inputs) == 1 else None
+    items = [path_at_focal(t, "calibration", "cam.yaml@24 (or one file with --focal)", single)
+             for t in args.inputs]
     cal = import_opencv(items, width=w, height=h, parameters=args.model, kind=args.law)
     cal.save(out)
     print(f"{out}: {len(cal.samples)} OpenCV calibration(s), {cal.frame_size[0]}x{cal.frame_size[1]}, "
@@ -491,7 +406,12 @@ def cmd_demo(args):
     from .demo import run_demo
 
     summary = run_demo(args.output)
-    print(json.dumps(summary))
+    if args.json:
+        print(json.dumps(summary))
+        return 0
+    from .demo import summary_lines
+
+    print("\n".join(summary_lines(summary, args.output)))
     return 0
 
 
@@ -502,8 +422,10 @@ def build_parser():
     parser.add_argument("--debug", action="store_true", help="show tracebacks of errors")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
 
-    p = sub.add_parser("info", help="list OpenCL platforms and devices, and the one chosen",
-                       description="List OpenCL platforms and devices, and the one zoomcorr chooses.")
+    p = sub.add_parser("info", help="the devices and backends here, the one chosen, the CPU and the kernel in use",
+                       description="List the OpenCL platforms and devices and the Vulkan adapters, the "
+                                   "backend 'auto' would choose, the CPU and its vector ISA, the CPU kernel's "
+                                   "shape (the tuner's or the device's default) and what a Corrector runs on.")
     p.set_defaults(func=cmd_info)
 
     p = sub.add_parser("tune", help="time the corrector kernel's shapes on this device and keep the fastest",
@@ -548,8 +470,10 @@ def build_parser():
                                    "1920x1080 --calib lens.json --focal 8 | ffmpeg -f rawvideo -pix_fmt "
                                    "bgr24 -s 1920x1080 -r 25 -i - out.mp4")
     p.add_argument("--size", type=_size, required=True, metavar="WxH", help="frame size")
-    p.add_argument("--pix-fmt", default="bgr24", choices=["bgr24", "rgb24", "gray", "bgra", "rgba", "gray16le",
-                                                          "bgr48le", "yuv420p", "yuvj420p", "yuv420p10le"],
+    from .host.stream.raw import PIX_FMTS
+    from .host.stream.stage import PLANAR_420
+
+    p.add_argument("--pix-fmt", default="bgr24", choices=[*PIX_FMTS, *PLANAR_420],
                    help="raw pixel format (default bgr24); 4:2:0 planes are corrected plane by plane")
     p.add_argument("--fps", type=float, help="frame rate, for a focal log keyed by time")
     _add_params(p)
@@ -576,8 +500,7 @@ def build_parser():
                    help="frames picked from the sweep: the sharpest in each of N bands of the focal range (default 12)")
     _add_estimation(p)
     p.add_argument("-o", "--output", required=True, metavar="LENS.json", help="calibration file to write")
-    p.add_argument("--law", default="auto", choices=["auto", "table", "paper", "inverse", "rational"],
-                   help="zoom law kind (default auto: per parameter, by leave-one-out error)")
+    _add_law(p)
     p.add_argument("--focal-range", type=_pair, metavar="LO,HI",
                    help="the lens's focal range (mm) if wider than the templates'")
     p.add_argument("--plot", metavar="PNG", help="plot of the law (default: beside the output)")
@@ -607,9 +530,8 @@ def build_parser():
     p.add_argument("lens", metavar='"MAKER MODEL"', help="words that the lens's maker and model contain")
     p.add_argument("--size", type=_size, required=True, metavar="WxH", help="frame size, e.g. 720x576")
     p.add_argument("--db", help="lensfun XML file or folder")
-    p.add_argument("--model", choices=["k1", "k1k2", "best"], default="best",
-                   help="division model coefficients (default: k2 only where it fits better)")
-    p.add_argument("--law", default="auto", choices=["auto", "table", "paper", "inverse", "rational"])
+    _add_model(p)
+    _add_law(p)
     p.add_argument("-o", "--output", required=True, metavar="LENS.json")
     p.set_defaults(func=cmd_import_lensfun)
 
@@ -620,9 +542,8 @@ def build_parser():
     p.add_argument("inputs", nargs="+", metavar="CALIB.yaml[@FOCAL_MM]")
     p.add_argument("--focal", type=float, metavar="MM", help="the focal length of a single file")
     p.add_argument("--size", type=_size, metavar="WxH", help="frame size, if the files have none")
-    p.add_argument("--model", choices=["k1", "k1k2", "best"], default="best",
-                   help="division model coefficients (default: k2 only where it fits better)")
-    p.add_argument("--law", default="auto", choices=["auto", "table", "paper", "inverse", "rational"])
+    _add_model(p)
+    _add_law(p)
     p.add_argument("-o", "--output", required=True, metavar="LENS.json")
     p.set_defaults(func=cmd_import_opencv)
 
@@ -685,9 +606,12 @@ def build_parser():
                                    "Python (README: GStreamer).")
     p.set_defaults(func=cmd_gst_plugin_path)
 
-    p = sub.add_parser("demo", help="run the main job on the built-in sample",
-                       description="Correct the built-in sample and write before/after pictures and a summary.")
+    p = sub.add_parser("demo", help="run the main job on the built-in camera",
+                       description="Calibrate the paper's camera from rendered chessboard templates, correct a "
+                                   "synthetic zoom flight over the shipped aerial photo, and write the "
+                                   "calibration, the videos, before/after pictures and a summary.")
     p.add_argument("-o", "--output", default="demo-out", metavar="DIR", help="output folder (default demo-out)")
+    p.add_argument("--json", action="store_true", help="the summary as one JSON line instead of three lines")
     p.set_defaults(func=cmd_demo)
     for prs in [parser, *sub.choices.values()]:
         prs._negative_number_matcher = _NEGATIVE_NUMBER

@@ -26,6 +26,7 @@ import numpy as np
 from .host.calibration import Calibration
 from .host.corrector import Corrector
 from .host.imageio import output_file, read_image, write_image
+from .host.model import DivisionModel
 from .host.zoomlaw import PAPER_LAW, PAPER_TEMPLATE_FOCALS_MM
 
 #: The IPOL 2014 method's estimate for the sample photo (zoomcorr/data/README.md).
@@ -65,16 +66,22 @@ def law_difference_px(law_a, law_b, width, height, focals, step=24):
     return worst
 
 
+def template_pattern(x, y):
+    """The demo's chessboard, on undistorted coordinates."""
+    from .calib.synth import chessboard
+
+    return chessboard(x, y, square=32, origin=(7, 5), angle_deg=2)
+
+
 def render_templates(size, focals, log=sys.stderr):
     """Chessboard templates seen through the built-in law at ``focals``."""
-    from .calib.synth import chessboard, render_distorted
+    from .calib.synth import render_distorted
 
     w, h = size
     out = []
     for f in focals:
         t0 = time.perf_counter()
-        img = render_distorted(lambda x, y: chessboard(x, y, square=32, origin=(7, 5), angle_deg=2),
-                               PAPER_LAW.at(f), w, h, supersample=3, noise=1.0, seed=int(f * 10))
+        img = render_distorted(template_pattern, PAPER_LAW.at(f), w, h, supersample=3, noise=1.0, seed=int(f * 10))
         out.append((f"template_f{f:g}mm", img, f))
         print(f"rendered template at {f:g} mm ({time.perf_counter() - t0:.2f} s)", file=log, flush=True)
     return out
@@ -119,7 +126,8 @@ def flight_views(photo, focals, size):
 def run_demo(out_dir="demo-out", log=sys.stderr):
     """The whole main job; returns the summary written to ``summary.json``."""
     from .calib.calibrate import calibrate_templates, plot_law
-    from .host.video import correct_video, write_video
+    from .host.stream.av import correct_video
+    from .perf.clips import write_video
 
     t_start = time.perf_counter()
     out = Path(out_dir)
@@ -173,8 +181,17 @@ def run_demo(out_dir="demo-out", log=sys.stderr):
     # 6. pictures and summary
     import cv2
 
+    from .calib.synth import render_distorted
+
+    # first row: straight lines (the widest template), as seen, corrected from the recovered calibration, as drawn
+    name, wide, f_wide = templates[0]
+    straight = render_distorted(template_pattern, DivisionModel(0.0, (w - 1) / 2, (h - 1) / 2), w, h, supersample=3)
+    tiles = [wide, Corrector(wide.shape, np.uint8)(wide, cal.at(f_wide)), straight]
+    for tile, text in zip(tiles, (f"template as seen, f = {f_wide:g} mm", "corrected", "as drawn")):
+        cv2.putText(tile, text, (12, 36), cv2.FONT_HERSHEY_SIMPLEX, 1.1, 0, 5, cv2.LINE_AA)
+        cv2.putText(tile, text, (12, 36), cv2.FONT_HERSHEY_SIMPLEX, 1.1, 255, 2, cv2.LINE_AA)
     picks = [0, len(focals) // 4, len(focals) // 2 - 1]
-    rows = []
+    rows = [montage(tiles, height=240)]
     for i in picks:
         tiles = [frames[i].copy(), corr(frames[i], cal.at(focals[i])), truths[i].copy()]
         for tile, text in zip(tiles, (f"as seen, f = {focals[i]:.1f} mm", "corrected", "ground truth")):
@@ -207,3 +224,18 @@ def run_demo(out_dir="demo-out", log=sys.stderr):
     with output_file(out / "summary.json", suffixes=None) as tmp:
         tmp.write_text(json.dumps(summary, indent=2) + "\n")
     return summary
+
+
+def summary_lines(summary, out):
+    """Three lines for a person: what the demo calibrated, how the flight came out, where to look."""
+    err, v = summary["flight_mean_abs_error_grey"], summary["video"]
+    lo, hi = summary["law_check_range_mm"]
+    return [f"calibrated the paper's camera from {summary['samples_used']} chessboard templates in "
+            f"{summary['calibration_seconds']:.1f} s: the law within {summary['law_max_difference_px']:.2f} px of "
+            f"the true one over {lo:g}-{hi:g} mm",
+            f"corrected a {summary['flight_frames']}-frame zoom flight: {err['corrected']:.2f} grey levels from "
+            f"the truth (uncorrected {err['uncorrected']:.2f}); the corrector at "
+            f"{summary['corrector_frames_per_s']:.0f} frames/s, the whole video loop at {v['frames_per_s']:.0f} "
+            f"frames/s ({summary['kernel']}, {summary['cpu']['model']}, {summary['cpu']['isa']})",
+            f"see {out}/before_after.jpg, {out}/law.png and {out}/flight_corrected.mp4; the figures: "
+            f"{out}/summary.json ({summary['seconds']:.0f} s in all)"]

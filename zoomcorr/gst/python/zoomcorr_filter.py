@@ -3,7 +3,7 @@
 Loaded by GStreamer's Python plugin loader (Debian: python3-gst-1.0 and
 gstreamer1.0-python3-plugin-loader) from ``$(zoomcorr gst-plugin-path)/python``.
 It is the correction stage of zoomcorr's video pipeline
-(:class:`zoomcorr.host.pipeline.FrameCorrection`) as a ``GstBase.BaseTransform``:
+(:class:`zoomcorr.host.stream.stage.FrameCorrection`) as a ``GstBase.BaseTransform``:
 one corrector built per caps, the frame's stride honoured, timestamps and
 other metadata untouched. ``focal-mm`` (and ``k1``, ``k2``, the centre) may
 change while playing; each frame uses the values set when it is corrected.
@@ -95,7 +95,7 @@ class ZoomcorrFilter(GstBase.BaseTransform):
     def _stage(self):
         from zoomcorr.host.calibration import Calibration, parse_crop
         from zoomcorr.host.errors import InputError
-        from zoomcorr.host.pipeline import FrameCorrection
+        from zoomcorr.host.stream.stage import FrameCorrection
 
         w, h, _, _ = self.layout
         p = self.props_
@@ -125,7 +125,7 @@ class ZoomcorrFilter(GstBase.BaseTransform):
         return None if p["calib"] else (p["k1"], p["k2"], p["center-x"], p["center-y"])
 
     def do_transform(self, inbuf, outbuf):
-        from zoomcorr.host.pipeline import Frame
+        from zoomcorr.host.stream.runner import Frame
 
         try:
             key = self._fixed_key()

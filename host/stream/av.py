@@ -8,28 +8,34 @@ corrected frames, by default in the input's codec family (H.264 stays H.264,
 HEVC stays HEVC) at a high quality, with the input frames' timestamps (so
 variable frame rates survive), and copies the other streams' packets and the
 container's metadata. :func:`correct_video` joins them with
-:mod:`~zoomcorr.host.pipeline`.
+:func:`~zoomcorr.host.stream.runner.run_pipeline`.
 """
 
 from __future__ import annotations
 
+import re
 import sys
 from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
 
-from .errors import InputError
-from .focal import focal_source
-from .imageio import check_output_path, output_file
-from .pipeline import PLANAR_420, Frame, FrameCorrection, Progress, run_pipeline
+from ..errors import InputError
+from ..focal import focal_source
+from ..imageio import check_output_path, output_file
+from .runner import Frame, Progress, run_pipeline
+from .stage import PLANAR_420, FrameCorrection
 
 #: The encoder of a decoded codec family, when the output keeps the input's.
 ENCODERS = {"h264": "libx264", "hevc": "libx265", "av1": "libsvtav1", "vp9": "libvpx-vp9", "vp8": "libvpx",
             "mpeg4": "mpeg4", "mjpeg": "mjpeg", "mpeg2video": "mpeg2video", "prores": "prores_ks",
             "ffv1": "ffv1", "rawvideo": "rawvideo", "dnxhd": "dnxhd"}
+
+
 #: Default constant rate factor of encoders that take one (visually lossless for x264/x265).
 DEFAULT_CRF = {"libx264": 18, "libx265": 20, "libsvtav1": 28, "libvpx-vp9": 24, "libvpx": 10}
+
+
 NETWORK_SCHEMES = ("rtsp://", "rtsps://", "rtmp://", "udp://", "srt://", "tcp://", "http://", "https://",
                    "rtp://")
 
@@ -42,6 +48,12 @@ def _av():
     return av
 
 
+def av_reason(exc):
+    """FFmpeg's reason for an error, without PyAV's errno and file name around it."""
+    text = getattr(exc, "strerror", None) or str(exc)
+    return re.sub(r"^\[Errno -?\d+\]\s*", "", str(text)).split(": '")[0].strip()
+
+
 def is_url(name):
     return str(name).lower().startswith(NETWORK_SCHEMES)
 
@@ -49,7 +61,7 @@ def is_url(name):
 class VideoSource:
     """Decode the first video stream of ``url`` (a path or a network URL) frame by frame.
 
-    Iterating yields :class:`~zoomcorr.host.pipeline.Frame` objects (BGR
+    Iterating yields :class:`~zoomcorr.host.stream.runner.Frame` objects (BGR
     uint8; uint16 for sources deeper than 8 bits; gray for gray sources) and
     the other streams' packets, in demuxing order. A packet that does not
     decode is skipped and counted (``decode_errors``).
@@ -63,7 +75,7 @@ class VideoSource:
         try:
             self.container = av.open(name, timeout=timeout)
         except (av.error.FFmpegError, ValueError, OSError) as exc:
-            raise InputError(f"{name!r} could not be opened as a video by FFmpeg: {exc}") from None
+            raise InputError(f"{name!r} could not be opened as a video by FFmpeg: {av_reason(exc)}") from None
         self.name = name
         if not self.container.streams.video:
             self.container.close()
@@ -196,7 +208,7 @@ class VideoSink:
         try:
             self.out = av.open(str(path), "w")
         except (av.error.FFmpegError, ValueError) as exc:
-            raise InputError(f"FFmpeg has no container for {Path(path).suffix!r} ({exc}); "
+            raise InputError(f"FFmpeg has no container for {Path(path).suffix!r} ({av_reason(exc)}); "
                              f"expected e.g. .mp4, .mkv, .mov, .ts, .avi") from None
         try:
             self._setup(source, size, pix_fmt, codec, crf, bitrate, preset, threads)
@@ -317,7 +329,7 @@ def correct_video(src, dst, params, focal=None, focal_log=None, *, fit="same", s
         With a calibration, exactly one: a focal length (mm) for every frame,
         or a CSV / DJI SRT log (a path or a :class:`~zoomcorr.host.focal.FocalLog`).
     fit, size, crop, fill, strict :
-        As :class:`~zoomcorr.host.pipeline.FrameCorrection`.
+        As :class:`~zoomcorr.host.stream.stage.FrameCorrection`.
     codec, crf, bitrate, preset :
         Encoder choice (default: the input's codec family) and quality.
     progress : bool
@@ -344,7 +356,7 @@ def correct_video(src, dst, params, focal=None, focal_log=None, *, fit="same", s
         frames, seconds, frames_per_s (the whole loop), codec, copied and
         skipped streams, decode errors, focal range used, warnings.
     """
-    from .calibration import Calibration
+    from ..calibration import Calibration
 
     dst = Path(dst)
     check_output_path(dst, *([] if is_url(src) else [src]), suffixes=None)
@@ -390,139 +402,3 @@ def correct_video(src, dst, params, focal=None, focal_log=None, *, fit="same", s
             "decode_errors": source.decode_errors,
             "focal_mm": [float(v) for v in stage.focal_used] if stage.calibration is not None else None,
             "warnings": warnings}
-
-
-def keyframe_segments(path, seconds):
-    """Keyframe-aligned parts of about ``seconds`` each: ``[(start_pts, end_pts, index0, origin_pts)]``.
-
-    Reads the video's packets without decoding. A part starts at the first
-    keyframe at or after each multiple of ``seconds`` from the first frame;
-    the last part's ``end_pts`` is None. ``index0`` is the number of frames
-    shown before the part (frames are numbered as in the whole video).
-    Returns one part when the video is shorter than two.
-    """
-    av = _av()
-    with av.open(str(path)) as c:
-        v = c.streams.video[0]
-        tb = float(v.time_base)
-        pts, keys = [], []
-        for packet in c.demux(v):
-            if packet.pts is None:
-                continue
-            pts.append(packet.pts)
-            if packet.is_keyframe:
-                keys.append(packet.pts)
-    if not pts:
-        raise InputError(f"video {str(path)!r} has no video packets with timestamps")
-    pts.sort()
-    origin = pts[0]
-    bounds, k = [], 1
-    for key in sorted(keys):
-        if key > origin and (key - origin) * tb >= k * seconds:
-            bounds.append(key)
-            k = int((key - origin) * tb // seconds) + 1
-    if bounds and (pts[-1] - bounds[-1]) * tb < seconds / 2:
-        bounds.pop()                                      # no short tail part
-    import bisect
-
-    starts = [origin, *bounds]
-    return [(lo, hi, bisect.bisect_left(pts, lo), origin)
-            for lo, hi in zip(starts, [*bounds, None])]
-
-
-def join_segments(parts, original, dst):
-    """Join corrected parts (video only, in order) into ``dst``, copying ``original``'s other streams.
-
-    Packets are copied, not re-encoded, and written interleaved by time, so
-    memory does not grow with the length. Written atomically.
-    """
-    import heapq
-
-    av = _av()
-    with output_file(dst, original, suffixes=None) as tmp:
-        inp = av.open(str(original))
-        sources = [av.open(str(p)) for p in parts]
-        out = av.open(str(tmp), "w")
-        try:
-            vs = out.add_stream_from_template(sources[0].streams.video[0])
-            others = {}
-            supported = out.supported_codecs
-            for s in inp.streams:
-                if s.type in ("audio", "data", "subtitle") and s is not inp.streams.video[0]:
-                    name = s.codec_context.name if s.codec_context is not None else getattr(s, "name", "")
-                    if name in supported or vs.codec_context.name not in supported:
-                        others[s.index] = out.add_stream_from_template(s)
-            out.metadata.update({k: v for k, v in inp.metadata.items()
-                                 if k not in ("encoder", "major_brand", "minor_version", "compatible_brands")})
-
-            def video():
-                for src in sources:
-                    for packet in src.demux(src.streams.video[0]):
-                        if packet.dts is not None:
-                            yield float(packet.dts * packet.time_base), 0, packet, vs
-
-            def rest():
-                wanted = [inp.streams[i] for i in others]
-                for packet in (inp.demux(*wanted) if wanted else ()):
-                    if packet.dts is not None:
-                        yield float(packet.dts * packet.time_base), 1, packet, others[packet.stream_index]
-
-            for _, _, packet, stream in heapq.merge(video(), rest(), key=lambda t: (t[0], t[1])):
-                packet.stream = stream
-                out.mux(packet)
-        finally:
-            out.close()
-            inp.close()
-            for src in sources:
-                src.close()
-    return Path(dst)
-
-
-def write_video(path, frames, fps=25, codec="libx264", audio_hz=None, crf=18, metadata=None, gop=None):
-    """Write ``frames`` (BGR uint8 arrays) as a video, with a sine tone if ``audio_hz`` (for samples and tests).
-
-    ``gop``: frames between keyframes (the encoder's default if None).
-    """
-    av = _av()
-    frames = list(frames)
-    h, w = frames[0].shape[:2]
-    with output_file(path, suffixes=None) as tmp:
-        out = av.open(str(tmp), "w")
-        try:
-            vs = out.add_stream(codec, rate=Fraction(fps).limit_denominator(1001))
-            vs.width, vs.height, vs.pix_fmt = w, h, "yuv420p"
-            if codec in DEFAULT_CRF:
-                vs.codec_context.options = {"crf": str(crf)}
-            if gop:
-                vs.codec_context.gop_size = int(gop)
-            if metadata:
-                out.metadata.update(metadata)
-            a = None
-            if audio_hz:
-                a = out.add_stream("aac", rate=48000)
-                a.layout = "mono"
-            for i, img in enumerate(frames):
-                vf = av.VideoFrame.from_ndarray(img, format="bgr24")
-                vf.pts = i
-                vf.time_base = Fraction(1) / vs.codec_context.framerate if vs.codec_context.framerate \
-                    else Fraction(1, fps)
-                for p in vs.encode(vf):
-                    out.mux(p)
-            for p in vs.encode(None):
-                out.mux(p)
-            if a is not None:
-                n = round(len(frames) / fps * 48000)
-                t = np.arange(n) / 48000
-                tone = (0.3 * np.sin(2 * np.pi * audio_hz * t)).astype(np.float32)
-                for k in range(0, n, 1024):
-                    chunk = tone[k:k + 1024].reshape(1, -1)
-                    af = av.AudioFrame.from_ndarray(chunk, format="flt", layout="mono")
-                    af.sample_rate = 48000
-                    af.pts = k
-                    for p in a.encode(af):
-                        out.mux(p)
-                for p in a.encode(None):
-                    out.mux(p)
-        finally:
-            out.close()
-    return Path(path)

@@ -1,63 +1,30 @@
-"""Streaming correction: source -> correction -> sink, one frame at a time, overlapped.
+"""One frame's correction in a stream: the stage between a source and a sink.
 
-A pipeline has three stages, each in its own thread, joined by bounded
-queues, so that memory does not grow with the length of the video and the
-slowest stage sets the rate:
-
-- a **source** is an iterable of :class:`Frame` objects (and of other items,
-  such as a container's audio packets, that travel through untouched);
-- the **correction** (:class:`FrameCorrection`) turns a frame into its
-  corrected image: the focal source gives the frame's focal length, the
-  calibration (or a fixed model) its parameters, one :class:`Corrector`
-  plan the pixels;
-- a **sink** has ``write(frame, image)`` and ``passthrough(item)``.
-
-:func:`run_pipeline` runs the three; the ``correct`` (video) and ``pipe``
-commands, the batch corrector and the GStreamer element are built on it.
-:class:`RawSource` and :class:`RawSink` are the raw-frame ends of ``pipe``.
+:class:`FrameCorrection` turns a :class:`Frame` into its corrected image: the
+focal source gives the frame's focal length, the calibration (or a fixed
+model, which :meth:`FrameCorrection.set_model` may change) its parameters,
+one :class:`~zoomcorr.host.corrector.Corrector` plan the pixels. Planar
+4:2:0 frames are corrected plane by plane, chroma at half size
+(:meth:`~zoomcorr.host.geometry.Geometry.chroma`), with no colour
+conversion. :func:`correct_stream` corrects frames held in memory.
 """
 
 from __future__ import annotations
 
-import queue
-import sys
-import threading
-import time
 import warnings
-from dataclasses import dataclass
-
 import numpy as np
 
-from .corrector import Corrector
-from .errors import InputError
-from .focal import ConstantFocal, FocalLog, FocalSource
-from .geometry import Geometry
-from .model import DivisionModel
-from .zoomlaw import FocalRangeWarning
+from ..corrector import Corrector
+from ..errors import InputError
+from ..focal import ConstantFocal, FocalSource
+from ..geometry import Geometry
+from ..model import DivisionModel
+from ..zoomlaw import FocalRangeWarning
+from .runner import Frame
 
 #: Planar 4:2:0 formats corrected plane by plane (no colour conversion): dtype, bits, range.
 PLANAR_420 = {"yuv420p": (np.uint8, 8, "limited"), "yuvj420p": (np.uint8, 8, "full"),
               "yuv420p10le": (np.dtype("<u2"), 10, "limited")}
-
-#: Raw pixel formats of ``pipe``: channels and dtype.
-PIX_FMTS = {"gray": (1, np.uint8), "bgr24": (3, np.uint8), "rgb24": (3, np.uint8), "bgra": (4, np.uint8),
-            "rgba": (4, np.uint8), "gray16le": (1, np.dtype("<u2")), "bgr48le": (3, np.dtype("<u2"))}
-
-
-@dataclass
-class Frame:
-    """One decoded frame: its index, its time (s from the first frame) and its pixels.
-
-    ``pts`` and ``time_base`` are the container's timestamp, kept for the sink, and
-    ``color`` its colour tags.
-    """
-
-    index: int
-    time_s: float
-    image: np.ndarray
-    pts: int = None
-    time_base: object = None
-    color: tuple = None     # (colorspace, color_range, color_primaries, color_trc) of a decoded frame
 
 
 class FrameCorrection:
@@ -95,8 +62,8 @@ class FrameCorrection:
 
     def __init__(self, params, focal=None, frame_size=None, *, crop=None, fit="same", size=None, fill=0,
                  strict=False, pix_fmt=None, backend=None):
-        from .backends import BACKENDS
-        from .calibration import Calibration
+        from ..backends import BACKENDS
+        from ..calibration import Calibration
 
         if backend is not None and backend not in BACKENDS:
             raise InputError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
@@ -120,6 +87,9 @@ class FrameCorrection:
             self.focal = focal if isinstance(focal, FocalSource) else ConstantFocal(focal)
             self.view = self.calibration.frames(self.frame_size, crop)
             self.fixed = None
+        elif callable(params) and not isinstance(params, DivisionModel):   # a model of the frame's size
+            self.__init__(params(*self.frame_size), focal, frame_size, crop=crop, fit=fit, size=size, fill=fill,
+                          strict=strict, pix_fmt=pix_fmt, backend=backend)
         elif isinstance(params, DivisionModel):
             if crop is not None:
                 raise InputError("--crop applies to a calibration's frame; with fixed parameters give "
@@ -206,9 +176,7 @@ class FrameCorrection:
         if self._planes is None:
             y, cb, cr = ycbcr_fill(self.fill, rng, bits)
             g = self.geometry
-            # an output chroma sample (i + 0.5) / 2 below luma sample i: the luma geometry, halved
-            gc = None if g is None else Geometry(ow // 2, oh // 2, g.x0 / 2 + 0.25 * (g.sx - 1),
-                                                 g.y0 / 2 + 0.25 * (g.sy - 1), g.sx, g.sy)
+            gc = None if g is None else g.chroma()
             self._planes = (Corrector((h, w), dtype, fit=g or "same", fill=y, tune=True, backend=self.backend),
                             Corrector((h // 2, w // 2), dtype, fit=gc or "same", fill=cb, backend=self.backend),
                             Corrector((h // 2, w // 2), dtype, fit=gc or "same", fill=cr, backend=self.backend))
@@ -231,7 +199,7 @@ class FrameCorrection:
         if n:
             lo, hi = self.calibration.law.focal_range_mm
             lines.append(f"{n} frame(s) ({first}-{last}) had focal lengths {lo_f:g}-{hi_f:g} mm, outside the "
-                         f"calibrated range {lo:g}-{hi:g} mm: the nearest end was used (--strict refuses)")
+                         f"calibrated range {lo:g}-{hi:g} mm: the nearest end was used (strict mode refuses: --strict, or the element's strict property)")
         if self.focal is not None and self.focal.uncovered():
             lines.append(self.focal.uncovered())
         return lines
@@ -253,224 +221,28 @@ def ycbcr_fill(fill, rng="limited", bits=8):
     return tuple(float(np.clip(round(c * scale), 0, 2 ** bits - 1)) for c in ycc)
 
 
-class _Stop(Exception):
-    """Another stage failed: this one stops."""
+def correct_image(image, params, focal=None, *, fit="same", size=None, crop=None, fill=0, strict=False,
+                  backend=None):
+    """One image corrected, as a frame of a video is: returns ``(corrected, model)``.
 
-
-def _put(q, item, stop):
-    while True:
-        if stop.is_set():
-            raise _Stop
-        try:
-            q.put(item, timeout=0.1)
-            return
-        except queue.Full:
-            continue
-
-
-def _get(q, stop):
-    while True:
-        if stop.is_set():
-            raise _Stop
-        try:
-            return q.get(timeout=0.1)
-        except queue.Empty:
-            continue
-
-
-_END = object()
-
-
-def run_pipeline(source, correct, sink, depth=4, progress=None):
-    """Run source -> correct -> sink with the stages overlapped in threads.
-
-    Parameters
-    ----------
-    source : iterable
-        :class:`Frame` objects, and other items to pass through in order.
-    correct : callable
-        ``correct(frame) -> image``.
-    sink : object
-        ``sink.write(frame, image)`` for frames, ``sink.passthrough(item)``
-        for the rest; called from the calling thread.
-    depth : int
-        Items each queue holds: with the three stages' own, at most
-        ``2 * depth + 3`` frames exist at a time.
-    progress : callable, optional
-        ``progress(frames_done)`` after each frame is written.
-
-    Returns
-    -------
-    int
-        Frames written. The first error of any stage is raised here, after
-        the other stages have stopped.
+    ``params`` is a :class:`~zoomcorr.host.calibration.Calibration` (then
+    ``focal`` in mm, and ``crop`` if the image shows part of the calibrated
+    frame) or a :class:`DivisionModel` of the image (or a function of its
+    width and height giving one). ``fit="full"`` or ``"crop"`` is the
+    geometry of this image's model, scaled to ``size`` if given.
     """
-    decoded, corrected = queue.Queue(depth), queue.Queue(depth)
-    stop = threading.Event()
-    errors = []
+    from ..calibration import Calibration
 
-    def guarded(fn):
-        def run():
-            try:
-                fn()
-            except _Stop:
-                pass
-            except BaseException as exc:  # noqa: BLE001 - any error, Ctrl-C too, is re-raised by the caller
-                errors.append(exc)
-                stop.set()
-        return run
-
-    def read():
-        for item in source:
-            _put(decoded, item, stop)
-        _put(decoded, _END, stop)
-
-    def work():
-        while True:
-            item = _get(decoded, stop)
-            if item is _END:
-                break
-            _put(corrected, (item, correct(item)) if isinstance(item, Frame) else (item, None), stop)
-        _put(corrected, _END, stop)
-
-    threads = [threading.Thread(target=guarded(fn), name=f"zoomcorr-{fn.__name__}", daemon=True)
-               for fn in (read, work)]
-    for t in threads:
-        t.start()
-    written = 0
-    try:
-        while True:
-            try:
-                got = _get(corrected, stop)
-            except _Stop:
-                break
-            if got is _END:
-                break
-            item, image = got
-            if image is None:
-                sink.passthrough(item)
-                continue
-            sink.write(item, image)
-            written += 1
-            if progress is not None:
-                progress(written)
-    except BaseException:
-        stop.set()
-        raise
-    finally:
-        for t in threads:
-            t.join(timeout=30)
-    if errors:
-        raise errors[0]
-    return written
-
-
-class Progress:
-    """A progress bar on stderr (tqdm): true rate and ETA; silent when stderr is not a terminal."""
-
-    def __init__(self, total=None, enabled=True, desc="correcting", file=None):
-        from tqdm import tqdm
-
-        file = file or sys.stderr
-        self.t0 = time.perf_counter()
-        self.bar = tqdm(total=total or None, unit="frame", desc=desc, file=file, dynamic_ncols=True,
-                        disable=(None if enabled else True), mininterval=0.5)
-        self.done = 0
-
-    def __call__(self, n):
-        self.bar.update(n - self.done)
-        self.done = n
-
-    def close(self):
-        self.bar.close()
-        return time.perf_counter() - self.t0
-
-
-class RawSource:
-    """Raw frames of one size and pixel format, read from a binary stream (``pipe``'s stdin)."""
-
-    def __init__(self, stream, width, height, pix_fmt="bgr24", fps=None):
-        if pix_fmt not in PIX_FMTS and pix_fmt not in PLANAR_420:
-            raise InputError(f"pixel format {pix_fmt!r} is not one of {', '.join([*PIX_FMTS, *PLANAR_420])}")
-        if width < 2 or height < 2:
-            raise InputError(f"frame size must be at least 2x2, got {width}x{height}")
-        if pix_fmt in PLANAR_420:
-            if width % 2 or height % 2:
-                raise InputError(f"{pix_fmt} frames need an even size, got {width}x{height}")
-            dtype = PLANAR_420[pix_fmt][0]
-            self.shape = (height * 3 // 2, width)
-        else:
-            channels, dtype = PIX_FMTS[pix_fmt]
-            self.shape = (height, width) if channels == 1 else (height, width, channels)
-        self.stream, self.fps = stream, fps
-        self.dtype = np.dtype(dtype)
-        self.nbytes = int(np.prod(self.shape)) * self.dtype.itemsize
-
-    def __iter__(self):
-        index = 0
-        while True:
-            buf = bytearray(self.nbytes)
-            view, got = memoryview(buf), 0
-            while got < self.nbytes:
-                n = self.stream.readinto(view[got:])
-                if not n:
-                    break
-                got += n
-            if got == 0:
-                return
-            if got < self.nbytes:
-                raise InputError(f"input ended inside frame {index}: {got} of {self.nbytes} bytes "
-                                 f"(frame size or pixel format wrong?)")
-            image = np.frombuffer(buf, self.dtype).reshape(self.shape)
-            yield Frame(index, index / self.fps if self.fps else float("nan"), image)
-            index += 1
-
-
-class RawSink:
-    """Corrected frames as raw bytes on a binary stream (``pipe``'s stdout), nothing else."""
-
-    def __init__(self, stream):
-        self.stream = stream
-
-    def write(self, frame, image):
-        try:
-            self.stream.write(np.ascontiguousarray(image).data)
-        except BrokenPipeError:
-            raise InputError(f"the output pipe was closed after {frame.index} frame(s)") from None
-
-    def passthrough(self, item):  # raw streams carry nothing else
-        pass
-
-    def close(self):
-        try:
-            self.stream.flush()
-        except BrokenPipeError:
-            pass
-
-
-def correct_pipe(stdin, stdout, width, height, params, pix_fmt="bgr24", focal=None, fps=None, crop=None,
-                 fit="same", fill=0, strict=False, log=sys.stderr, backend=None):
-    """Correct raw frames from ``stdin`` to ``stdout`` (the ``pipe`` command); returns frames done.
-
-    The output frames have the input's size and format: ``fit`` is "same"
-    or "crop" (the largest valid rectangle over the sequence, scaled to
-    the input size).
-    """
-    if fit not in ("same", "crop"):
-        raise InputError(f"pipe keeps the frame size: fit must be 'same' or 'crop', got {fit!r}")
-    if isinstance(focal, FocalLog) and focal.key == "time_s" and not fps:
-        raise InputError(f"{focal.name} is keyed by time: give --fps for the raw frames")
-    source = RawSource(stdin, width, height, pix_fmt, fps)
-    stage = FrameCorrection(params, focal, (width, height), crop=crop, fit=fit, fill=fill, strict=strict,
-                            pix_fmt=pix_fmt if pix_fmt in PLANAR_420 else None, backend=backend)
-    sink = RawSink(stdout)
-    try:
-        n = run_pipeline(source, stage, sink)
-    finally:
-        sink.close()
-    for line in stage.warnings():
-        print(f"zoomcorr: warning: {line}", file=log)
-    return n
+    image = np.asarray(image)
+    h, w = image.shape[:2]
+    if isinstance(params, Calibration):
+        if focal is None:
+            raise InputError("an image needs its focal length (mm) with a calibration (--focal F; "
+                             "--focal-log is for videos)")
+        params, _ = params.model_at(focal, (w, h), strict=strict, crop=crop)
+        crop = None
+    stage = FrameCorrection(params, frame_size=(w, h), crop=crop, fit=fit, size=size, fill=fill, backend=backend)
+    return stage(Frame(0, 0.0, np.ascontiguousarray(image))), stage.fixed
 
 
 def correct_stream(frames, focals, calibration, fit="same", fill=0, size=None, crop=None):

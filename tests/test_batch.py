@@ -83,10 +83,28 @@ def test_batch_equals_correct_skips_on_rerun_and_redoes_what_changed(flights, tm
     assert r.returncode == 0 and summary["skipped"] == 1 and "workers" not in summary   # nothing to do: no Ray
 
 
-def _worker_pids():
-    """Ray's worker processes of this machine running zoomcorr's batch actor."""
+def _descendants(pid):
+    """``pid`` and every process below it (Ray's GCS, raylet and workers are started by the driver)."""
+    parents = {}
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                fields = (d / "stat").read_text().rsplit(")", 1)[1].split()
+                parents.setdefault(int(fields[1]), []).append(int(d.name))
+            except (OSError, IndexError, ValueError):
+                continue
+    out, todo = set(), [pid]
+    while todo:
+        p = todo.pop()
+        out.add(p)
+        todo.extend(parents.get(p, []))
+    return out
+
+
+def _worker_pids(driver):
+    """The processes of zoomcorr's batch actor that the batch ``driver`` (a pid) started."""
     r = subprocess.run(["pgrep", "-f", "ray::_Worker"], capture_output=True, text=True, check=False)
-    return [int(p) for p in r.stdout.split()]
+    return [int(p) for p in r.stdout.split() if int(p) in _descendants(driver)]
 
 
 def test_a_killed_worker_loses_nothing(flights, tmp_path):
@@ -107,7 +125,7 @@ def test_a_killed_worker_loses_nothing(flights, tmp_path):
     deadline = time.monotonic() + 300
     while killed is None and proc.poll() is None and time.monotonic() < deadline:
         if out.is_dir() and any(p.name.startswith(".long.") for p in out.iterdir()):   # long.mp4 being written
-            pids = _worker_pids()
+            pids = _worker_pids(proc.pid)
             if pids:
                 killed = max(pids)
                 os.kill(killed, signal.SIGKILL)
@@ -189,3 +207,32 @@ def test_a_cluster_started_with_ray_start_works_the_same(flights, tmp_path):
     assert r.returncode == 0, r.stderr
     summary = json.loads((tmp_path / "out" / "zoomcorr-batch.json").read_text())
     assert summary["done"] == 2 and summary["frames"] == 80
+
+
+def test_a_local_batch_listens_on_loopback_only(flights, tmp_path):
+    """Nothing a local batch starts (Ray's GCS, raylet, workers) listens beyond 127.0.0.1 / ::1."""
+    import re
+    import time
+
+    if shutil.which("ss") is None or not Path("/proc").is_dir():
+        pytest.skip("needs ss (iproute2) and /proc to list the sockets")
+    long = tmp_path / "long.mp4"
+    write_video(long, flight_frames(W, H, 200, seed=3), fps=25)
+    proc = subprocess.Popen([EXE, "batch", str(long), "-o", str(tmp_path / "out"), "--calib",
+                             str(flights / "lens.json"), "--focal", "8", "-q", "--segment-seconds", "0"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    seen = {}
+    deadline = time.monotonic() + 300
+    while proc.poll() is None and time.monotonic() < deadline:
+        ours = _descendants(proc.pid)
+        for line in subprocess.run(["ss", "-ltnpH"], capture_output=True, text=True).stdout.splitlines():
+            pids = {int(p) for p in re.findall(r"pid=(\d+)", line)}
+            if pids & ours:
+                seen[line.split()[3]] = line.split()[-1]
+        time.sleep(0.2)
+    _, stderr = proc.communicate(timeout=600)
+    assert proc.returncode == 0, stderr
+    assert len(seen) >= 3, seen                                  # the GCS, a raylet, a worker at least
+    beyond = {a: who for a, who in seen.items()
+              if not re.match(r"^(127\.\d+\.\d+\.\d+|\[::1\]|\[::ffff:127\.\d+\.\d+\.\d+\]):\d+$", a)}
+    assert not beyond, f"listening beyond loopback: {beyond}"

@@ -297,7 +297,16 @@ def _check_reachable(address, timeout=5.0):
                          "start the head with 'ray start --head'") from None
 
 
+#: Ray's own switch for one-machine use (as on macOS and Windows): the node's address is the loopback
+#: address, and its services (GCS, raylet, workers) listen there only.
+LOCAL_ONLY_ENV = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
+
+
 def _start_ray(address, cpus, workdir):
+    if not address:
+        # a local batch needs nothing beyond loopback: set before Ray is imported (it reads it then) and
+        # for the processes it starts
+        os.environ[LOCAL_ONLY_ENV] = "0"
     try:
         import ray
     except ImportError:
@@ -315,13 +324,23 @@ def _start_ray(address, cpus, workdir):
             if address:
                 ray.init(address=address, **kwargs)
             else:
-                ray.init(num_cpus=cpus, **kwargs)
+                _loopback_only()
+                ray.init(num_cpus=cpus, _node_ip_address="127.0.0.1", **kwargs)
         except (ConnectionError, RuntimeError, ValueError) as exc:
             raise InputError(f"cannot start or join Ray{f' at {address}' if address else ''}: "
                              f"{str(exc).splitlines()[0]}") from None
         finally:
             os.chdir(here)
     return ray
+
+
+def _loopback_only():
+    """Where Ray was imported before the switch was set (the API in a process that uses Ray already)."""
+    try:
+        from ray._private import ray_constants
+    except ImportError:  # pragma: no cover - another Ray layout: the environment variable still holds
+        return
+    ray_constants.ENABLE_RAY_CLUSTER = False
 
 
 def correct_many(inputs, outdir, *, calib=None, calib_map=None, focal=None, focal_logs=None, address=None,

@@ -13,11 +13,13 @@
  *                                   which are rounded to nearest (ties to
  *                                   even) and saturated (default 0)
  *   -D PIXEL_UCHAR=0|1              1 for uchar pixels (default 0)
- *   -D RUN=8|16                     pixels per run: the vector width (default 8)
+ *   -D RUN=4|8|16                   pixels per run: the vector width, the
+ *                                   device's native one (default 8)
  *   -D RUNS=n                       runs per work-item (default 1)
- *   -D ZC_GATHER=0|1                1: on x86 CPU devices with AVX-512, read
- *                                   uchar neighbours with vector gathers
- *                                   (default 0: plain loads)
+ *   -D ZC_GATHER=0|1                1: where the compiler targets AVX2 or
+ *                                   AVX-512, gather uchar neighbours' words
+ *                                   (default 0: the same words loaded lane
+ *                                   by lane)
  *
  * A neighbour outside the frame takes the fill value (OpenCV's
  * BORDER_CONSTANT). The bilinear weights are float, from the exact source

@@ -118,6 +118,6 @@ def test_the_stage_takes_a_backend_and_a_new_model():
     corr = stage.corrector
     stage.set_model(m2)
     np.testing.assert_array_equal(stage(Frame(1, 0.04, frame)), undistort_reference(frame, m2))
-    assert stage.corrector is corr and corr.backend == "numpy"
+    assert stage.corrector is corr and corr.build_info()["backend"] == "numpy"
     with pytest.raises(InputError, match="backend must be one of"):
         FrameCorrection(m1, frame_size=(44, 30), backend="metal")

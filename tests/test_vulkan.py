@@ -39,7 +39,7 @@ def test_vulkan_matches_the_twin(dtype, channels, kind, fit):
     model = MODELS[kind](w, h).check_domain(w, h)
     fill = [5, 9, 200, 77][:channels] if dtype != np.float32 else 0.25
     corr = Corrector(shape, dtype, fit=fit, fill=fill, backend="vulkan")
-    assert corr.backend == "vulkan"
+    assert corr.build_info()["backend"] == "vulkan"
     got = corr(img, model)
     want = undistort_reference(img, model, corr.geometry(model), fill=fill)
     assert_close(got, want, dtype, f"vulkan {np.dtype(dtype).name} x{channels} {kind} {fit}")
@@ -75,9 +75,9 @@ def test_vulkan_matches_an_independent_reference_on_a_real_photo(k1, k2):
 
 def test_backend_from_the_environment_and_bad_choices(monkeypatch):
     monkeypatch.setenv("ZOOMCORR_BACKEND", "vulkan")
-    assert Corrector((8, 8)).backend == "vulkan"
+    assert Corrector((8, 8)).build_info()["backend"] == "vulkan"
     monkeypatch.setenv("ZOOMCORR_BACKEND", "opencl")
-    assert Corrector((8, 8)).backend == "opencl"
+    assert Corrector((8, 8)).build_info()["backend"] == "opencl"
     monkeypatch.setenv("ZOOMCORR_BACKEND", "metal")
     with pytest.raises(InputError, match="backend must be one of opencl, vulkan, numpy, auto"):
         Corrector((8, 8))
@@ -100,6 +100,10 @@ def test_info_lists_vulkan_adapters_and_the_auto_choice():
     assert "Vulkan adapter 0:" in r.stdout and ADAPTERS[0]["name"] in r.stdout
     assert "backend auto would choose:" in r.stdout
     assert "XDG_RUNTIME_DIR" not in r.stderr
+    r = subprocess.run([exe, "info"], capture_output=True, text=True, timeout=120, check=False,
+                       env=dict(os.environ, ZOOMCORR_BACKEND="vulkan"))
+    assert r.returncode == 0, r.stderr
+    assert "a Corrector here runs: vulkan on" in r.stdout and "undistort.wgsl" in r.stdout
 
 
 def test_the_parameter_block_follows_frame_params():

@@ -172,6 +172,7 @@ def test_cold_cache_correct_prints_only_its_result(tmp_path):
                             "--k1", "-1e-6"], capture_output=True, text=True, env=env, timeout=300)
         assert r.returncode == 0 and r.stderr == "", r.stderr
         assert len(r.stdout.strip().splitlines()) == 1 and "out.png" in r.stdout
+    assert not (tmp_path / "zoomcorr_cache_dir" / "tuning.json").exists()   # one image: no tuning
 
 
 def test_tune_command_prints_its_table(tmp_path):

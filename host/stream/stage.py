@@ -58,16 +58,22 @@ class FrameCorrection:
         plane is corrected at its own resolution (chroma with the model at
         half scale), with no conversion to BGR and back. Else (default) the
         frames are arrays the :class:`Corrector` takes as they are.
+    backend : str, optional
+        The Corrector's backend (opencl, vulkan, numpy, auto).
+    tune : bool
+        Tune the CPU kernel at the first frame if nothing is kept for it
+        (default: a stream is long); :func:`correct_image` passes False.
     """
 
     def __init__(self, params, focal=None, frame_size=None, *, crop=None, fit="same", size=None, fill=0,
-                 strict=False, pix_fmt=None, backend=None):
+                 strict=False, pix_fmt=None, backend=None, tune=True):
         from ..backends import BACKENDS
         from ..calibration import Calibration
 
         if backend is not None and backend not in BACKENDS:
             raise InputError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
         self.backend = backend
+        self.tune = tune            # a stream's first frame tunes the kernel (once per machine); one image does not
 
         if fit not in ("same", "full", "crop"):
             raise InputError(f"fit must be 'same', 'full' or 'crop', got {fit!r}")
@@ -89,7 +95,7 @@ class FrameCorrection:
             self.fixed = None
         elif callable(params) and not isinstance(params, DivisionModel):   # a model of the frame's size
             self.__init__(params(*self.frame_size), focal, frame_size, crop=crop, fit=fit, size=size, fill=fill,
-                          strict=strict, pix_fmt=pix_fmt, backend=backend)
+                          strict=strict, pix_fmt=pix_fmt, backend=backend, tune=tune)
         elif isinstance(params, DivisionModel):
             if crop is not None:
                 raise InputError("--crop applies to a calibration's frame; with fixed parameters give "
@@ -161,8 +167,8 @@ class FrameCorrection:
             w, h = self.frame_size
             if img.shape[1] != w or img.shape[0] != h:
                 raise InputError(f"frames are {img.shape[1]}x{img.shape[0]}, expected {w}x{h}")
-            self.corrector = Corrector(img.shape, img.dtype, fit=self.geometry or "same", fill=self.fill, tune=True,
-                                       backend=self.backend)
+            self.corrector = Corrector(img.shape, img.dtype, fit=self.geometry or "same", fill=self.fill,
+                                       tune=self.tune, backend=self.backend)
         return self.corrector(np.ascontiguousarray(img), self.model(frame.index, frame.time_s), out=out)
 
     def _correct_planes(self, img, model):
@@ -177,7 +183,7 @@ class FrameCorrection:
             y, cb, cr = ycbcr_fill(self.fill, rng, bits)
             g = self.geometry
             gc = None if g is None else g.chroma()
-            self._planes = (Corrector((h, w), dtype, fit=g or "same", fill=y, tune=True, backend=self.backend),
+            self._planes = (Corrector((h, w), dtype, fit=g or "same", fill=y, tune=self.tune, backend=self.backend),
                             Corrector((h // 2, w // 2), dtype, fit=gc or "same", fill=cb, backend=self.backend),
                             Corrector((h // 2, w // 2), dtype, fit=gc or "same", fill=cr, backend=self.backend))
         out = np.empty((oh * 3 // 2, ow), dtype)
@@ -241,7 +247,8 @@ def correct_image(image, params, focal=None, *, fit="same", size=None, crop=None
                              "--focal-log is for videos)")
         params, _ = params.model_at(focal, (w, h), strict=strict, crop=crop)
         crop = None
-    stage = FrameCorrection(params, frame_size=(w, h), crop=crop, fit=fit, size=size, fill=fill, backend=backend)
+    stage = FrameCorrection(params, frame_size=(w, h), crop=crop, fit=fit, size=size, fill=fill, backend=backend,
+                            tune=False)
     return stage(Frame(0, 0.0, np.ascontiguousarray(image))), stage.fixed
 
 

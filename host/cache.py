@@ -2,16 +2,14 @@
 
 ``ZOOMCORR_CACHE_DIR`` if set, else the user's cache folder as
 ``platformdirs`` says (``~/.cache/zoomcorr`` on Linux). Files there are
-written atomically (a temporary file, then a rename) with the umask's mode;
+written as every zoomcorr output is (a temporary file, then a rename, the umask's mode);
 a file that cannot be read or written costs only its saving, never a run.
 """
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
-import tempfile
 import warnings
 from pathlib import Path
 
@@ -29,23 +27,17 @@ def cache_dir():
 
 
 def write_json(path, doc):
-    """Write ``doc`` to ``path`` atomically; on failure one warning, and nothing else changes."""
+    """Write ``doc`` to ``path`` atomically (:func:`zoomcorr.host.imageio.atomic_output`); on failure one
+    warning, and nothing else changes."""
+    from .imageio import atomic_output
+
     path = Path(path)
-    tmp = None
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".part", dir=path.parent)
-        with os.fdopen(fd, "w") as fh:
-            json.dump(doc, fh, indent=1)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, path)
+        with atomic_output(path) as tmp:
+            tmp.write_text(json.dumps(doc, indent=1))
         return True
     except OSError as exc:
-        if tmp is not None:
-            with contextlib.suppress(OSError):
-                os.unlink(tmp)
         warnings.warn(f"could not write the cache file {path} ({exc.strerror or exc}); "
                       "set ZOOMCORR_CACHE_DIR to a writable folder", RuntimeWarning, stacklevel=3)
         return False

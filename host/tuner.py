@@ -22,6 +22,7 @@ warning and rewritten by the next tuning, never fatal.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import os
@@ -52,6 +53,7 @@ def cache_path():
     return cache_dir() / CACHE_NAME
 
 
+@functools.lru_cache(maxsize=1)
 def _source_digest():
     from .device import kernel_source
 

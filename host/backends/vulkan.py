@@ -217,7 +217,7 @@ class VulkanBackend(Backend):
                                                             compute={"module": module, "entry_point": "undistort"})
         self._usage = wgpu.BufferUsage
         self._src_bytes = height * width * channels * self.dtype.itemsize
-        self._plan = None               # (n, output bytes) -> buffers and bind groups
+        self._plans = {}                # (n, output bytes) -> buffers and bind groups
 
     def device_name(self):
         return adapter_name()
@@ -228,8 +228,8 @@ class VulkanBackend(Backend):
 
     def _buffers(self, n, dst_bytes):
         """Buffers for ``n`` frames, each frame's part at an aligned offset, and one bind group per frame."""
-        if self._plan is not None and self._plan[0] == (n, dst_bytes):
-            return self._plan[1]
+        if (n, dst_bytes) in self._plans:
+            return self._plans[n, dst_bytes]
         u = self._usage
         src_step, dst_step, table_step, par_step = (_aligned(self._src_bytes), _aligned(dst_bytes),
                                                     _aligned(4 * RADIAL_N), _aligned(PARAMS_BYTES))
@@ -249,7 +249,9 @@ class VulkanBackend(Backend):
             {"binding": 3, "resource": part(par, par_step, PARAMS_BYTES, i)}]) for i in range(n)]
         plan = {"src": src, "dst": dst, "table": table, "par": par, "groups": groups,
                 "steps": (src_step, dst_step, table_step, par_step)}
-        self._plan = ((n, dst_bytes), plan)
+        if len(self._plans) >= 4:                     # a few layouts at a time (frames, one batch size, ...)
+            self._plans.pop(next(iter(self._plans)))
+        self._plans[n, dst_bytes] = plan
         return plan
 
     def frame(self, frame, result, on_device, geometry, params, table, fill4):

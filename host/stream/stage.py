@@ -32,9 +32,10 @@ class FrameCorrection:
 
     Parameters
     ----------
-    params : Calibration or DivisionModel
-        A zoom calibration (the model follows the focal length) or one fixed
-        model of the frames as they come.
+    params : Calibration, DivisionModel or callable
+        A zoom calibration (the model follows the focal length), one fixed
+        model of the frames as they come, or a function of the frames' width
+        and height giving that model (e.g. with the centre at the frame's).
     focal : FocalSource, optional
         Needed with a calibration.
     frame_size : (int, int)
@@ -86,6 +87,8 @@ class FrameCorrection:
         if pix_fmt is not None and pix_fmt not in PLANAR_420:
             raise InputError(f"planar pixel format must be one of {', '.join(PLANAR_420)}, got {pix_fmt!r}")
         self.planar = pix_fmt
+        if callable(params) and not isinstance(params, (Calibration, DivisionModel)):
+            params = params(*self.frame_size)                   # a model given for the frames' size
         self.calibration = params if isinstance(params, Calibration) else None
         if self.calibration is not None:
             if focal is None:
@@ -93,9 +96,6 @@ class FrameCorrection:
             self.focal = focal if isinstance(focal, FocalSource) else ConstantFocal(focal)
             self.view = self.calibration.frames(self.frame_size, crop)
             self.fixed = None
-        elif callable(params) and not isinstance(params, DivisionModel):   # a model of the frame's size
-            self.__init__(params(*self.frame_size), focal, frame_size, crop=crop, fit=fit, size=size, fill=fill,
-                          strict=strict, pix_fmt=pix_fmt, backend=backend, tune=tune)
         elif isinstance(params, DivisionModel):
             if crop is not None:
                 raise InputError("--crop applies to a calibration's frame; with fixed parameters give "

@@ -11,24 +11,36 @@ import numpy as np
 from ..host.calibration import Calibration
 from ..host.errors import InputError
 from ..host.imageio import output_file
+from ..host.zoomkey import KEYS, check_key, check_sensor_width, check_value, describe, describe_span, to_law
 from .estimate import estimate_joint
 from .zoomfit import candidates, fit_zoom_law, leave_one_out
 
 
+def _reading(name, focal):
+    """(zoom key, value) of a template's tag: a focal length in mm, or a (key, value) pair."""
+    key, value = focal if isinstance(focal, tuple) else ("focal_mm", focal)
+    try:
+        return check_key(key), check_value(key, value)
+    except InputError as exc:
+        raise InputError(f"template {name}: {exc}") from None
+
+
 def _grouped(templates):
-    """Templates by focal length, in the order first seen: [(focal, [(name, image), ...]), ...]."""
-    out = {}
+    """(zoom key, templates by reading in the order first seen: [(reading, [(name, image), ...]), ...])."""
+    out, keys = {}, {}
     for name, image, focal in templates:
-        f = float(focal)
-        if not (math.isfinite(f) and f > 0):
-            raise InputError(f"template {name}: focal length must be a number > 0 mm, got {focal!r}")
-        out.setdefault(f, []).append((name, image))
-    return list(out.items())
+        key, v = _reading(name, focal)
+        keys.setdefault(key, name)
+        out.setdefault(v, []).append((name, image))
+    if len(keys) > 1:
+        raise InputError("templates are tagged by different zoom keys (" + ", ".join(
+            f"{k} from {n}" for k, n in keys.items()) + "); tag every template the same way")
+    return next(iter(keys), "focal_mm"), list(out.items())
 
 
-def sample_of(focal, est):
-    """A calibration sample (JSON-ready) from a focal length's estimate."""
-    s = {"focal_mm": float(focal), "k1": est.k1, "k2": est.k2, "model": est.model_kind, "xc": est.xc, "yc": est.yc,
+def sample_of(focal, est, key="focal_mm"):
+    """A calibration sample (JSON-ready) from a focal length's (or another key's reading's) estimate."""
+    s = {key: float(focal), "k1": est.k1, "k2": est.k2, "model": est.model_kind, "xc": est.xc, "yc": est.yc,
          "centre": est.centre_mode,
          "centre_std_px": float(max(est.xc_std, est.yc_std)) if est.centre_mode == "fitted" else None,
          "confident": bool(est.confident), "method": est.method, "lines": est.lines,
@@ -42,16 +54,17 @@ def sample_of(focal, est):
 
 
 def templates_from(templates=(), folder=None, focals=None):
-    """(name, path, focal mm) of templates given as ``PATH@FOCAL_MM`` texts, or a folder with a CSV of
-    ``file,focal_mm`` rows (a focal length may repeat: several shots of one zoom setting)."""
+    """(name, path, (zoom key, reading)) of templates given as ``PATH@24mm``, ``PATH@hfov=33.5`` or
+    ``PATH@zoom=0.42`` texts (a bare number is mm), or a folder with a CSV of ``file`` and one of
+    ``focal_mm``, ``hfov_deg``, ``zoom`` (a reading may repeat: several shots of one zoom setting)."""
     import csv
 
     from ..host.focal import path_at_focal
 
     items = []
     for t in templates:
-        path, f = path_at_focal(t, "template", "board.png@4.1")
-        items.append((path, Path(path), f))
+        path, reading = path_at_focal(t, "template", "board.png@4.1", keyed=True)
+        items.append((path, Path(path), reading))
     if folder:
         if not focals:
             raise InputError("--folder needs --focals CSV (columns: file, focal_mm)")
@@ -59,11 +72,14 @@ def templates_from(templates=(), folder=None, focals=None):
             rows = list(csv.DictReader(Path(focals).read_text().splitlines()))
         except OSError as exc:
             raise InputError(f"cannot read {focals!r}: {exc.strerror or exc}") from None
+        columns = [k for k in KEYS if rows and k in rows[0]]
+        if rows and len(columns) != 1:
+            raise InputError(f"{focals}: expected columns file and one of {', '.join(KEYS)}; got {list(rows[0])}")
         for n, row in enumerate(rows, start=2):
             try:
-                items.append((row["file"], Path(folder) / row["file"], float(row["focal_mm"])))
+                items.append((row["file"], Path(folder) / row["file"], (columns[0], float(row[columns[0]]))))
             except (KeyError, TypeError, ValueError):
-                raise InputError(f"{focals} line {n}: expected columns file, focal_mm; got {row}") from None
+                raise InputError(f"{focals} line {n}: expected columns file, {columns[0]}; got {row}") from None
     if not items:
         raise InputError("no templates: give PATH@FOCAL_MM arguments, --folder with --focals, "
                          "or --video with --focal-log")
@@ -71,20 +87,26 @@ def templates_from(templates=(), folder=None, focals=None):
 
 
 def calibrate_templates(templates, kind="auto", focal_range_mm=None, progress=True, log=None, centre="auto",
-                        pattern=None):
+                        pattern=None, sensor_width_mm=None):
     """Estimate each focal length from its templates, jointly, and fit the zoom law to the confident ones.
 
     Parameters
     ----------
-    templates : sequence of (name, image or path, focal_mm)
+    templates : sequence of (name, image or path, focal)
         Template images (chessboards, line grids, straight-edged scenes) and
-        the focal length each was taken at, mm; several at one focal length
-        are one sample (:func:`~zoomcorr.calib.estimate.estimate_joint`). All
-        of one frame size.
+        the focal length each was taken at, mm, or a reading of another zoom
+        key as ``(key, value)``: ``("hfov_deg", 33.5)``, ``("zoom", 0.42)``
+        (every template the same key; the law is keyed by it). Several at one
+        reading are one sample (:func:`~zoomcorr.calib.estimate.estimate_joint`).
+        All of one frame size.
     kind : str or dict
         Law kind(s), see :func:`zoomcorr.calib.fit_zoom_law`.
     focal_range_mm : (float, float), optional
-        The lens's range, if wider than the templates'.
+        The lens's range, if wider than the templates' (readings of the
+        templates' key).
+    sensor_width_mm : float, optional
+        The sensor's width, kept in the calibration: with it a law keyed by
+        focal length takes fields of view, and the other way round.
     progress : bool
         A progress line per focal length on ``log``.
     centre : {"auto", "fit", "fixed"}
@@ -105,33 +127,36 @@ def calibrate_templates(templates, kind="auto", focal_range_mm=None, progress=Tr
     """
     log = log or sys.stderr
     samples, size = [], None
-    groups = _grouped(templates)
+    sensor_width_mm = check_sensor_width(sensor_width_mm, "sensor width (mm)")
+    key, groups = _grouped(templates)
     for i, (focal, items) in enumerate(groups):
         est = estimate_joint([im for _, im in items], centre=centre, pattern=pattern, names=[n for n, _ in items])
         if size is None:
             size = (est.width, est.height)
         elif size != (est.width, est.height):
-            raise InputError(f"templates at {focal:g} mm are {est.width}x{est.height}, the others {size[0]}x{size[1]}")
-        samples.append(sample_of(focal, est))
+            raise InputError(f"templates at {describe(key, focal)} are {est.width}x{est.height}, the others "
+                             f"{size[0]}x{size[1]}")
+        samples.append(sample_of(focal, est, key))
         if progress:
             state = "ok" if est.confident else "NOT CONFIDENT (left out): " + "; ".join(est.reasons)
             odd = [p["source"] for p in est.per_image if p["disagrees"]]
-            print(f"[{i + 1}/{len(groups)}] {focal:g} mm, {len(items)} image{'s' * (len(items) > 1)} "
+            print(f"[{i + 1}/{len(groups)}] {describe(key, focal)}, {len(items)} image{'s' * (len(items) > 1)} "
                   f"({est.method}): k1={est.k1:.4g} k2={est.k2:.4g} centre=({est.xc:.1f}, {est.yc:.1f}) "
                   f"{est.centre_mode}, residual {est.residual_rms:.3f} px, {est.seconds:.2f} s {state}"
                   + (f"; disagreeing, left out: {', '.join(odd)}" if odd else ""), file=log, flush=True)
     good = [s for s in samples if s["confident"]]
     if not good:
         raise InputError(f"none of the {len(samples)} focal lengths gave a confident estimate: "
-                         + "; ".join(f"{s['focal_mm']:g} mm: {', '.join(s['reasons'])}" for s in samples))
+                         + "; ".join(f"{describe(key, s[key])}: {', '.join(s['reasons'])}" for s in samples))
     std = [s["centre_std_px"] if s["centre_std_px"] is not None else math.inf for s in good]
-    law = fit_zoom_law([s["focal_mm"] for s in good], [s["k1"] for s in good], [s["xc"] for s in good],
-                       [s["yc"] for s in good], kind=kind, focal_range_mm=focal_range_mm, centre_std_px=std,
-                       k2=[s["k2"] for s in good], frame_size=size)
+    span = None if focal_range_mm is None else tuple(sorted(to_law(key, v) for v in focal_range_mm))
+    law = fit_zoom_law([to_law(key, s[key]) for s in good], [s["k1"] for s in good], [s["xc"] for s in good],
+                       [s["yc"] for s in good], kind=kind, focal_range_mm=span, centre_std_px=std,
+                       k2=[s["k2"] for s in good], frame_size=size, key=key)
     from .. import __version__
     return Calibration(size, law, samples, {"tool": f"zoomcorr {__version__}", "law_kind": kind,
                                             "templates": len(templates), "focal_lengths": len(samples),
-                                            "used": len(good)})
+                                            "used": len(good)}, sensor_width_mm)
 
 
 #: Frames picked from a zoom sweep by default: one per band of the focal range.
@@ -175,10 +200,12 @@ def sweep_frames(video, focal, count=SWEEP_FRAMES, progress=True):
     if int(count) < 1:
         raise InputError(f"frames to pick must be at least 1, got {count}")
     keys = getattr(focal, "focal_mm", None)
-    if keys is None:
+    if keys is None or np.ndim(keys) == 0:
         raise InputError("a zoom sweep needs a focal log (--focal-log), not one focal length")
-    lo, hi = float(np.min(keys)), float(np.max(keys))
-    edges = np.geomspace(lo, hi, int(count) + 1) if hi > lo else np.array([lo, hi])
+    law_x = np.vectorize(lambda v: to_law(focal.zoom_key, v))     # bands in the law's variable
+    lo, hi = float(np.min(law_x(keys))), float(np.max(law_x(keys)))
+    spread = np.geomspace if lo > 0 else np.linspace
+    edges = spread(lo, hi, int(count) + 1) if hi > lo else np.array([lo, hi])
     best = {}
     src = VideoSource(video)
     bar = Progress(src.frames_hint, enabled=progress, desc="picking frames")
@@ -188,7 +215,7 @@ def sweep_frames(video, focal, count=SWEEP_FRAMES, progress=True):
             if not isinstance(item, Frame):
                 continue
             f = focal.at(item.index, item.time_s)
-            band = int(np.clip(np.searchsorted(edges, f, side="right") - 1, 0, len(edges) - 2))
+            band = int(np.clip(np.searchsorted(edges, law_x(f), side="right") - 1, 0, len(edges) - 2))
             sh = sharpness(item.image)
             if band not in best or sh > best[band][0]:
                 best[band] = (sh, item.index, item.image.copy(), f)
@@ -200,7 +227,7 @@ def sweep_frames(video, focal, count=SWEEP_FRAMES, progress=True):
     if not best:
         raise InputError(f"{video}: no video frames decoded")
     picked = sorted(best.values(), key=lambda b: b[3])
-    return [(f"frame {i}", img, f) for _, i, img, f in picked]
+    return [(f"frame {i}", img, (focal.zoom_key, f)) for _, i, img, f in picked]
 
 
 def calibrate_video(video, focal, count=SWEEP_FRAMES, progress=True, log=None, **kwargs):
@@ -208,7 +235,9 @@ def calibrate_video(video, focal, count=SWEEP_FRAMES, progress=True, log=None, *
     log = log or sys.stderr
     frames = sweep_frames(video, focal, count, progress)
     if progress:
-        print(f"{video}: {len(frames)} frames picked, {frames[0][2]:g}-{frames[-1][2]:g} mm", file=log, flush=True)
+        key = frames[0][2][0]
+        print(f"{video}: {len(frames)} frames picked, {describe_span(key, frames[0][2][1], frames[-1][2][1])}",
+              file=log, flush=True)
     cal = calibrate_templates(frames, progress=progress, log=log, **kwargs)
     cal.provenance["video"] = str(video)
     return cal
@@ -221,10 +250,13 @@ def plot_law(calibration, path, reference=None):
     import matplotlib.pyplot as plt
 
     law = calibration.law
+    key = law.key
     good = [s for s in calibration.samples if s.get("confident")]
     bad = [s for s in calibration.samples if not s.get("confident")]
     lo, hi = law.focal_range_mm
     fs = np.linspace(lo, hi, 400)
+    xlabel = {"focal_mm": "focal length (mm)", "hfov_deg": "focal length in sensor widths, 1 / (2 tan(hfov/2))",
+              "zoom": "zoom position"}[key]
     fig, axes = plt.subplots(2, 3, figsize=(13, 6), sharex=True, gridspec_kw={"height_ratios": [3, 1.3]})
     for j, name in enumerate(("k1", "xc", "yc")):
         ax = axes[0, j]
@@ -232,22 +264,22 @@ def plot_law(calibration, path, reference=None):
                 label=f"fit: {(law.choices or {}).get(name, '')}")
         if reference is not None:
             ax.plot(fs, getattr(reference, name)(fs), "k--", lw=0.9, label="reference law")
-        ax.plot([s["focal_mm"] for s in good], [s[name] for s in good], "o", color="C1", label="samples")
+        ax.plot([to_law(key, s[key]) for s in good], [s[name] for s in good], "o", color="C1", label="samples")
         if bad:
-            ax.plot([s["focal_mm"] for s in bad], [s[name] for s in bad], "x", color="C3", label="refused")
+            ax.plot([to_law(key, s[key]) for s in bad], [s[name] for s in bad], "x", color="C3", label="refused")
         ax.set_title(f"{name}(f)")
         ax.legend(fontsize=7)
-        f = np.array([s["focal_mm"] for s in good])
+        f = np.array([to_law(key, s[key]) for s in good])
         v = np.array([s[name] for s in good])
         order = np.argsort(f)
         label = (law.choices or {}).get(name)
-        fitter = dict(candidates(len(f), name, True)).get(label)
+        fitter = dict(candidates(len(f), name, True, key != "zoom")).get(label)
         if fitter is not None and len(f) >= 3:
             res = leave_one_out(f[order], v[order], fitter)
             axes[1, j].stem(f[order][1:-1], res)
         axes[1, j].axhline(0, color="k", lw=0.6)
         axes[1, j].set_title("leave-one-out residual", fontsize=8)
-        axes[1, j].set_xlabel("focal length (mm)")
+        axes[1, j].set_xlabel(xlabel)
     fig.tight_layout()
     with output_file(path, suffixes=(".png",)) as tmp:
         fig.savefig(tmp, dpi=90)

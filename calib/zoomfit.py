@@ -30,6 +30,7 @@ import math
 import numpy as np
 
 from ..host.errors import InputError
+from ..host.zoomkey import check_key
 from ..host.zoomlaw import ZERO, Piecewise, Polynomial, Rational, Table, ZoomLaw
 
 KINDS = ("table", "paper", "inverse", "rational", "auto")
@@ -111,19 +112,23 @@ PAPER_MAX_SAMPLES = 12
 COEFFICIENTS = ("k1", "k2")
 
 
-def candidates(n, name, with_table):
-    """(label, fitter) pairs for 'auto', as the sample count allows; fitters take (f, v, w)."""
+def candidates(n, name, with_table, inverse=True):
+    """(label, fitter) pairs for 'auto', as the sample count allows; fitters take (f, v, w).
+
+    Without ``inverse`` (a law keyed by zoom position, which may be 0), only
+    forms in the variable itself: polynomials and the table.
+    """
     out = []
     coefficient = name in COEFFICIENTS
-    for variable, degree in itertools.product(("f", "1/f"), (0, 1, 2, 3)):
+    for variable, degree in itertools.product(("f", "1/f") if inverse else ("f",), (0, 1, 2, 3)):
         if n >= degree + 2 and not (degree == 0 and coefficient) and not (degree == 0 and variable == "1/f"):
             out.append((f"poly{degree}({variable})",
                         lambda f, v, w=None, d=degree, var=variable: poly(f, v, d, var, w)))
-    if coefficient and n >= 4:
+    if coefficient and n >= 4 and inverse:
         out.append(("rational", lambda f, v, w=None: _rational(f, v)))
     # leave-one-out still leaves 3 samples each side; beyond PAPER_MAX_SAMPLES the breakpoint
     # search makes its leave-one-out quadratic in the samples, and the smooth forms suffice
-    if coefficient and 7 <= n <= PAPER_MAX_SAMPLES:
+    if coefficient and 7 <= n <= PAPER_MAX_SAMPLES and inverse:
         out.append(("paper", lambda f, v, w=None: _paper_k1(f, v)))
     if with_table:
         out.append(("table", lambda f, v, w=None: Table(tuple(map(float, f)), tuple(map(float, v)))))
@@ -173,10 +178,13 @@ def poly_leave_one_out(f, v, degree, variable, w=None, ends=False):
     return e if ends else e[1:-1]
 
 
-def _fit_one(name, f, v, kind, with_table, w=None):
+def _fit_one(name, f, v, kind, with_table, w=None, inverse=True):
     coefficient = name in COEFFICIENTS
     if name == "k2" and not np.any(v):
         return ZERO, "zero"
+    if not inverse and kind in ("paper", "inverse", "rational"):
+        raise InputError(f"law kind {kind!r} is a form in the focal length; a law keyed by zoom position "
+                         f"takes table or auto")
     if kind == "table":
         return Table(tuple(map(float, f)), tuple(map(float, v))), "table"
     if kind == "paper":
@@ -188,7 +196,7 @@ def _fit_one(name, f, v, kind, with_table, w=None):
         return (_rational(f, v), "rational") if coefficient else (poly(f, v, 1, "f", w), "line")
     # auto: smallest RMS leave-one-out error
     scores = []
-    for label, fitter in candidates(len(f), name, with_table):
+    for label, fitter in candidates(len(f), name, with_table, inverse):
         e = _loo_errors(label, fitter, f, v, w, ends=not with_table)
         scores.append((float(np.sqrt(np.mean(e ** 2))) if len(e) else math.inf, label, fitter))
     label, fitter = _choose(scores, name, len(f))
@@ -258,7 +266,7 @@ def _choose(scores, name, n):
     return label, fitter
 
 
-def _fit_coefficients_jointly(f, k1, k2, with_table, radius_px):
+def _fit_coefficients_jointly(f, k1, k2, with_table, radius_px, inverse=True):
     """k1(f) and k2(f) of one form, chosen by the leave-one-out error of the correction itself.
 
     The two coefficients trade off against each other from one focal length to the next; a form
@@ -271,7 +279,7 @@ def _fit_coefficients_jointly(f, k1, k2, with_table, radius_px):
     sel = slice(None) if ends else slice(1, len(f) - 1)
     truth = r / (1 + np.outer(k1[sel], r * r) + np.outer(k2[sel], r ** 4))
     scores = []
-    for label, fitter in candidates(len(f), "k1", with_table):
+    for label, fitter in candidates(len(f), "k1", with_table, inverse):
         p1 = k1[sel] + _loo_errors(label, fitter, f, k1, None, ends)
         p2 = k2[sel] + _loo_errors(label, fitter, f, k2, None, ends)
         with np.errstate(invalid="ignore", over="ignore"):
@@ -283,22 +291,23 @@ def _fit_coefficients_jointly(f, k1, k2, with_table, radius_px):
     return (fitter(f, k1, None), label), (fitter(f, k2, None), label)
 
 
-def _few_samples_law(f, vals, focal_range):
+def _few_samples_law(f, vals, focal_range, key="focal_mm"):
     """One sample: every parameter constant (a fixed lens, or one zoom position). Two: k1 and k2
-    linear in 1/f, the centre constant (their mean)."""
+    linear in 1/f (in the zoom position for a law keyed by it), the centre constant (their mean)."""
     curves, choices = {}, {}
+    var = "f" if key == "zoom" else "1/f"
     for name, v in zip(("k1", "xc", "yc", "k2"), vals):
         if name == "k2" and not np.any(v):
             curves[name], choices[name] = ZERO, "zero"
         elif len(f) == 2 and name in COEFFICIENTS:
-            curves[name], choices[name] = poly(f, v, 1, "1/f"), "poly1(1/f)"
+            curves[name], choices[name] = poly(f, v, 1, var), f"poly1({var})"
         else:
             curves[name], choices[name] = Polynomial((float(np.mean(v)),), "f"), "constant"
-    return ZoomLaw(focal_range_mm=tuple(map(float, focal_range)), choices=choices, **curves)
+    return ZoomLaw(focal_range_mm=tuple(map(float, focal_range)), choices=choices, key=key, **curves)
 
 
 def fit_zoom_law(focal_mm, k1, xc, yc, kind="auto", focal_range_mm=None, centre_std_px=None, k2=None,
-                 frame_size=None):
+                 frame_size=None, key="focal_mm"):
     """Fit a :class:`~zoomcorr.host.zoomlaw.ZoomLaw` to per-focal-length samples.
 
     Parameters
@@ -327,6 +336,11 @@ def fit_zoom_law(focal_mm, k1, xc, yc, kind="auto", focal_range_mm=None, centre_
         chooses one form for k1 and k2 together, by the leave-one-out error
         in corrected radius over the frame (see ``_fit_coefficients_jointly``);
         without it, each by its own values.
+    key : {"focal_mm", "hfov_deg", "zoom"}
+        What the law is keyed by; ``focal_mm`` and ``focal_range_mm`` are
+        then in its variable (:func:`zoomcorr.host.zoomkey.to_law`: for a
+        field of view, the focal length in sensor widths). A law keyed by zoom
+        position is fitted with forms in the position only.
 
     Returns
     -------
@@ -340,8 +354,9 @@ def fit_zoom_law(focal_mm, k1, xc, yc, kind="auto", focal_range_mm=None, centre_
         raise InputError(f"focal_mm, k1, xc, yc and k2 must have equal lengths, got {[len(a) for a in arrays]}")
     if len(f) < 1:
         raise InputError("a zoom law needs at least 1 sample, got none")
-    if not all(np.all(np.isfinite(a)) for a in arrays) or np.any(f <= 0):
-        raise InputError("samples must be finite, with focal lengths > 0 mm")
+    inverse = check_key(key) != "zoom"
+    if not all(np.all(np.isfinite(a)) for a in arrays) or (inverse and np.any(f <= 0)):
+        raise InputError("samples must be finite, with focal lengths > 0 mm" if inverse else "samples must be finite")
     if len(np.unique(f)) != len(f):
         raise InputError(f"focal lengths must be distinct, got {sorted(f.tolist())}")
     kinds = kind if isinstance(kind, dict) else {n: kind for n in ZoomLaw.PARAMETERS}
@@ -351,11 +366,11 @@ def fit_zoom_law(focal_mm, k1, xc, yc, kind="auto", focal_range_mm=None, centre_
     order = np.argsort(f)
     f, *vals = (a[order] for a in arrays)
     lo, hi = (float(f.min()), float(f.max())) if focal_range_mm is None else map(float, focal_range_mm)
-    if not (lo <= f.min() and hi >= f.max() and lo > 0):
-        raise InputError(f"focal_range_mm {focal_range_mm} must contain every sample ({f.min():g}-{f.max():g} mm)")
+    if not (lo <= f.min() and hi >= f.max() and (lo > 0 or not inverse)):
+        raise InputError(f"focal_range_mm {focal_range_mm} must contain every sample ({f.min():g}-{f.max():g})")
     with_table = lo >= f.min() and hi <= f.max()
     if len(f) < 3:
-        return _few_samples_law(f, vals, (lo, hi))
+        return _few_samples_law(f, vals, (lo, hi), key)
     w_c = None
     if centre_std_px is not None:
         sd = np.asarray(centre_std_px, dtype=np.float64).ravel()[order]
@@ -369,10 +384,10 @@ def fit_zoom_law(focal_mm, k1, xc, yc, kind="auto", focal_range_mm=None, centre_
         and frame_size is not None and np.any(vals[3])
     if joint:
         (curves["k1"], choices["k1"]), (curves["k2"], choices["k2"]) = \
-            _fit_coefficients_jointly(f, vals[0], vals[3], with_table, math.hypot(*frame_size) / 2)
+            _fit_coefficients_jointly(f, vals[0], vals[3], with_table, math.hypot(*frame_size) / 2, inverse)
     for name, v in zip(("k1", "xc", "yc", "k2"), vals):
         if name not in curves:
             curves[name], choices[name] = _fit_one(name, f, v, kinds.get(name, kinds.get("k1", "auto"))
                                                    if name == "k2" else kinds.get(name, "auto"), with_table,
-                                                   None if name in COEFFICIENTS else w_c)
-    return ZoomLaw(focal_range_mm=(lo, hi), choices=choices, **curves)
+                                                   None if name in COEFFICIENTS else w_c, inverse)
+    return ZoomLaw(focal_range_mm=(lo, hi), choices=choices, key=key, **curves)

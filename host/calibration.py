@@ -8,9 +8,14 @@ Schema (version 2)::
       "law": {... ZoomLaw.to_dict(): curves k1, k2, xc, yc, focal_range_mm ...},
       "samples": [{"focal_mm": f, "k1": k, "k2": k2, "xc": x, "yc": y,
                    "confident": true, "source": "templates/f4.1.png", ...}, ...],
-      "provenance": {"created": ISO time, "tool": "zoomcorr 0.1.0", ...}
+      "provenance": {"created": ISO time, "tool": "zoomcorr 0.1.0", ...},
+      "zoom_key": "focal_mm",            # or "hfov_deg", "zoom" (optional; focal_mm by default)
+      "sensor_width_mm": 6.17            # optional: converts focal length <-> field of view
     }
 
+A law keyed by field of view or zoom position writes its range as ``range``
+(in the law's variable, :mod:`zoomcorr.host.zoomkey`) instead of
+``focal_range_mm``, and its samples carry the reading under the key's name.
 Version 2 added k2 (px^-4) to the samples and the law. A version-1 file
 still loads, as the one-parameter model (k2 = 0 everywhere); a file from a
 newer schema version is refused, not misread.
@@ -25,6 +30,7 @@ from pathlib import Path
 
 from .errors import InputError
 from .imageio import output_file
+from .zoomkey import KEYS, check_key, check_sensor_width, convert
 from .zoomlaw import PAPER_FRAME_SIZE, PAPER_LAW, ZoomLaw
 
 SCHEMA = "zoomcorr.calibration"
@@ -115,21 +121,44 @@ class Calibration:
         One per template: focal_mm, k1, xc, yc, confident, source, ...
     provenance : dict
         Who made it and how.
+    sensor_width_mm : float, optional
+        The sensor's width (of the calibrated frame): with it, a law keyed by
+        focal length takes fields of view and the other way round.
     """
 
     frame_size: tuple
     law: ZoomLaw
     samples: list = field(default_factory=list)
     provenance: dict = field(default_factory=dict)
+    sensor_width_mm: float = None
 
-    def at(self, focal_mm, strict=False):
-        """The :class:`DivisionModel` for a frame taken at ``focal_mm``."""
-        return self.law.at(focal_mm, strict=strict)
+    @property
+    def zoom_key(self):
+        """What the law is keyed by: "focal_mm", "hfov_deg" or "zoom"."""
+        return self.law.key
+
+    def variable(self, reading, key=None):
+        """The law's variable for ``reading``, a value of ``key`` (the calibration's own by default)."""
+        return convert(reading, self.zoom_key if key is None else key, self.zoom_key, self.sensor_width_mm)
+
+    def at(self, reading, strict=False, key=None):
+        """The :class:`DivisionModel` for a frame taken at ``reading``.
+
+        ``reading`` is a focal length in mm, or a value of ``key`` ("focal_mm",
+        "hfov_deg", "zoom"; the calibration's own key by default), converted
+        with the sensor's width where the keys differ.
+        """
+        return self.law.at(self.variable(reading, key), strict=strict)
 
     def to_dict(self):
-        return {"schema": SCHEMA, "schema_version": SCHEMA_VERSION,
-                "frame_size": [int(v) for v in self.frame_size], "law": self.law.to_dict(),
-                "samples": list(self.samples), "provenance": dict(self.provenance)}
+        d = {"schema": SCHEMA, "schema_version": SCHEMA_VERSION,
+             "frame_size": [int(v) for v in self.frame_size], "law": self.law.to_dict(),
+             "samples": list(self.samples), "provenance": dict(self.provenance)}
+        if self.zoom_key != "focal_mm":
+            d["zoom_key"] = self.zoom_key
+        if self.sensor_width_mm is not None:
+            d["sensor_width_mm"] = float(self.sensor_width_mm)
+        return d
 
     @classmethod
     def from_dict(cls, d, where="calibration"):
@@ -151,7 +180,11 @@ class Calibration:
             raise InputError(f"{where}.frame_size must be at least 2x2, got {w}x{h}")
         if "law" not in d:
             raise InputError(f"{where} misses 'law'")
-        law = ZoomLaw.from_dict(d["law"], where + ".law").check(w, h, where + ".law")
+        key = d.get("zoom_key", "focal_mm")
+        if key not in KEYS:
+            check_key(key, f"{where}.zoom_key")
+        sensor = check_sensor_width(d.get("sensor_width_mm"), f"{where}.sensor_width_mm")
+        law = ZoomLaw.from_dict(d["law"], where + ".law", key=key).check(w, h, where + ".law")
         samples = d.get("samples", [])
         if not isinstance(samples, list) or not all(isinstance(s, dict) for s in samples):
             raise InputError(f"{where}.samples must be a list of objects")
@@ -159,7 +192,7 @@ class Calibration:
         prov = d.get("provenance", {})
         if not isinstance(prov, dict):
             raise InputError(f"{where}.provenance must be an object")
-        return cls((w, h), law, samples, prov)
+        return cls((w, h), law, samples, prov, sensor)
 
     @classmethod
     def load(cls, path):
@@ -208,10 +241,11 @@ class Calibration:
         model, (w, h) = self.model_at(focal_mm, size, strict)
         return remap_maps(point_map(model, w, h, to="distorted"))
 
-    def model_at(self, focal_mm, size=None, strict=False, crop=None):
-        """The :class:`DivisionModel` at ``focal_mm`` for frames of ``size`` (see :meth:`frames`)."""
+    def model_at(self, focal_mm, size=None, strict=False, crop=None, key=None):
+        """The :class:`DivisionModel` at ``focal_mm`` (a reading of ``key``) for frames of ``size``
+        (see :meth:`frames`)."""
         view = self.frames(size, crop)
-        return view(self.at(focal_mm, strict=strict)), view.size
+        return view(self.at(focal_mm, strict=strict, key=key)), view.size
 
     def frames(self, size=None, crop=None):
         """How the calibration applies to frames of another size: a :class:`FrameView`.

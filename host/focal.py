@@ -1,10 +1,16 @@
-"""Focal-length sources: which focal length each video frame was taken at.
+"""Focal-length sources: which focal length (or field of view, or zoom position) each frame was taken at.
 
-Three kinds, one interface (:meth:`FocalSource.at`):
+Every source gives readings of one zoom key (``zoom_key``: "focal_mm",
+"hfov_deg" or "zoom", :mod:`zoomcorr.host.zoomkey`), which the calibration
+converts into its law's variable. The kinds, one interface
+(:meth:`FocalSource.at`):
 
-- :class:`ConstantFocal`: one focal length for every frame;
+- :class:`ConstantFocal`: one reading for every frame;
 - :class:`FocalLog` from a CSV with a header naming ``frame`` (or ``time_s``)
-  and ``focal_mm``;
+  and one of ``focal_mm``, ``hfov_deg``, ``zoom``;
+- :class:`FocalLog` from the MISB ST 0601 KLV packets of the video itself
+  (:mod:`zoomcorr.host.klv`), or from a camera's per-frame lens metadata
+  (:mod:`zoomcorr.host.telemetry`);
 - :class:`FocalLog` from DJI-style ``.SRT`` telemetry: subtitle blocks whose
   text holds ``[focal_len: 24.00]``, keyed by the block's start time.
 
@@ -27,11 +33,14 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError
-from .pixels import check_finite_number
+from .zoomkey import KEYS, check_key, check_value, describe
 
 
 class FocalSource:
-    """Interface: ``at(index, time_s) -> focal_mm`` for frame ``index`` shown at ``time_s``."""
+    """Interface: ``at(index, time_s) -> reading`` (of ``zoom_key``) for frame ``index`` shown at ``time_s``."""
+
+    #: what the readings are: "focal_mm", "hfov_deg" or "zoom"
+    zoom_key = "focal_mm"
 
     def at(self, index, time_s):
         raise NotImplementedError
@@ -41,18 +50,40 @@ class FocalSource:
 
 
 class ConstantFocal(FocalSource):
-    """The same focal length (mm) for every frame."""
+    """The same reading for every frame: a focal length (mm) unless ``zoom_key`` says otherwise."""
 
-    def __init__(self, focal_mm):
-        self.focal_mm = check_finite_number("focal length (mm)", focal_mm)
-        if self.focal_mm <= 0:
-            raise InputError(f"focal length must be > 0 mm, got {focal_mm!r}")
+    def __init__(self, focal_mm, zoom_key="focal_mm"):
+        self.zoom_key = check_key(zoom_key)
+        if isinstance(focal_mm, str):
+            self.zoom_key, focal_mm = parse_reading(focal_mm, "--focal")
+        self.focal_mm = check_value(self.zoom_key, focal_mm,
+                                    "focal length (mm)" if self.zoom_key == "focal_mm" else self.zoom_key)
 
     def at(self, index, time_s):
         return self.focal_mm
 
     def __repr__(self):
-        return f"ConstantFocal({self.focal_mm:g} mm)"
+        return f"ConstantFocal({describe(self.zoom_key, self.focal_mm)})"
+
+
+def parse_reading(text, what="reading"):
+    """(zoom key, value) from "24", "24mm", "hfov=33.5" or "zoom=0.42"."""
+    t = str(text).strip()
+    name, sep, value = t.partition("=")
+    if sep:
+        keys = {"hfov": "hfov_deg", "hfov_deg": "hfov_deg", "zoom": "zoom", "focal": "focal_mm",
+                "focal_mm": "focal_mm", "mm": "focal_mm"}
+        key = keys.get(name.strip().lower())
+        if key is None:
+            raise InputError(f"{what} {text!r}: {name!r} is not a zoom key (expected 24mm, hfov=DEG or zoom=POS)")
+    else:
+        key, value = "focal_mm", t[:-2] if t.lower().endswith("mm") else t
+    try:
+        v = float(value)
+    except ValueError:
+        raise InputError(f"{what} {text!r}: {value.strip()!r} is not a number (expected 24mm, hfov=DEG or "
+                         f"zoom=POS)") from None
+    return key, check_value(key, v, f"{what} {text!r}:")
 
 
 class FocalLog(FocalSource):
@@ -72,12 +103,15 @@ class FocalLog(FocalSource):
     strict : bool
         Raise :class:`InputError` for the first frame outside the log instead
         of holding the nearest entry.
+    zoom_key : {"focal_mm", "hfov_deg", "zoom"}
+        What the values are (focal lengths by default).
     """
 
-    def __init__(self, key, keys, focal_mm, name="focal log", end=None, strict=False):
+    def __init__(self, key, keys, focal_mm, name="focal log", end=None, strict=False, zoom_key="focal_mm"):
         if key not in ("frame", "time_s"):
             raise InputError(f"focal log key must be 'frame' or 'time_s', got {key!r}")
         self.key, self.name, self.strict = key, name, strict
+        self.zoom_key = check_key(zoom_key)
         self.keys = np.asarray(keys, np.float64)
         self.focal_mm = np.asarray(focal_mm, np.float64)
         if self.keys.size == 0 or self.keys.shape != self.focal_mm.shape:
@@ -144,10 +178,12 @@ def _read_csv(text, p, strict):
         raise InputError(f"focal log {str(p)!r} is empty")
     header = [h.strip().lower() for h in rows[0]]
     key = "frame" if "frame" in header else "time_s" if "time_s" in header else None
-    if key is None or "focal_mm" not in header:
-        raise InputError(f"focal log {str(p)!r} needs a header with 'frame' or 'time_s', and 'focal_mm' "
-                         f"(or SRT telemetry with focal_len); got {rows[0]}")
-    ki, fi = header.index(key), header.index("focal_mm")
+    values = [k for k in KEYS if k in header]
+    if key is None or len(values) != 1:
+        raise InputError(f"focal log {str(p)!r} needs a header with 'frame' or 'time_s', and one of "
+                         f"{', '.join(map(repr, KEYS))} (or SRT telemetry with focal_len); got {rows[0]}")
+    zoom_key = values[0]
+    ki, fi = header.index(key), header.index(zoom_key)
     entries = []
     for n, row in enumerate(rows[1:], start=2):
         if not row or all(not c.strip() for c in row):
@@ -155,10 +191,10 @@ def _read_csv(text, p, strict):
         try:
             entries.append((n, float(row[ki]), float(row[fi])))
         except (IndexError, ValueError):
-            raise InputError(f"focal log {p.name} line {n}: expected numbers in {key!r} and 'focal_mm', "
+            raise InputError(f"focal log {p.name} line {n}: expected numbers in {key!r} and {zoom_key!r}, "
                              f"got {row}") from None
-    keys, focals = _check_entries(entries, p, key)
-    return FocalLog(key, keys, focals, name=f"focal log {p.name}", strict=strict)
+    keys, focals = check_entries(entries, p.name, key, zoom_key)
+    return FocalLog(key, keys, focals, name=f"focal log {p.name}", strict=strict, zoom_key=zoom_key)
 
 
 _SRT_TIME = re.compile(r"(\d+):(\d\d):(\d\d)[,.](\d{1,3})\s*-->\s*(\d+):(\d\d):(\d\d)[,.](\d{1,3})")
@@ -187,20 +223,24 @@ def _read_srt(text, p, strict):
             block_start = None
     if not entries:
         raise InputError(f"focal log {p.name}: SRT telemetry without any 'focal_len' field")
-    keys, focals = _check_entries(entries, p, "time_s")
+    keys, focals = check_entries(entries, p.name, "time_s")
     return FocalLog("time_s", keys, focals, name=f"telemetry {p.name}", end=max(end, keys[-1]), strict=strict)
 
 
-def _check_entries(entries, p, key):
+def check_entries(entries, name, key, zoom_key="focal_mm", where="line"):
+    """(keys, values) of ``(line, key, value)`` entries: keys increasing, values in ``zoom_key``'s domain."""
     if not entries:
-        raise InputError(f"focal log {str(p)!r} has no rows")
+        raise InputError(f"focal log {name!r} has no rows")
     keys, focals = [], []
     for n, k, f in entries:
-        if not (math.isfinite(k) and math.isfinite(f) and f > 0):
-            raise InputError(f"focal log {p.name} line {n}: need finite values and a focal length > 0, "
-                             f"got {key} {k:g}, focal {f:g}")
+        if not math.isfinite(k):
+            raise InputError(f"focal log {name} {where} {n}: {key} {k:g} is not a finite number")
+        try:
+            check_value(zoom_key, f)
+        except InputError as exc:
+            raise InputError(f"focal log {name} {where} {n}: {exc}") from None
         if keys and k <= keys[-1]:
-            raise InputError(f"focal log {p.name} line {n}: {key} {k:g} does not increase "
+            raise InputError(f"focal log {name} {where} {n}: {key} {k:g} does not increase "
                              f"(previous {keys[-1]:g})")
         keys.append(k)
         focals.append(f)
@@ -217,13 +257,18 @@ def focal_source(focal=None, focal_log=None, strict=False):
     return ConstantFocal(focal) if focal is not None else read_focal_log(focal_log, strict=strict)
 
 
-def path_at_focal(text, what, example, default=None):
-    """(path, focal mm) from ``PATH@FOCAL_MM``; ``default`` where the text has no ``@``."""
+def path_at_focal(text, what, example, default=None, keyed=False):
+    """(path, focal mm) from ``PATH@FOCAL_MM``; ``default`` where the text has no ``@``.
+
+    With ``keyed``, (path, (zoom key, value)) from ``PATH@24mm``, ``PATH@hfov=33.5`` or ``PATH@zoom=0.42``.
+    """
     path, sep, focal = text.rpartition("@")
     if not sep:
         if default is None:
             raise InputError(f"{what} {text!r} must be PATH@FOCAL_MM, e.g. {example}")
         path, focal = text, default
+    if keyed:
+        return path, parse_reading(focal, f"{what} {text!r}: zoom tag")
     try:
         return path, float(focal)
     except ValueError:

@@ -3,7 +3,10 @@
 A :class:`ZoomLaw` holds one curve per parameter (k1, k2, xc, yc) and the
 calibrated focal range; :meth:`ZoomLaw.at` evaluates them for a frame. This is
 the per-frame, in-flight half; fitting laws to samples is
-:mod:`zoomcorr.calib`'s job. Focal lengths are in millimetres.
+:mod:`zoomcorr.calib`'s job. A law takes the variable of its zoom key
+(:mod:`zoomcorr.host.zoomkey`): the focal length in millimetres by default,
+the focal length in sensor widths for a law keyed by field of view, or a zoom
+position.
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ import numpy as np
 from .errors import InputError
 from .model import DivisionModel
 from .pixels import check_finite_number
+from .zoomkey import check_key, describe, describe_range, from_law
 
 
 class FocalRangeWarning(UserWarning):
@@ -144,6 +148,10 @@ class ZoomLaw:
     k2 : callable, optional
         The second coefficient's curve (px^-4); zero everywhere by default
         (the one-parameter model).
+    key : {"focal_mm", "hfov_deg", "zoom"}
+        What the law is keyed by; the curves and ``focal_range_mm`` are in
+        its variable (:func:`zoomcorr.host.zoomkey.to_law`): millimetres by
+        default.
     """
 
     k1: object
@@ -152,44 +160,63 @@ class ZoomLaw:
     focal_range_mm: tuple
     choices: dict = field(default=None, compare=False)
     k2: object = ZERO
+    key: str = "focal_mm"
 
     PARAMETERS = ("k1", "k2", "xc", "yc")
 
     def at(self, focal_mm, strict=False):
-        """The :class:`DivisionModel` at focal length ``focal_mm``.
+        """The :class:`DivisionModel` at ``focal_mm``, the law's variable (mm unless keyed otherwise).
 
         Outside the calibrated range the nearest end is used and a
         :class:`FocalRangeWarning` is issued; with ``strict=True`` an
         :class:`InputError` is raised instead.
         """
-        f = check_finite_number("focal length (mm)", focal_mm)
+        f = check_finite_number("focal length (mm)" if self.key == "focal_mm" else "zoom reading", focal_mm)
         lo, hi = self.focal_range_mm
         if not lo <= f <= hi:
-            msg = f"focal length {f:g} mm is outside the calibrated range {lo:g}-{hi:g} mm"
+            msg = f"{self.outside(f)}"
             if strict:
                 raise InputError(msg)
             warnings.warn(msg + "; using the nearest end", FocalRangeWarning, stacklevel=2)
             f = min(max(f, lo), hi)
         return DivisionModel(float(self.k1(f)), float(self.xc(f)), float(self.yc(f)), float(self.k2(f)))
 
+    def describe(self, x):
+        """The law variable ``x`` as a reading of the law's key ("24 mm", "33.5 deg hfov", "zoom 0.4")."""
+        return describe(self.key, from_law(self.key, x))
+
+    def describe_range(self):
+        return describe_range(self.key, *self.focal_range_mm)
+
+    def outside(self, x):
+        """The message for a reading outside the calibrated range."""
+        what = "focal length" if self.key == "focal_mm" else "field of view" if self.key == "hfov_deg" \
+            else "zoom position"
+        return f"{what} {self.describe(x)} is outside the calibrated range {self.describe_range()}"
+
     def to_dict(self):
         d = {name: getattr(self, name).to_dict() for name in self.PARAMETERS}
-        d["focal_range_mm"] = list(self.focal_range_mm)
+        # a millimetre law keeps the file's old field; another key's range is in its law variable
+        d["focal_range_mm" if self.key == "focal_mm" else "range"] = list(self.focal_range_mm)
         if self.choices:
             d["choices"] = dict(self.choices)
         return d
 
     @classmethod
-    def from_dict(cls, d, where="law"):
+    def from_dict(cls, d, where="law", key="focal_mm"):
         if not isinstance(d, dict):
             raise InputError(f"{where} must be an object, got {type(d).__name__}")
+        check_key(key)
+        field_name = "focal_range_mm" if key == "focal_mm" else "range"
         try:
-            lo, hi = (float(v) for v in d["focal_range_mm"])
+            lo, hi = (float(v) for v in d[field_name])
         except (KeyError, TypeError, ValueError):
-            raise InputError(f"{where}.focal_range_mm must be [low, high] in mm") from None
-        if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo <= hi):
-            raise InputError(f"{where}.focal_range_mm must be 0 < low <= high (equal: one focal length), "
-                             f"got [{lo}, {hi}]")
+            unit = "in mm" if key == "focal_mm" else f"in the law variable of {key}"
+            raise InputError(f"{where}.{field_name} must be [low, high] {unit}") from None
+        positive = key != "zoom"
+        if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi and (lo > 0 or not positive)):
+            raise InputError(f"{where}.{field_name} must be {'0 < ' if positive else ''}low <= high "
+                             f"(equal: one zoom setting), got [{lo}, {hi}]")
         curves = {}
         for name in cls.PARAMETERS:
             if name == "k2" and name not in d:   # a schema-1 file: the one-parameter model
@@ -198,7 +225,8 @@ class ZoomLaw:
                 raise InputError(f"{where} misses the curve {name!r}")
             curves[name] = curve_from_dict(d[name], f"{where}.{name}")
         choices = d.get("choices")
-        return cls(focal_range_mm=(lo, hi), choices=dict(choices) if isinstance(choices, dict) else None, **curves)
+        return cls(focal_range_mm=(lo, hi), choices=dict(choices) if isinstance(choices, dict) else None, key=key,
+                   **curves)
 
     def check(self, width, height, where="law", n=9):
         """Refuse a law that is not finite, or leaves the model's domain, over its focal range.
@@ -209,22 +237,23 @@ class ZoomLaw:
         curve or focal length, and what was expected.
         """
         lo, hi = self.focal_range_mm
-        for f in sorted({lo, hi, *(1.0 / np.linspace(1.0 / lo, 1.0 / hi, n))}):
+        spread = np.linspace(lo, hi, n) if lo <= 0 else 1.0 / np.linspace(1.0 / lo, 1.0 / hi, n)
+        for f in sorted({lo, hi, *spread}):
             values = {}
             for name in self.PARAMETERS:
                 try:
                     with np.errstate(all="ignore"):
                         values[name] = float(getattr(self, name)(f))
                 except (ArithmeticError, ValueError) as exc:
-                    raise InputError(f"{where}.{name} cannot be evaluated at {f:g} mm ({type(exc).__name__}: "
-                                     f"{exc}); expected a finite curve over {lo:g}-{hi:g} mm") from None
+                    raise InputError(f"{where}.{name} cannot be evaluated at {self.describe(f)} ({type(exc).__name__}: "
+                                     f"{exc}); expected a finite curve over {self.describe_range()}") from None
                 if not math.isfinite(values[name]):
-                    raise InputError(f"{where}.{name} is {values[name]} at {f:g} mm; expected a finite value "
-                                     f"over the focal range {lo:g}-{hi:g} mm")
+                    raise InputError(f"{where}.{name} is {values[name]} at {self.describe(f)}; expected a finite "
+                                     f"value over the calibrated range {self.describe_range()}")
             try:
                 DivisionModel(**values).check_domain(width, height)
             except InputError as exc:
-                raise InputError(f"{where} at {f:g} mm: {str(exc).splitlines()[0]}") from None
+                raise InputError(f"{where} at {self.describe(f)}: {str(exc).splitlines()[0]}") from None
         return self
 
 

@@ -125,7 +125,7 @@ def cmd_correct(args):
                               crop=args.crop, fill=args.fill, codec=args.codec, crf=args.crf,
                               bitrate=args.bitrate, preset=args.preset, strict=args.strict,
                               progress=not args.quiet, backend=args.backend)
-        focal_txt = (f", focal {stats['focal_mm'][0]:g}-{stats['focal_mm'][1]:g} mm" if stats["focal_mm"] else "")
+        focal_txt = f", at {stats['zoom_used']}" if stats["zoom_used"] else ""
         print(f"{args.input} -> {args.output}: {stats['frames']} frames {stats['size'][0]}x{stats['size'][1]} "
               f"{stats['codec']}, {stats['copied_streams']} other stream(s) copied, "
               f"{stats['frames_per_s']:.1f} frames/s (decode + correct + encode){focal_txt}")
@@ -165,7 +165,7 @@ def cmd_calibrate(args):
 
     out = _check_json_output(args.output)
     options = {"kind": args.law, "focal_range_mm": args.focal_range, "progress": not args.quiet,
-               "centre": args.center, "pattern": args.pattern}
+               "centre": args.center, "pattern": args.pattern, "sensor_width_mm": args.sensor_width}
     if args.video or args.focal_log:
         if not (args.video and args.focal_log):
             raise InputError("--video and --focal-log go together (the sweep and the focal length of its frames)")
@@ -184,7 +184,7 @@ def cmd_calibrate(args):
     plot_law(cal, plot)
     used = sum(1 for s in cal.samples if s["confident"])
     print(f"{out}: law {cal.law.choices} from {used} of {len(cal.samples)} templates, "
-          f"{cal.law.focal_range_mm[0]:g}-{cal.law.focal_range_mm[1]:g} mm; plot {plot}")
+          f"{cal.law.describe_range()}; plot {plot}")
     return 0
 
 
@@ -242,9 +242,11 @@ def _add_params(p):
     p.add_argument("--center", type=_pair, metavar="X,Y",
                    help="distortion centre in px (pixel (0,0) = centre of the top-left pixel); default: frame centre")
     p.add_argument("--calib", metavar="LENS.json", help="calibration file (zoom law)")
-    p.add_argument("--focal", type=float, metavar="MM", help="focal length of the image or of every frame")
+    p.add_argument("--focal", metavar="MM|hfov=DEG|zoom=POS",
+                   help="focal length (mm) of the image or of every frame, or its field of view or zoom position")
     p.add_argument("--focal-log", metavar="LOG",
-                   help="focal length per frame or time: CSV (frame or time_s, focal_mm) or DJI SRT (focal_len)")
+                   help="focal length per frame or time: CSV (frame or time_s, and focal_mm, hfov_deg or zoom) "
+                        "or DJI SRT (focal_len)")
     p.add_argument("--crop", type=_crop, metavar="X,Y,W,H|center",
                    help="the part of the calibrated frame the input shows (then scaled to the input size)")
     p.add_argument("--strict", action="store_true",
@@ -489,10 +491,16 @@ def build_parser():
                                    "search; several "
                                    "images of one focal length jointly), leave out the ones that are not confident, "
                                    "fit the zoom law and write the calibration file and a plot of the law.")
-    p.add_argument("templates", nargs="*", metavar="TEMPLATE@FOCAL_MM",
-                   help="e.g. board_4.1.png@4.1; repeat a focal length for several shots of it")
+    p.add_argument("templates", nargs="*", metavar="TEMPLATE@FOCAL",
+                   help="e.g. board_4.1.png@4.1 (mm), board.png@hfov=33.5 (degrees) or board.png@zoom=0.42 "
+                        "(a zoom position): the law is keyed by what the tags give; repeat a tag for several "
+                        "shots of one zoom setting")
     p.add_argument("--folder", help="folder of templates (with --focals)")
-    p.add_argument("--focals", metavar="CSV", help="CSV with columns file, focal_mm (with --folder)")
+    p.add_argument("--focals", metavar="CSV", help="CSV with columns file and one of focal_mm, hfov_deg, zoom "
+                                                   "(with --folder)")
+    p.add_argument("--sensor-width", type=float, metavar="MM",
+                   help="the sensor's width (of the calibrated frame), kept in the file: a law keyed by focal "
+                        "length then takes fields of view (KLV) and the other way round")
     p.add_argument("--video", metavar="SWEEP", help="a zoom sweep filmed in front of a template (with --focal-log)")
     p.add_argument("--focal-log", metavar="LOG", help="the sweep's focal lengths: CSV (frame or time_s, focal_mm) "
                                                       "or DJI SRT")
@@ -502,7 +510,8 @@ def build_parser():
     p.add_argument("-o", "--output", required=True, metavar="LENS.json", help="calibration file to write")
     _add_law(p)
     p.add_argument("--focal-range", type=_pair, metavar="LO,HI",
-                   help="the lens's focal range (mm) if wider than the templates'")
+                   help="the lens's range if wider than the templates' (in the templates' key: mm, degrees "
+                        "or zoom positions)")
     p.add_argument("--plot", metavar="PNG", help="plot of the law (default: beside the output)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress lines")
     p.set_defaults(func=cmd_calibrate)

@@ -400,5 +400,7 @@ def correct_video(src, dst, params, focal=None, focal_log=None, *, fit="same", s
             "frames_per_s": n / max(seconds, 1e-9), "codec": sink.encoder, "corrected_as": source.pix_fmt,
             "size": list(sink.crop), "copied_streams": len(sink.copies), "skipped_streams": sink.skipped,
             "decode_errors": source.decode_errors,
-            "focal_mm": [float(v) for v in stage.focal_used] if stage.calibration is not None else None,
+            "focal_mm": [float(v) for v in stage.focal_used]
+            if stage.calibration is not None and stage.calibration.zoom_key == "focal_mm" else None,
+            "zoom_used": stage.zoom_used(),
             "warnings": warnings}

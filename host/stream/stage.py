@@ -17,6 +17,7 @@ import numpy as np
 from ..corrector import Corrector
 from ..errors import InputError
 from ..focal import ConstantFocal, FocalSource
+from ..zoomkey import describe_range
 from ..geometry import Geometry
 from ..model import DivisionModel
 from ..zoomlaw import FocalRangeWarning
@@ -119,6 +120,12 @@ class FrameCorrection:
         """Frames so far whose focal length lay outside the calibrated range (the nearest end was used)."""
         return self._outside[0]
 
+    def zoom_used(self):
+        """The span of readings the frames so far were corrected at, as text ("4.1-50 mm"); None if none."""
+        if self.calibration is None or not np.isfinite(self.focal_used[0]):
+            return None
+        return describe_range(self.calibration.zoom_key, *self.focal_used)
+
     def set_model(self, model):
         """New fixed parameters for the frames to come, the same corrector (fit "same" only)."""
         if self.fixed is None:
@@ -134,8 +141,9 @@ class FrameCorrection:
         if self.fixed is not None:
             models = [self.fixed]
         else:
-            lo, hi = self.calibration.law.focal_range_mm
-            models = [self.view(self.calibration.at(f)) for f in np.geomspace(lo, hi, 48)]
+            law = self.calibration.law
+            lo, hi = law.focal_range_mm
+            models = [self.view(law.at(x)) for x in (np.geomspace(lo, hi, 48) if lo > 0 else np.linspace(lo, hi, 48))]
         make = Geometry.full if self.fit == "full" else Geometry.crop
         return make(models, w, h, size=self.size)
 
@@ -143,12 +151,12 @@ class FrameCorrection:
         """The model of frame ``index`` shown at ``time_s``."""
         if self.fixed is not None:
             return self.fixed
-        f = self.focal.at(index, time_s)
-        lo, hi = self.calibration.law.focal_range_mm
+        law = self.calibration.law
+        f = self.calibration.variable(self.focal.at(index, time_s), self.focal.zoom_key)
+        lo, hi = law.focal_range_mm
         if not lo <= f <= hi:
             if self.strict:
-                raise InputError(f"frame {index}: focal length {f:g} mm is outside the calibrated range "
-                                 f"{lo:g}-{hi:g} mm (strict: refused)")
+                raise InputError(f"frame {index}: {law.outside(f)} (strict: refused)")
             o = self._outside
             o[0] += 1
             o[1], o[2] = min(o[1], f), max(o[2], f)
@@ -156,7 +164,7 @@ class FrameCorrection:
             o[4] = index
             f = min(max(f, lo), hi)
         self.focal_used = [min(self.focal_used[0], f), max(self.focal_used[1], f)]
-        return self.view(self.calibration.at(f))
+        return self.view(law.at(f))
 
     def __call__(self, frame, out=None):
         """The corrected image of ``frame`` (written into ``out`` if given, an array of the output's shape)."""
@@ -203,9 +211,11 @@ class FrameCorrection:
         lines = []
         n, lo_f, hi_f, first, last = self._outside
         if n:
-            lo, hi = self.calibration.law.focal_range_mm
-            lines.append(f"{n} frame(s) ({first}-{last}) had focal lengths {lo_f:g}-{hi_f:g} mm, outside the "
-                         f"calibrated range {lo:g}-{hi:g} mm: the nearest end was used (strict mode refuses: --strict, or the element's strict property)")
+            law = self.calibration.law
+            what = "focal lengths" if law.key == "focal_mm" else "readings"
+            lines.append(f"{n} frame(s) ({first}-{last}) had {what} {describe_range(law.key, lo_f, hi_f)}, outside "
+                         f"the calibrated range {law.describe_range()}: the nearest end was used (strict mode "
+                         f"refuses: --strict, or the element's strict property)")
         if self.focal is not None and self.focal.uncovered():
             lines.append(self.focal.uncovered())
         return lines
@@ -232,7 +242,7 @@ def correct_image(image, params, focal=None, *, fit="same", size=None, crop=None
     """One image corrected, as a frame of a video is: returns ``(corrected, model)``.
 
     ``params`` is a :class:`~zoomcorr.host.calibration.Calibration` (then
-    ``focal`` in mm, and ``crop`` if the image shows part of the calibrated
+    ``focal`` in mm, or a reading such as "hfov=33.5" or "zoom=0.4", and ``crop`` if the image shows part of the calibrated
     frame) or a :class:`DivisionModel` of the image (or a function of its
     width and height giving one). ``fit="full"`` or ``"crop"`` is the
     geometry of this image's model, scaled to ``size`` if given.
@@ -245,7 +255,8 @@ def correct_image(image, params, focal=None, *, fit="same", size=None, crop=None
         if focal is None:
             raise InputError("an image needs its focal length (mm) with a calibration (--focal F; "
                              "--focal-log is for videos)")
-        params, _ = params.model_at(focal, (w, h), strict=strict, crop=crop)
+        reading = focal if isinstance(focal, FocalSource) else ConstantFocal(focal)
+        params, _ = params.model_at(reading.at(0, 0.0), (w, h), strict=strict, crop=crop, key=reading.zoom_key)
         crop = None
     stage = FrameCorrection(params, frame_size=(w, h), crop=crop, fit=fit, size=size, fill=fill, backend=backend,
                             tune=False)

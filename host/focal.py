@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError
-from .zoomkey import KEYS, check_key, check_value, describe
+from .zoomkey import KEYS, check_key, check_value, describe, from_law, to_law
 
 
 class FocalSource:
@@ -117,6 +117,10 @@ class FocalLog(FocalSource):
         if self.keys.size == 0 or self.keys.shape != self.focal_mm.shape:
             raise InputError(f"{name} needs as many keys as focal lengths, and at least one")
         self.end = float(self.keys[-1] if end is None else end)
+        # fields of view are interpolated in the law's variable (proportional to the focal length):
+        # a zoom that moves the focal length evenly between two entries is followed exactly
+        self._x = np.array([to_law(self.zoom_key, v) for v in self.focal_mm]) if self.zoom_key == "hfov_deg" \
+            else self.focal_mm
         self._outside = []      # (index, time_s) of frames outside the log
         self._n_outside = 0
 
@@ -138,7 +142,7 @@ class FocalLog(FocalSource):
                 self._outside.append((index, time_s))
             else:
                 self._outside[1] = (index, time_s)
-        return float(np.interp(t, self.keys, self.focal_mm))
+        return from_law(self.zoom_key, float(np.interp(t, self.keys, self._x)))
 
     def _describe(self, v):
         return f"frame {v:g}" if self.key == "frame" else f"{v:.3f} s"
@@ -247,13 +251,29 @@ def check_entries(entries, name, key, zoom_key="focal_mm", where="line"):
     return keys, focals
 
 
-def focal_source(focal=None, focal_log=None, strict=False):
-    """The focal source of exactly one of a constant ``focal`` (mm) and a ``focal_log`` path."""
-    if (focal is None) == (focal_log is None):
-        raise InputError("give exactly one of a fixed focal length (--focal F) and a focal log "
-                         "(--focal-log LOG.csv|.SRT)")
+#: The sources read from the video itself (``--focal-source``).
+VIDEO_SOURCES = ("klv", "telemetry")
+
+
+def focal_source(focal=None, focal_log=None, strict=False, source=None, video=None):
+    """The focal source of exactly one of a constant ``focal`` (mm, or "hfov=DEG", "zoom=POS"), a
+    ``focal_log`` path, and a ``source`` read from ``video`` itself: "klv" (MISB ST 0601) or
+    "telemetry" (the camera's per-frame lens metadata)."""
+    if sum(v is not None for v in (focal, focal_log, source)) != 1:
+        raise InputError("give exactly one of a fixed focal length (--focal F), a focal log "
+                         "(--focal-log LOG.csv|.SRT) and the video's own metadata (--focal-source klv|telemetry)")
     if isinstance(focal_log, FocalSource):
         return focal_log
+    if source is not None:
+        if source not in VIDEO_SOURCES:
+            raise InputError(f"focal source must be one of {', '.join(VIDEO_SOURCES)}, got {source!r}")
+        if video is None:
+            raise InputError(f"--focal-source {source} reads a video's own metadata; an image needs --focal")
+        if source == "klv":
+            from .klv import read_klv
+            return read_klv(video, strict=strict)
+        from .telemetry import read_telemetry
+        return read_telemetry(video, strict=strict)
     return ConstantFocal(focal) if focal is not None else read_focal_log(focal_log, strict=strict)
 
 

@@ -81,7 +81,7 @@ def _crop(text):
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
-def _params(args, size=None):
+def _params(args, size=None, video=None):
     """(parameters, focal source or None) from --calib/--focal/--focal-log or --k1/--k2/--center.
 
     The parameters: a Calibration, or a DivisionModel (for frames of ``size``), or, without ``size``,
@@ -96,10 +96,17 @@ def _params(args, size=None):
             raise InputError(f"{', '.join(given)} and --calib both give the parameters; use one or the other")
         from .host.calibration import Calibration
 
-        return Calibration.load(args.calib), focal_source(args.focal, args.focal_log, strict=args.strict)
+        source = getattr(args, "focal_source", None)
+        if source is not None and video is None:
+            raise InputError(f"--focal-source {source} reads a video's own metadata; "
+                             + ("an image needs --focal" if getattr(args, "input", None) else
+                                "raw frames carry none: the pipe takes --focal or --focal-log"))
+        return Calibration.load(args.calib), focal_source(args.focal, args.focal_log, strict=args.strict,
+                                                           source=source, video=video)
     if args.k1 is None:
         raise InputError("give --k1 [--k2] [--center], or --calib with --focal or --focal-log")
-    focal_given = [n for n, v in (("--focal", args.focal), ("--focal-log", args.focal_log)) if v is not None]
+    focal_given = [n for n, v in (("--focal", args.focal), ("--focal-log", args.focal_log),
+                                  ("--focal-source", getattr(args, "focal_source", None))) if v is not None]
     if focal_given or args.crop is not None:
         what = ", ".join(focal_given + (["--crop"] if args.crop is not None else []))
         raise InputError(f"{what} needs --calib; with --k1 the parameters are those of the frames as given")
@@ -120,7 +127,10 @@ def cmd_correct(args):
     named_image = Path(args.input).suffix.lower() in IMAGE_SUFFIXES
     if is_url(args.input) or (Path(args.input).is_file() and not named_image and not is_image_file(args.input)):
         # a video (or a stream): anything FFmpeg opens that is not an image
-        params, focal = _params(args)
+        if args.focal_source is not None and is_url(args.input):
+            raise InputError(f"--focal-source {args.focal_source} reads the metadata of a file before correcting "
+                             f"it; for a live stream use the GStreamer element, whose klv pad takes tsdemux's KLV")
+        params, focal = _params(args, video=args.input)
         stats = correct_video(args.input, args.output, params, focal_log=focal, fit=args.fit, size=args.size,
                               crop=args.crop, fill=args.fill, codec=args.codec, crf=args.crf,
                               bitrate=args.bitrate, preset=args.preset, strict=args.strict,
@@ -249,6 +259,10 @@ def _add_params(p):
                         "or DJI SRT (focal_len)")
     p.add_argument("--crop", type=_crop, metavar="X,Y,W,H|center",
                    help="the part of the calibrated frame the input shows (then scaled to the input size)")
+    p.add_argument("--focal-source", choices=("klv", "telemetry"),
+                   help="the zoom from a video file's own metadata: klv (MISB ST 0601 field of view, tag 16, "
+                        "matched by PTS) or telemetry (per-frame lens metadata, pip install telemetry-parser); "
+                        "not for images or raw frames (pipe)")
     p.add_argument("--strict", action="store_true",
                    help="refuse focal lengths outside the calibrated range, and frames the focal log does not cover")
     p.add_argument("--fill", type=_fill, default=0.0, metavar="V[,V,V]",

@@ -307,7 +307,8 @@ class VideoSink:
             self.out.close()
 
 
-def correct_video(src, dst, params, focal=None, focal_log=None, *, fit="same", size=None, crop=None, fill=0,
+def correct_video(src, dst, params, focal=None, focal_log=None, *, focal_from=None, fit="same", size=None,
+                  crop=None, fill=0,
                   codec=None, crf=None, bitrate=None, preset=None, strict=False, progress=True,
                   planes=True, threads=None, on_frame=None, segment=None, log=sys.stderr, backend=None):
     """Correct a video (a file or a network stream) into a file, streaming.
@@ -325,9 +326,13 @@ def correct_video(src, dst, params, focal=None, focal_log=None, *, fit="same", s
     dst : str or Path
         Output file; its suffix picks the container.
     params : Calibration or DivisionModel
-    focal, focal_log :
-        With a calibration, exactly one: a focal length (mm) for every frame,
-        or a CSV / DJI SRT log (a path or a :class:`~zoomcorr.host.focal.FocalLog`).
+    focal, focal_log, focal_from :
+        With a calibration, exactly one: a focal length (mm, or a reading
+        such as "hfov=33.5") for every frame, a CSV / DJI SRT log (a path or a
+        :class:`~zoomcorr.host.focal.FocalLog`), or ``focal_from`` the video's
+        own metadata: "klv" (MISB ST 0601 fields of view,
+        :mod:`zoomcorr.host.klv`) or "telemetry" (the camera's lens metadata,
+        :mod:`zoomcorr.host.telemetry`).
     fit, size, crop, fill, strict :
         As :class:`~zoomcorr.host.stream.stage.FrameCorrection`.
     codec, crf, bitrate, preset :
@@ -360,8 +365,12 @@ def correct_video(src, dst, params, focal=None, focal_log=None, *, fit="same", s
 
     dst = Path(dst)
     check_output_path(dst, *([] if is_url(src) else [src]), suffixes=None)
-    focal_src = focal_source(focal, focal_log, strict=strict) if isinstance(params, Calibration) else None
-    if not isinstance(params, Calibration) and (focal is not None or focal_log is not None):
+    if focal_from is not None and is_url(src):
+        raise InputError(f"--focal-source {focal_from} reads the metadata of a file before correcting it; for a "
+                         f"live stream use the GStreamer element, whose klv pad takes tsdemux's KLV")
+    focal_src = focal_source(focal, focal_log, strict=strict, source=focal_from, video=src) \
+        if isinstance(params, Calibration) else None
+    if not isinstance(params, Calibration) and (focal is not None or focal_log is not None or focal_from):
         raise InputError("fixed parameters need no focal length; a focal length or log goes with a calibration")
     source = VideoSource(src, threads=threads)
     if segment is not None:

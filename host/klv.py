@@ -35,6 +35,7 @@ import numpy as np
 
 from .errors import InputError
 from .focal import FocalLog
+from .zoomkey import from_law, to_law
 
 #: The UAS Datalink Local Set's 16-byte universal key (ST 0601).
 UAS_LS_KEY = bytes.fromhex("060E2B34020B01010E01030101000000")
@@ -230,6 +231,37 @@ def gaps(times):
     d = np.diff(t)
     typical = float(np.median(d))
     return [(float(t[i]), float(t[i + 1])) for i in np.flatnonzero(d > max(3 * typical, typical + 0.25))]
+
+
+class Timeline:
+    """Fields of view arriving live (the GStreamer element's klv pad), looked up by presentation time.
+
+    Entries are added in stream order; :meth:`at` interpolates in the law's
+    variable between the packets around a time, and holds the nearest one
+    outside them. Only the last ``keep`` entries are kept (a live stream is endless).
+    """
+
+    def __init__(self, keep=4096):
+        self.times, self.x, self.keep = [], [], keep
+
+    def add(self, t, hfov):
+        if self.times and t <= self.times[-1]:
+            return False
+        self.times.append(t)
+        self.x.append(to_law("hfov_deg", hfov))
+        if len(self.times) > self.keep:
+            del self.times[:len(self.times) - self.keep], self.x[:len(self.x) - self.keep]
+        return True
+
+    def covers(self, t):
+        """Whether a packet at or after ``t`` has arrived (so that ``at(t)`` interpolates)."""
+        return bool(self.times) and self.times[-1] >= t
+
+    def at(self, t):
+        """The field of view (degrees) at time ``t``; None before any packet."""
+        if not self.times:
+            return None
+        return from_law("hfov_deg", float(np.interp(t, self.times, self.x)))
 
 
 def collect(packets, name="KLV", strict=False):

@@ -134,14 +134,22 @@ def split(job, seconds, folder):
     return job
 
 
-def plan(inputs, outdir, calib=None, calib_map=None, focal=None, focal_logs=None, options=None):
+def plan(inputs, outdir, calib=None, calib_map=None, focal=None, focal_logs=None, options=None, focal_from=None):
     """Jobs and up-front failures (``{input: reason}``) for ``inputs``."""
     from .host.calibration import Calibration
+    from .host.focal import VIDEO_SOURCES, ConstantFocal
 
     if (calib is None) == (calib_map is None):
         raise InputError("give exactly one of --calib lens.json and --calib-map MAP.csv")
-    if focal is not None and focal_logs is not None:
-        raise InputError("give at most one of --focal F and --focal-logs DIR (default: a log beside each video)")
+    if sum(v is not None for v in (focal, focal_logs, focal_from)) > 1:
+        raise InputError("give at most one of --focal F, --focal-logs DIR and --focal-source klv|telemetry "
+                         "(default: a log beside each video)")
+    if focal is not None:
+        ConstantFocal(focal)                 # a bad value is refused before anything runs
+    if focal_from is not None:
+        if focal_from not in VIDEO_SOURCES:
+            raise InputError(f"focal source must be one of {', '.join(VIDEO_SOURCES)}, got {focal_from!r}")
+        options = dict(options or {}, focal_from=focal_from)    # each video's own metadata
     outdir = Path(outdir).resolve()
     table = _calib_map(calib_map) if calib_map else None
     jobs, failed, names, hashes, checked = [], {}, {}, {}, {}
@@ -173,7 +181,7 @@ def plan(inputs, outdir, calib=None, calib_map=None, focal=None, focal_logs=None
             failed[name] = checked[cal]
             continue
         log = None
-        if focal is None:
+        if focal is None and focal_from is None:
             log = _focal_log_for(video, focal_logs)
             if log is None:
                 where = Path(focal_logs) / video.stem if focal_logs else video.with_suffix("")
@@ -343,8 +351,8 @@ def _loopback_only():
     ray_constants.ENABLE_RAY_CLUSTER = False
 
 
-def correct_many(inputs, outdir, *, calib=None, calib_map=None, focal=None, focal_logs=None, address=None,
-                 workers=None, threads=1, options=None, segment_s=60.0, retries=2, progress=True,
+def correct_many(inputs, outdir, *, calib=None, calib_map=None, focal=None, focal_logs=None, focal_from=None,
+                 address=None, workers=None, threads=1, options=None, segment_s=60.0, retries=2, progress=True,
                  log=sys.stderr):
     """Correct many videos with Ray; returns the summary written to ``outdir/zoomcorr-batch.json``.
 
@@ -361,6 +369,9 @@ def correct_many(inputs, outdir, *, calib=None, calib_map=None, focal=None, foca
         A focal length for every frame, or a folder of logs named after the
         videos (``flight1.SRT`` / ``.csv`` for ``flight1.mp4``); by default
         a log beside each video with its name.
+    focal_from : {"klv", "telemetry"}, optional
+        Instead, each video's own metadata (see
+        :func:`~zoomcorr.host.stream.av.correct_video`).
     address : str, optional
         ``HOST:PORT`` of a running Ray cluster; by default a local Ray on
         this machine's cores.
@@ -386,7 +397,7 @@ def correct_many(inputs, outdir, *, calib=None, calib_map=None, focal=None, foca
     t0 = time.perf_counter()
     outdir = Path(outdir)
     outdir.mkdir(parents=True, exist_ok=True)
-    jobs, failed = plan(inputs, outdir, calib, calib_map, focal, focal_logs, options)
+    jobs, failed = plan(inputs, outdir, calib, calib_map, focal, focal_logs, options, focal_from)
     if not jobs and not failed:
         raise InputError("no input videos")
     manifest = _read_manifest(outdir)

@@ -403,7 +403,8 @@ def cmd_batch(args):
                                  "backend": args.backend}.items()
                if v is not None}
     summary = correct_many(args.inputs, args.output, calib=args.calib, calib_map=args.calib_map, focal=args.focal,
-                           focal_logs=args.focal_logs, address=args.address, workers=args.workers,
+                           focal_logs=args.focal_logs, focal_from=args.focal_source, address=args.address,
+                           workers=args.workers,
                            threads=args.threads, options=options, segment_s=args.segment_seconds or None,
                            progress=not args.quiet)
     print(f"{args.output}: {summary['done']} corrected, {summary['skipped']} already done, {summary['failed']} "
@@ -604,9 +605,11 @@ def build_parser():
     p.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="output folder (created)")
     p.add_argument("--calib", metavar="LENS.json", help="one calibration for every video")
     p.add_argument("--calib-map", metavar="MAP.csv", help="CSV with columns video, calib (one per video)")
-    p.add_argument("--focal", type=float, metavar="MM", help="one focal length for every frame")
+    p.add_argument("--focal", metavar="MM|hfov=DEG|zoom=POS", help="one focal length (or reading) for every frame")
     p.add_argument("--focal-logs", metavar="DIR",
                    help="folder of focal logs named after the videos (NAME.SRT or NAME.csv); default: beside each")
+    p.add_argument("--focal-source", choices=("klv", "telemetry"),
+                   help="each video's own metadata instead of a log: klv (MISB ST 0601) or telemetry")
     p.add_argument("--address", metavar="HOST:PORT", help="a running Ray cluster (default: a local Ray)")
     p.add_argument("--workers", type=int, help="worker processes (default: CPUs / --threads)")
     p.add_argument("--threads", type=int, default=1, help="threads per worker (default 1)")

@@ -305,7 +305,9 @@ def collect(packets, name="KLV", strict=False):
         else:
             times.append(t)
             fovs.append(h)
-    log = KlvLog(np.array(times), np.array(fovs), name, problems, strict=strict)
+    # a packet holds until the next: the stream covers one typical interval past its last packet
+    end = times[-1] + (float(np.median(np.diff(times))) if len(times) > 1 else 0.0)
+    log = KlvLog(np.array(times), np.array(fovs), name, problems, end=end, strict=strict)
     if strict and log.gaps:
         a, b = log.gaps[0]
         raise InputError(f"{name}: no KLV packet for {b - a:.2f} s ({a:.3f}-{b:.3f} s) (strict: refused)")

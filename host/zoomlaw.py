@@ -171,7 +171,8 @@ class ZoomLaw:
         :class:`FocalRangeWarning` is issued; with ``strict=True`` an
         :class:`InputError` is raised instead.
         """
-        f = check_finite_number("focal length (mm)" if self.key == "focal_mm" else "zoom reading", focal_mm)
+        f = self.snap(check_finite_number("focal length (mm)" if self.key == "focal_mm" else "zoom reading",
+                                          focal_mm))
         lo, hi = self.focal_range_mm
         if not lo <= f <= hi:
             msg = f"{self.outside(f)}"
@@ -180,6 +181,13 @@ class ZoomLaw:
             warnings.warn(msg + "; using the nearest end", FocalRangeWarning, stacklevel=2)
             f = min(max(f, lo), hi)
         return DivisionModel(float(self.k1(f)), float(self.xc(f)), float(self.yc(f)), float(self.k2(f)))
+
+    def snap(self, x):
+        """``x``, or the range's end it is within rounding of (a reading converted from another key)."""
+        for end in self.focal_range_mm:
+            if abs(x - end) <= 1e-9 * max(abs(end), 1.0):
+                return end
+        return x
 
     def describe(self, x):
         """The law variable ``x`` as a reading of the law's key ("24 mm", "33.5 deg hfov", "zoom 0.4")."""

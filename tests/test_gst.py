@@ -139,3 +139,45 @@ def test_a_focal_length_outside_the_range_is_one_warning(env, tmp_path):
     out = r.stdout + r.stderr
     warnings = [line for line in out.splitlines() if line.startswith("WARNING: from element")]
     assert len(warnings) == 1 and "outside the calibrated range 3-50 mm" in warnings[0], out
+
+
+def _no_ts_decoding():
+    for element, package in (("tsdemux", "gstreamer1.0-plugins-bad"), ("h264parse", "gstreamer1.0-plugins-bad"),
+                             ("avdec_h264", "gstreamer1.0-libav")):
+        if subprocess.run(["gst-inspect-1.0", element], capture_output=True, check=False).returncode != 0:
+            return f"GStreamer has no {element} (apt-get install {package})"
+    return None
+
+
+def test_a_stanag_4609_stream_drives_the_zoom_through_the_klv_pad(env, tmp_path):
+    """H.264 + ST 0601 KLV in an MPEG-TS: tsdemux's KLV into the element's klv pad, frames as the API's."""
+    why = _no_ts_decoding()
+    if why:
+        pytest.skip(why)
+    import math
+
+    import numpy as np
+    from zoomcorr.host import klv
+    from zoomcorr.perf.clips import write_video
+
+    w, h, n, fps = 240, 192, 24, 20
+    rng = np.random.default_rng(3)
+    base = (rng.random((h // 8, w // 8, 3)) * 255).astype(np.uint8).repeat(8, 0).repeat(8, 1)
+    frames = [np.roll(base, 2 * i, axis=1) for i in range(n)]
+    focal = [4 + 30 * k / 12 for k in range(14)]                   # KLV at 10 Hz, the zoom moving
+    packets = [(k / 10, klv.encode({16: klv.fov_bytes(math.degrees(2 * math.atan(4.8 / (2 * f))))}))
+               for k, f in enumerate(focal)]
+    clip = tmp_path / "flight.ts"
+    write_video(clip, frames, fps=fps, klv=packets)
+    lens = tmp_path / "lens.json"
+    cal = Calibration.paper_camera()
+    cal.sensor_width_mm = 4.8
+    cal.save(lens)
+    r = subprocess.run([SYSTEM_PYTHON, str(HERE / "gst_klv_frames.py"), str(clip), str(lens)],
+                       capture_output=True, text=True, env=env, timeout=300, check=False)
+    assert r.returncode == 0, r.stderr
+    report = json.loads(r.stdout.strip().splitlines()[-1])
+    assert report["frames"] == [n, n] and report["pts_kept"], report
+    assert report["max"] <= 1 and report["mean"] < 0.01, report
+    assert len(set(report["hfov"])) > n // 2                      # each frame at its own field of view
+    assert "CRITICAL" not in r.stderr and "Traceback" not in r.stderr, r.stderr

@@ -152,7 +152,7 @@ class FrameCorrection:
         if self.fixed is not None:
             return self.fixed
         law = self.calibration.law
-        f = self.calibration.variable(self.focal.at(index, time_s), self.focal.zoom_key)
+        f = law.snap(self.calibration.variable(self.focal.at(index, time_s), self.focal.zoom_key))
         lo, hi = law.focal_range_mm
         if not lo <= f <= hi:
             if self.strict:

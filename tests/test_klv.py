@@ -328,3 +328,29 @@ def test_telemetry_parser_output_without_a_lens_is_refused_clearly(tmp_path):
     samples = tp.Parser(str(log)).telemetry()
     with pytest.raises(InputError, match="no per-frame focal length"):
         from_samples(samples, frames=2)
+
+
+def test_calibrate_from_templates_tagged_by_field_of_view(tmp_path):
+    """The same four chessboards tagged @F (mm) and @hfov=...: the two calibrations correct alike."""
+    import cv2
+    from zoomcorr.calib.synth import chessboard, render_distorted
+
+    def board(x, y):
+        return chessboard(x, y, square=36)
+
+    mm_args, fov_args = [], []
+    for f in (4.1, 7.8, 19.2, 43.0):
+        p = tmp_path / f"t{f}.png"
+        cv2.imwrite(str(p), render_distorted(board, PAPER_LAW.at(f), 720, 576, noise=1.0))
+        mm_args.append(f"{p}@{f}")
+        fov_args.append(f"{p}@hfov={hfov_of(f)!r}")
+    for args, out in ((mm_args, "mm.json"), (fov_args, "fov.json")):
+        r = run("calibrate", *args, "-o", tmp_path / out, "--sensor-width", SENSOR_MM, "-q")
+        assert r.returncode == 0, r.stderr
+    mm, fov = Calibration.load(tmp_path / "mm.json"), Calibration.load(tmp_path / "fov.json")
+    assert fov.zoom_key == "hfov_deg" and fov.sensor_width_mm == SENSOR_MM and "hfov_deg" in fov.samples[0]
+    assert "deg hfov" in r.stdout, r.stdout
+    for f in (4.5, 9.0, 30.0):
+        a, b = mm.at(f), fov.at(hfov_of(f))
+        assert (b.k1, b.k2, b.xc, b.yc) == pytest.approx((a.k1, a.k2, a.xc, a.yc), rel=1e-9), f
+        assert fov.at(f, key="focal_mm").k1 == pytest.approx(a.k1, rel=1e-9)

@@ -148,15 +148,21 @@ def calibrate_templates(templates, kind="auto", focal_range_mm=None, progress=Tr
     if not good:
         raise InputError(f"none of the {len(samples)} focal lengths gave a confident estimate: "
                          + "; ".join(f"{describe(key, s[key])}: {', '.join(s['reasons'])}" for s in samples))
-    std = [s["centre_std_px"] if s["centre_std_px"] is not None else math.inf for s in good]
     span = None if focal_range_mm is None else tuple(sorted(to_law(key, v) for v in focal_range_mm))
-    law = fit_zoom_law([to_law(key, s[key]) for s in good], [s["k1"] for s in good], [s["xc"] for s in good],
-                       [s["yc"] for s in good], kind=kind, focal_range_mm=span, centre_std_px=std,
-                       k2=[s["k2"] for s in good], frame_size=size, key=key)
+    law = law_of_samples(good, key, span, kind, size)
     from .. import __version__
     return Calibration(size, law, samples, {"tool": f"zoomcorr {__version__}", "law_kind": kind,
                                             "templates": len(templates), "focal_lengths": len(samples),
                                             "used": len(good)}, sensor_width_mm)
+
+
+def law_of_samples(good, key="focal_mm", span=None, kind="auto", frame_size=None):
+    """The zoom law of calibration samples (dicts with the key's reading, k1, k2, xc, yc, centre_std_px);
+    ``span``: the law's range in its variable (the samples' by default)."""
+    std = [s["centre_std_px"] if s.get("centre_std_px") is not None else math.inf for s in good]
+    return fit_zoom_law([to_law(key, s[key]) for s in good], [s["k1"] for s in good], [s["xc"] for s in good],
+                        [s["yc"] for s in good], kind=kind, focal_range_mm=span, centre_std_px=std,
+                        k2=[s.get("k2", 0.0) for s in good], frame_size=frame_size, key=key)
 
 
 #: Frames picked from a zoom sweep by default: one per band of the focal range.

@@ -43,7 +43,7 @@ class LineFit:
     free_std: tuple
 
 
-def fit_lines(points, groups, shape, start, centre="auto", config: SearchConfig = DEFAULT_CONFIG):
+def fit_lines(points, groups, shape, start, centre="auto", config: SearchConfig = DEFAULT_CONFIG, k2=True):
     """Plumb-line fit of the division model to points of known lines.
 
     The one-parameter model with the centre fixed at the image centre first;
@@ -60,6 +60,8 @@ def fit_lines(points, groups, shape, start, centre="auto", config: SearchConfig 
         (height, width).
     start : DivisionModel
     centre : {"auto", "fit", "fixed"}
+    k2 : bool
+        Try the second coefficient (False: the one-parameter model only).
 
     Returns
     -------
@@ -82,6 +84,8 @@ def fit_lines(points, groups, shape, start, centre="auto", config: SearchConfig 
         if centre == "fit" or determined:
             best, mode = free, "fitted"
     fitted = mode == "fitted"
+    if not k2:
+        return LineFit(best, mode, 0.0, free_std)
     two = refine(e, best.model, config, fit_centre=fitted, fit_k2=True, groups=groups, centre_window=CENTRE_WINDOW)
     bic = 0.0
     if not (fitted and at_edge(two.model, w, h)):

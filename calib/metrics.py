@@ -19,10 +19,29 @@ def model_difference(a: DivisionModel, b: DivisionModel, width, height, step=32)
     straightness; what is left is what one model straightens and the other
     does not.
     """
+    p = _grid(width, height, step)
+    return points_difference(a.undistort_points(p), b.undistort_points(p))
+
+
+def after_difference(residual: DivisionModel, model: DivisionModel, width, height, step=32):
+    """Largest difference (px) that ``residual``, applied after ``model``'s correction, makes over the frame.
+
+    ``residual`` acts on ``model``'s corrected coordinates (a check's residual
+    distortion); it is evaluated where the frame's pixels land after ``model``,
+    up to a uniform scale and shift as :func:`model_difference`.
+    """
+    u = model.undistort_points(_grid(width, height, step))
+    return points_difference(residual.undistort_points(u), u)
+
+
+def _grid(width, height, step):
     xs, ys = np.meshgrid(np.linspace(0, width - 1, max(2, width // step)),
                          np.linspace(0, height - 1, max(2, height // step)))
-    p = np.column_stack([xs.ravel(), ys.ravel()])
-    ua, ub = a.undistort_points(p), b.undistort_points(p)
+    return np.column_stack([xs.ravel(), ys.ravel()])
+
+
+def points_difference(ua, ub):
+    """Largest distance between two sets of corresponding points after the best uniform scale and shift."""
     ca, cb = ua.mean(axis=0), ub.mean(axis=0)
     da, db = ua - ca, ub - cb
     s = float(np.sum(da * db) / max(np.sum(db * db), 1e-300))

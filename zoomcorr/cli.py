@@ -395,6 +395,85 @@ def cmd_bench(args):
     return bench_main(args.rest)
 
 
+#: ``zoomcorr check``'s exit status per verdict: the check ran, and this is what it found.
+CHECK_EXIT = {"ok": 0, "drift": 4, "unknown": 5}
+
+
+def _check_focal(args, video):
+    """The focal source of one video for ``check``: --focal, --focal-log (one video), --focal-logs DIR,
+    --focal-source, or by default a log beside the video."""
+    from pathlib import Path
+
+    from .batch import LOG_SUFFIXES, _focal_log_for
+    from .host.focal import focal_source
+
+    if args.focal_log is not None and len(args.videos) > 1:
+        raise InputError("--focal-log is one video's log; for several use --focal-logs DIR (logs named after "
+                         "the videos) or --focal-source")
+    given = [v is not None for v in (args.focal, args.focal_log, args.focal_logs, args.focal_source)]
+    if sum(given) > 1:
+        raise InputError("give at most one of --focal, --focal-log, --focal-logs and --focal-source")
+    if args.focal is None and args.focal_log is None and args.focal_source is None:
+        log = _focal_log_for(Path(video), args.focal_logs)
+        if log is None:
+            where = Path(args.focal_logs) / Path(video).stem if args.focal_logs else Path(video).with_suffix("")
+            raise InputError(f"{video} has no focal log ({where}{'|'.join(LOG_SUFFIXES)}); give --focal, "
+                             f"--focal-log, --focal-logs or --focal-source")
+        return focal_source(focal_log=log, strict=args.strict)
+    return focal_source(args.focal, args.focal_log, strict=args.strict, source=args.focal_source, video=video)
+
+
+def cmd_check(args):
+    import json
+    from pathlib import Path
+
+    from .calib.check import check_lines, check_video, plot, refined, table
+    from .host.calibration import Calibration
+
+    cal = Calibration.load(args.calib)
+    if args.refine and not args.output:
+        raise InputError("--refine writes a new calibration: give -o NEW.json")
+    out = _check_json_output(args.output) if args.output else None
+    if out is not None and not args.refine:
+        raise InputError("-o is the refined calibration: give --refine too")
+    checks, size = [], None
+    for video in args.videos:
+        focal = _check_focal(args, video)
+        c = check_video(video, cal, focal, bands=args.bands, every=args.every, max_frames=args.max_frames,
+                        drift_px=args.drift, progress=not args.quiet)
+        for line in table(c):
+            print(line)
+        for line in c.warnings:
+            print(f"zoomcorr: warning: {line}", file=sys.stderr)
+        size = size or c.size
+        checks.append(c)
+    whole = checks[0]
+    if len(checks) > 1:
+        pooled = [fl for c in checks for fl in c.lines_found]
+        whole = check_lines(pooled, cal, size, f"all {len(checks)} flights", args.bands, drift_px=args.drift)
+        whole.duplicates = sum(c.duplicates for c in checks)
+        whole.seconds = sum(c.seconds for c in checks)
+        for line in table(whole):
+            print(line)
+    plot_path = Path(args.plot or "zoomcorr-check.png")
+    plot(checks if len(checks) > 1 else [whole], cal, plot_path, args.drift)
+    print(f"plot {plot_path}")
+    summary = whole.to_dict()
+    if len(checks) > 1:
+        summary["videos"] = [c.to_dict() for c in checks]
+    if args.refine:
+        new = refined(cal, checks, size)
+        new.provenance["refined_from"] = str(args.calib)
+        new.save(out)
+        left = new.provenance.get("bands_left_out") or []
+        print(f"{out}: refined with {len(new.provenance['refined_with_bands'])} band(s) of the flight"
+              + (f"; left out: {'; '.join(left)}" if left else ""))
+        summary["refined"] = str(out)
+    if args.json:
+        print(json.dumps(summary))
+    return CHECK_EXIT[whole.verdict]
+
+
 def cmd_batch(args):
     from .batch import SOME_FAILED, SUMMARY, correct_many
 
@@ -624,6 +703,33 @@ def build_parser():
     _add_backend(p)
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar (progress lines still go to a log)")
     p.set_defaults(func=cmd_batch)
+
+    p = sub.add_parser("check", help="check a calibration against flights: scene lines pooled per band of zoom",
+                       description="Sample frames across each flight (every N-th, near-duplicates and frames "
+                                   "without lines skipped), group them into bands of zoom, and measure per band the "
+                                   "distortion left after the calibration's correction, from the scene's lines "
+                                   "pooled over the band's frames. A table per video (and one for all), a plot of "
+                                   "the residual against zoom, --json: one JSON object on the last line. Exit 0: "
+                                   "ok; 4: drift in some band; 5: no band had enough lines; 2: bad input.")
+    p.add_argument("videos", nargs="+", metavar="VIDEO", help="flight videos")
+    p.add_argument("--calib", required=True, metavar="LENS.json", help="the calibration to check")
+    p.add_argument("--focal", metavar="MM|hfov=DEG|zoom=POS", help="one focal length for every frame")
+    p.add_argument("--focal-log", metavar="LOG", help="the video's focal log (CSV or DJI SRT; one video)")
+    p.add_argument("--focal-logs", metavar="DIR", help="folder of logs named after the videos")
+    p.add_argument("--focal-source", choices=("klv", "telemetry"), help="the videos' own metadata")
+    p.add_argument("--bands", type=int, default=6, metavar="N", help="bands of zoom (default 6)")
+    p.add_argument("--every", type=int, metavar="N", help="sample every N-th frame (default: about --max-frames)")
+    p.add_argument("--max-frames", type=int, default=240, metavar="N",
+                   help="frames sampled per video without --every (default 240)")
+    p.add_argument("--drift", type=float, default=0.4, metavar="PX",
+                   help="a confident band whose residual exceeds this has drifted (default 0.4 px)")
+    p.add_argument("--refine", action="store_true", help="fold the confident bands into a new law (with -o)")
+    p.add_argument("-o", "--output", metavar="NEW.json", help="the refined calibration (with --refine)")
+    p.add_argument("--plot", metavar="PNG", help="residual against zoom (default zoomcorr-check.png)")
+    p.add_argument("--strict", action="store_true", help="refuse frames the focal log does not cover")
+    p.add_argument("--json", action="store_true", help="one JSON object on the last line")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_check)
 
     p = sub.add_parser("gst-plugin-path", help="print the folder to add to GST_PLUGIN_PATH (the element)",
                        description="Print the folder holding zoomcorr's GStreamer element (python/zoomcorr_filter.py) "

@@ -1,0 +1,472 @@
+"""Does a calibration still hold? Scene lines of a flight, pooled over many frames per zoom band.
+
+A flight holds hundreds of frames at each zoom, and a scene with buildings,
+roads and field edges holds straight lines in most of them. For each sampled
+frame the edge points are grouped into lines under the calibration's model
+at the frame's zoom (no search: the calibration is the starting point) and
+mapped to undistorted coordinates by it. Pooled over the frames of a band of
+zoom, those points give one plumb-line fit
+(:func:`~zoomcorr.calib.linefit.fit_lines`) of the *residual* distortion left
+after the calibration's correction: k1 with the centre at the frame's centre,
+the centre freed where the data determine it, k2 where it pays. The residual
+is the largest difference it makes to the correction over the frame (px, up
+to a uniform scale and shift: :func:`~zoomcorr.calib.metrics.model_difference`).
+
+Per band the verdict is ``ok`` (confident and at most DRIFT_PX), ``drift``
+(confident and over it) or ``not enough lines``. :func:`refined` folds the
+confident bands into a new law.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..host.errors import InputError
+from ..host.model import DivisionModel
+from ..host.zoomkey import describe_range, from_law
+from .confidence import _orientation_spread_deg
+from .edges import Edges, detect_edges
+from .linefit import fit_lines
+from .metrics import after_difference
+from .observe import _reduced
+from .refine import group_points
+from .search import DEFAULT_CONFIG
+
+#: A confident band whose residual exceeds this (px at the frames' size) has drifted.
+DRIFT_PX = 0.4
+#: A band is confident with at least MIN_LINES pooled lines of MIN_SPREAD_DEG orientation spread,
+#: from MIN_FRAMES frames, and a residual known to MAX_RESIDUAL_STD_PX (one standard deviation).
+MIN_LINES, MIN_SPREAD_DEG, MIN_FRAMES, MAX_RESIDUAL_STD_PX = 12, 30.0, 3, 0.12
+#: The residual is fitted as k1 alone (its centre freed where the data determine it): a second
+#: coefficient fitted to a small residual mostly fits the edge detector's noise.
+RESIDUAL_K2 = False
+#: Frames whose thumbnail differs from the last kept one by less than this (grey levels) are skipped.
+DUPLICATE_GREY = 1.0
+#: A frame needs this many lines to count.
+MIN_FRAME_LINES = 2
+
+
+@dataclass
+class FrameLines:
+    """One frame's edge points on lines, undistorted by the calibration, and where it was taken."""
+
+    index: int
+    x: float                 # the law's variable (mm for a millimetre law)
+    points: np.ndarray       # (N, 2) undistorted px of the frame
+    groups: np.ndarray       # (N,) line of each point
+    lines: int
+
+
+def frame_lines(image, model, index=0, x=0.0, config=DEFAULT_CONFIG):
+    """The edge points of ``image`` on lines under ``model`` (its calibration at the frame's zoom)."""
+    small, _ = _reduced(np.asarray(image))
+    edges = detect_edges(small)
+    h0, w0 = np.asarray(image).shape[:2]
+    h, w = edges.shape
+    sx, sy = w0 / w, h0 / h
+    if len(edges) < 50:
+        return FrameLines(index, x, np.zeros((0, 2)), np.zeros(0, int), 0)
+    groups = group_points(edges, model.scaled(1 / sx, 1 / sy), config)
+    sel = groups >= 0
+    pts = (edges.points[sel] + 0.5) * [sx, sy] - 0.5
+    grp = np.unique(groups[sel], return_inverse=True)[1].ravel() if sel.any() else np.zeros(0, int)
+    return FrameLines(index, x, model.undistort_points(pts) if len(pts) else pts, grp,
+                      int(grp.max()) + 1 if len(grp) else 0)
+
+
+def pooled(frames):
+    """All frames' points as one set, each frame's lines their own groups."""
+    pts, grp, off = [], [], 0
+    for fl in frames:
+        if fl.lines:
+            pts.append(fl.points)
+            grp.append(fl.groups + off)
+            off += fl.lines
+    if not pts:
+        return np.zeros((0, 2)), np.zeros(0, int)
+    return np.concatenate(pts), np.concatenate(grp)
+
+
+@dataclass
+class Band:
+    """One band of zoom: what was measured there and the verdict."""
+
+    x_range: tuple           # the law's variable, low to high
+    key: str
+    frames: int = 0
+    lines: int = 0
+    residual_px: float = math.nan
+    residual_std_px: float = math.nan
+    confident: bool = False
+    verdict: str = "not enough lines"
+    residual: DivisionModel = None
+    x_median: float = math.nan
+    reasons: list = field(default_factory=list)
+
+    def to_dict(self):
+        lo, hi = sorted(from_law(self.key, v) for v in self.x_range)
+        r = None if not math.isfinite(self.residual_px) else round(self.residual_px, 4)
+        return {self.key: [round(lo, 4), round(hi, 4)], "frames": self.frames, "lines": self.lines,
+                "residual_px": r, "residual_std_px": None if not math.isfinite(self.residual_std_px)
+                else round(self.residual_std_px, 4), "confident": self.confident, "verdict": self.verdict,
+                "reasons": list(self.reasons)}
+
+
+def measure_band(band, frames, shape, model_at, centre="auto", drift_px=DRIFT_PX):
+    """Fill ``band`` from its frames' lines: the pooled residual fit, its confidence and verdict.
+
+    ``model_at(x)``: the calibration's model of the frames at the law variable ``x``; the residual is
+    measured after the model at the band's median.
+    """
+    h, w = shape
+    used = [f for f in frames if f.lines >= MIN_FRAME_LINES]
+    band.frames = len(used)
+    pts, grp = pooled(used)
+    band.lines = int(grp.max()) + 1 if len(grp) else 0
+    band.x_median = float(np.median([f.x for f in used])) if used else math.nan
+    reasons = []
+    if band.frames < MIN_FRAMES:
+        reasons.append(f"{band.frames} frames with lines (need {MIN_FRAMES})")
+    if band.lines < MIN_LINES:
+        reasons.append(f"{band.lines} lines (need {MIN_LINES})")
+    if not reasons:
+        spread = _orientation_spread_deg(pts, grp)
+        if spread < MIN_SPREAD_DEG:
+            reasons.append(f"lines of one orientation only ({spread:.0f} deg spread, need {MIN_SPREAD_DEG:g})")
+    if not reasons:
+        c0 = DivisionModel(0.0, (w - 1) / 2, (h - 1) / 2)
+        fit = fit_lines(pts, grp, (h, w), c0, centre=centre, k2=RESIDUAL_K2)
+        ref = fit.refinement
+        band.residual = ref.model
+        band.residual_px = after_difference(ref.model, model_at(band.x_median), w, h)
+        band.residual_std_px = float(ref.corner_std)
+        if not band.residual_std_px <= MAX_RESIDUAL_STD_PX:
+            reasons.append(f"residual uncertain ({band.residual_std_px:.2f} px, max {MAX_RESIDUAL_STD_PX})")
+    band.reasons = reasons
+    band.confident = not reasons
+    band.verdict = ("drift" if band.residual_px > drift_px else "ok") if band.confident else "not enough lines"
+    return band
+
+
+def band_edges(xs, count):
+    """``count`` bands over the sampled frames' zoom (geometric where the variable is positive)."""
+    lo, hi = float(np.min(xs)), float(np.max(xs))
+    if hi <= lo * (1 + 1e-9) or count < 2:
+        return np.array([lo, hi])
+    return np.geomspace(lo, hi, count + 1) if lo > 0 else np.linspace(lo, hi, count + 1)
+
+
+@dataclass
+class FlightCheck:
+    """The check of one flight (or several pooled)."""
+
+    name: str
+    key: str
+    bands: list
+    sampled: int = 0
+    with_lines: int = 0
+    duplicates: int = 0
+    seconds: float = 0.0
+    warnings: list = field(default_factory=list)
+    lines_found: list = field(default_factory=list, repr=False)
+    size: tuple = None
+    model_at: object = field(default=None, repr=False)    # law variable -> the frames' model
+
+    @property
+    def verdict(self):
+        verdicts = {b.verdict for b in self.bands}
+        return "drift" if "drift" in verdicts else "ok" if "ok" in verdicts else "unknown"
+
+    def to_dict(self):
+        return {"name": self.name, "bands": [b.to_dict() for b in self.bands], "verdict": self.verdict,
+                "frames_sampled": self.sampled, "frames_with_lines": self.with_lines,
+                "near_duplicates_skipped": self.duplicates, "seconds": round(self.seconds, 3),
+                "frames_per_s": round(self.sampled / max(self.seconds, 1e-9), 2), "warnings": self.warnings}
+
+
+def _thumb(image):
+    import cv2
+    g = image if image.ndim == 2 else cv2.cvtColor(image[..., :3], cv2.COLOR_BGR2GRAY)
+    return cv2.resize(g, (64, 48), interpolation=cv2.INTER_AREA).astype(np.float32)
+
+
+def sample_frames(video, calibration, focal, every=None, max_frames=240):
+    """Yield (image, law variable, index) of every ``every``-th frame of ``video`` (default: a step giving
+    about ``max_frames`` over the video), near-duplicates of the last kept frame left out; returns
+    (kept, near-duplicates, (width, height)) when exhausted (``StopIteration.value``)."""
+    from ..host.stream.av import VideoSource
+    from ..host.stream.runner import Frame
+
+    if every is not None and int(every) < 1:
+        raise InputError(f"--every must be at least 1, got {every}")
+    src = VideoSource(video)
+    try:
+        step = int(every) if every else max(1, (src.frames_hint or max_frames) // max_frames)
+        kept, dup, last = 0, 0, None
+        for item in src:
+            if not isinstance(item, Frame) or item.index % step:
+                continue
+            x = calibration.law.snap(calibration.variable(focal.at(item.index, item.time_s), focal.zoom_key))
+            thumb = _thumb(item.image)
+            if last is not None and float(np.mean(np.abs(thumb - last))) < DUPLICATE_GREY:
+                dup += 1
+                continue
+            last = thumb
+            kept += 1
+            yield item.image, x, item.index
+            if every is None and kept >= max_frames:
+                break
+        return kept, dup, (src.width, src.height)
+    finally:
+        src.close()
+
+
+def lines_of_frames(frames, calibration, size, workers=None, progress=None):
+    """:class:`FrameLines` of ``frames`` ((image, law variable, index), any iterable), found in parallel."""
+    view = calibration.frames(size)
+    law = calibration.law
+
+    def lines_of(item):
+        image, x, index = item
+        return frame_lines(image, view(law.at(x)), index, x)
+
+    out = []
+    n = workers or os.cpu_count() or 1
+    with ThreadPoolExecutor(max_workers=n) as pool:
+        pending = []
+        for item in frames:
+            pending.append(pool.submit(lines_of, item))
+            while len(pending) > 2 * n:                # bounded: frames are not all held at once
+                out.append(pending.pop(0).result())
+                if progress is not None:
+                    progress(len(out))
+        for fut in pending:
+            out.append(fut.result())
+            if progress is not None:
+                progress(len(out))
+    return out
+
+
+def check_lines(found, calibration, size, name="flight", bands=6, centre="auto", drift_px=DRIFT_PX):
+    """A :class:`FlightCheck` from frames' lines (one flight, or several pooled)."""
+    law = calibration.law
+    view = calibration.frames(size)
+    out = []
+    xs = [f.x for f in found]
+    if xs:
+        edges = band_edges(xs, bands)
+        idx = np.clip(np.searchsorted(edges, xs, side="right") - 1, 0, len(edges) - 2)
+        for b in range(len(edges) - 1):
+            band = Band((float(edges[b]), float(edges[b + 1])), calibration.zoom_key)
+            measure_band(band, [f for f, i in zip(found, idx) if i == b], (size[1], size[0]),
+                         lambda x: view(law.at(x)), centre, drift_px)
+            out.append(band)
+    return FlightCheck(name, calibration.zoom_key, out, sampled=len(found),
+                       with_lines=sum(f.lines >= MIN_FRAME_LINES for f in found), size=tuple(size),
+                       model_at=lambda x: view(law.at(x)))
+
+
+def check_frames(frames, calibration, size, bands=6, centre="auto", drift_px=DRIFT_PX, workers=None,
+                 name="flight", progress=None):
+    """Check ``frames`` ((image, law variable, index)) against ``calibration``: a :class:`FlightCheck`."""
+    t0 = time.perf_counter()
+    found = lines_of_frames(frames, calibration, size, workers, progress)
+    check = check_lines(found, calibration, size, name, bands, centre, drift_px)
+    check.lines_found = found
+    check.seconds = time.perf_counter() - t0
+    return check
+
+
+def check_video(video, calibration, focal, bands=6, every=None, max_frames=240, centre="auto",
+                drift_px=DRIFT_PX, workers=None, progress=True, log=sys.stderr):
+    """:class:`FlightCheck` of one video: frames sampled, lines found and pooled per band of zoom.
+
+    The frames' lines are kept (``lines_found``) so that several flights can be pooled
+    (:func:`check_lines`) without decoding them again.
+    """
+    from pathlib import Path
+
+    from ..host.stream.runner import Progress
+
+    t0 = time.perf_counter()
+    gen = sample_frames(video, calibration, focal, every, max_frames)
+    result = {}
+
+    def frames():
+        result["value"] = yield from gen
+
+    bar = Progress(max_frames if every is None else 0, enabled=progress, desc=f"checking {Path(str(video)).name}",
+                   file=log)
+    try:
+        size = _size_of(video)
+        found = lines_of_frames(frames(), calibration, size, workers, bar)
+    finally:
+        bar.close()
+    kept, dup, _ = result.get("value", (0, 0, None))
+    if not found:
+        raise InputError(f"{video}: no frames decoded")
+    check = check_lines(found, calibration, size, Path(str(video)).name, bands, centre, drift_px)
+    check.lines_found = found
+    check.duplicates = dup
+    check.seconds = time.perf_counter() - t0
+    line = focal.uncovered()
+    if line:
+        check.warnings.append(line)
+    return check
+
+
+def _size_of(video):
+    from ..host.stream.av import VideoSource
+
+    src = VideoSource(video)
+    try:
+        return src.width, src.height
+    finally:
+        src.close()
+
+
+def table(check):
+    """The check as a small table (lines of text)."""
+    rows = [f"{check.name}: {check.sampled} frames sampled ({check.duplicates} near-duplicates skipped), "
+            f"{check.with_lines} with lines; verdict {check.verdict.upper()}",
+            f"  {'zoom':>24} {'frames':>7} {'lines':>6} {'residual px':>12} {'+-':>6}  verdict"]
+    for b in check.bands:
+        res = "-" if not math.isfinite(b.residual_px) else f"{b.residual_px:.3f}"
+        sd = "-" if not math.isfinite(b.residual_std_px) else f"{b.residual_std_px:.3f}"
+        why = f" ({'; '.join(b.reasons)})" if b.reasons else ""
+        rows.append(f"  {describe_range(b.key, *b.x_range):>24} {b.frames:>7} {b.lines:>6} {res:>12} {sd:>6}  "
+                    f"{b.verdict}{why}")
+    return rows
+
+
+def plot(checks, calibration, path, drift_px=DRIFT_PX):
+    """Residual against zoom, per band and flight; PNG at ``path``."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from ..host.imageio import output_file
+
+    key = calibration.zoom_key
+    fig, ax = plt.subplots(figsize=(8, 4))
+    for k, c in enumerate(checks):
+        for b in c.bands:
+            lo, hi = sorted(from_law(key, v) for v in b.x_range)
+            if math.isfinite(b.residual_px):
+                colour = {"ok": "C2", "drift": "C3"}.get(b.verdict, "0.6")
+                ax.errorbar((lo + hi) / 2, b.residual_px, xerr=(hi - lo) / 2, yerr=b.residual_std_px, fmt="o",
+                            color=colour, capsize=2, label=c.name if b is c.bands[0] and len(checks) > 1 else None)
+            else:
+                ax.axvspan(lo, hi, color="0.9")
+    ax.axhline(drift_px, color="C3", lw=0.8, ls="--", label=f"drift threshold {drift_px:g} px")
+    ax.set_xlabel({"focal_mm": "focal length (mm)", "hfov_deg": "horizontal field of view (deg)",
+                   "zoom": "zoom position"}[key])
+    ax.set_ylabel("residual after the calibration (px)")
+    ax.set_title("calibration check: green ok, red drift, grey span: not enough lines", fontsize=9)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    with output_file(path, suffixes=(".png",)) as tmp:
+        fig.savefig(tmp, dpi=90)
+    plt.close(fig)
+
+
+def _composite(model, residual, width, height):
+    """The division model closest to ``residual`` applied after ``model`` (at ``model``'s centre)."""
+    from .importers import fit_division, frame_radii
+
+    rd = frame_radii(width, height, centre=model.centre)
+    c = np.array(model.centre)
+    ru = []
+    for ang in np.linspace(0, 2 * np.pi, 8, endpoint=False):
+        d = np.column_stack([rd * np.cos(ang), rd * np.sin(ang)]) + c
+        u = residual.undistort_points(model.undistort_points(d))
+        ru.append(np.hypot(*(u - residual.undistort_points(model.undistort_points(c[None]))).T))
+    k1, k2 = fit_division(rd, np.mean(ru, axis=0), "k1k2" if model.k2 or residual.k2 else "k1")[:2]
+    shift = np.array(residual.centre) - [(width - 1) / 2, (height - 1) / 2]
+    return DivisionModel(k1, model.xc + shift[0], model.yc + shift[1], k2)
+
+
+def refined(calibration, checks, size, kind="auto"):
+    """A new calibration: the calibration's correction followed by the flights' residual, as a new law.
+
+    Each confident band gives the residual model at its median zoom. Across the
+    bands the residual's coefficient and centre shift are interpolated
+    in the law's variable (k1 by a polynomial of degree up to 2 in 1/x through
+    them), and beyond the outermost confident bands the calibration stands. The new law is fitted to the calibration's models so
+    corrected, at the ground samples' zooms and at each band's ends and median; the
+    ground samples stay in the file, marked as corrected by the flight. A band whose residual
+    disagrees with both its confident neighbours (differs from each by more
+    than DRIFT_PX and three standard deviations) is left out and named.
+    """
+    from .calibrate import law_of_samples
+
+    key, law = calibration.zoom_key, calibration.law
+    scale = size[0] / calibration.frame_size[0]          # frames' px per calibrated px
+    used, left_out = [], []
+    for c in checks:
+        conf = [b for b in c.bands if b.confident]
+        for i, b in enumerate(conf):
+            nb = [conf[j] for j in (i - 1, i + 1) if 0 <= j < len(conf)]
+            if len(nb) == 2 and all(abs(b.residual_px - n.residual_px) > max(DRIFT_PX, 3 * math.hypot(
+                    b.residual_std_px, n.residual_std_px)) for n in nb):
+                left_out.append(f"{c.name} {describe_range(key, *b.x_range)}: residual {b.residual_px:.2f} px "
+                                f"disagrees with its neighbours'")
+                continue
+            used.append((c.name, b))
+    if not used:
+        raise InputError("no confident band to refine with: " + ("; ".join(left_out) or "every band has too "
+                                                                 "few lines"))
+    used.sort(key=lambda nb: nb[1].x_median)
+    w0, h0 = calibration.frame_size
+    c0 = np.array([(size[0] - 1) / 2, (size[1] - 1) / 2])
+    xm = np.array([b.x_median for _, b in used])
+    k1s = np.array([b.residual.k1 for _, b in used])
+    shifts = np.array([np.array(b.residual.centre) - c0 for _, b in used])
+
+    span = (min(b.x_range[0] for _, b in used), max(b.x_range[1] for _, b in used))
+    inverse = key != "zoom" and xm.min() > 0
+    t = 1.0 / xm if inverse else xm
+    trend = np.polyfit(t, k1s, min(2, len(xm) - 1)) if len(xm) > 1 else np.array([k1s[0]])
+
+    def residual_at(x):
+        """The residual at law variable ``x``, at the calibrated frame's size: over the confident bands
+        the residual's k1 follows a polynomial in 1/x through the bands' (its centre shift interpolated);
+        beyond them nothing was seen and the calibration stands."""
+        if not span[0] <= x <= span[1]:
+            return DivisionModel(0.0, (w0 - 1) / 2, (h0 - 1) / 2)
+        k = float(np.polyval(trend, 1.0 / x if inverse else x))
+        dx, dy = (float(np.interp(x, xm, shifts[:, j])) for j in range(2))
+        return DivisionModel(k * scale ** 2, (w0 - 1) / 2 + dx / scale, (h0 - 1) / 2 + dy / scale)
+
+    xs = {b.x_range[0] for _, b in used} | {b.x_range[1] for _, b in used} | set(xm.tolist())
+    samples = []
+    for s in calibration.samples:
+        s = dict(s)
+        if key in s and s.get("confident"):
+            xs.add(law.snap(calibration.variable(s[key], key)))
+            s["confident"], s["reasons"] = False, ["corrected by the flight: see the refined samples"]
+        samples.append(s)
+    lo, hi = law.focal_range_mm
+    refined_samples = []
+    for x in sorted(v for v in xs if lo <= v <= hi):
+        m = _composite(law.at(x), residual_at(x), w0, h0)
+        refined_samples.append({key: float(from_law(key, x)), "k1": m.k1, "k2": m.k2, "xc": m.xc, "yc": m.yc,
+                                "confident": True, "source": "calibration corrected by the flight",
+                                "method": "flight lines", "centre_std_px": None,
+                                "residual_px": float(after_difference(residual_at(x).scaled(scale),
+                                                                      calibration.frames(size)(law.at(x)),
+                                                                      *size))})
+    new_law = law_of_samples(refined_samples, key, law.focal_range_mm, kind, (w0, h0))
+    from ..host.calibration import Calibration
+    prov = dict(calibration.provenance, refined_from_flights=[c.name for c in checks],
+                refined_with_bands=[f"{n} {describe_range(key, *b.x_range)}" for n, b in used],
+                bands_left_out=left_out)
+    return Calibration(calibration.frame_size, new_law, samples + refined_samples, prov,
+                       calibration.sensor_width_mm)

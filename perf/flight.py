@@ -1,0 +1,68 @@
+"""Rendered flights: a real photo with lines, corrected, seen through a zoom lens as the zoom and the view move.
+
+For the calibration check's tests and benchmark (``perf/check_bench.py``): the
+scene is a real photo undistorted with its own estimate; each frame shows a
+part of it, magnified in proportion to the focal length and panned a little,
+through the lens's division model at that focal length. The frames are
+rendered at the lens's true model, so any calibration can be checked against
+them: the truth is known at every frame.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..host.geometry import point_map, remap_maps
+
+
+def scene_from_photo(photo, model):
+    """The photo undistorted by its own estimate ``model`` (a DivisionModel), as the flight's scene."""
+    import cv2
+
+    h, w = photo.shape[:2]
+    mapx, mapy = remap_maps(point_map(model, w, h, to="distorted"))
+    return cv2.remap(photo, mapx, mapy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT_101)
+
+
+def sweep(lo, hi, n, dwell=0.0):
+    """``n`` focal lengths from ``lo`` to ``hi`` and back, even in log f (a zoom's usual travel)."""
+    t = np.linspace(0.0, 2.0, n, endpoint=False)
+    u = np.where(t < 1, t, 2 - t)
+    return lo * (hi / lo) ** u
+
+
+def render_flight(scene, models, focals, size, seed=0, noise=1.0):
+    """Frames of ``size`` (w, h): frame i sees ``scene`` through ``models[i]`` at focal ``focals[i]``.
+
+    The widest frame's undistorted field fills most of the scene; longer focal
+    lengths magnify it in proportion, the view panning slowly within what the
+    scene holds at that zoom.
+    """
+    import cv2
+
+    w, h = size
+    sh, sw = scene.shape[:2]
+    rng = np.random.default_rng(seed)
+    fmin = float(np.min(focals))
+    wide = models[int(np.argmin(focals))]
+    u = point_map(wide, w, h)
+    c = np.array([(w - 1) / 2, (h - 1) / 2])
+    half = np.max(np.abs(u - c), axis=(0, 1))                  # the widest undistorted half-extent
+    s0 = 0.92 * min((sw - 1) / 2 / half[0], (sh - 1) / 2 / half[1])   # scene px per frame px, at fmin
+    frames = []
+    for i, (model, f) in enumerate(zip(models, focals)):
+        s = s0 * fmin / f
+        ui = point_map(model, w, h)
+        ext = np.max(np.abs(ui - c), axis=(0, 1)) * s
+        room = np.maximum(np.array([(sw - 1) / 2, (sh - 1) / 2]) - ext, 0)
+        phase = 2 * math.pi * i / max(len(focals), 1)
+        centre = np.array([(sw - 1) / 2, (sh - 1) / 2]) + room * 0.8 * np.array([math.sin(phase), math.cos(1.3 * phase)])
+        q = (ui - c) * s + centre
+        img = cv2.remap(scene, q[..., 0].astype(np.float32), q[..., 1].astype(np.float32), cv2.INTER_AREA
+                        if s > 1.5 else cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT_101)
+        if noise:
+            img = np.clip(img.astype(np.float32) + rng.normal(0, noise, img.shape), 0, 255).astype(np.uint8)
+        frames.append(img)
+    return frames

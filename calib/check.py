@@ -13,7 +13,11 @@ is the largest difference it makes to the correction over the frame (px, up
 to a uniform scale and shift: :func:`~zoomcorr.calib.metrics.model_difference`).
 
 Per band the verdict is ``ok`` (confident and at most DRIFT_PX), ``drift``
-(confident and over it) or ``not enough lines``. :func:`refined` folds the
+(confident and over it) or ``not enough lines``. The residual's uncertainty is
+the larger of the fit's own and a jackknife over the band's frames; a band is
+confident with enough frames and lines of several orientations, and a
+residual known to MAX_RESIDUAL_STD_PX or clear of DRIFT_PX by two standard
+deviations. :func:`refined` folds the
 confident bands into a new law.
 """
 
@@ -32,7 +36,7 @@ from ..host.errors import InputError
 from ..host.model import DivisionModel
 from ..host.zoomkey import describe_range, from_law
 from .confidence import _orientation_spread_deg
-from .edges import Edges, detect_edges
+from .edges import detect_edges
 from .linefit import fit_lines
 from .metrics import after_difference
 from .observe import _reduced
@@ -41,9 +45,12 @@ from .search import DEFAULT_CONFIG
 
 #: A confident band whose residual exceeds this (px at the frames' size) has drifted.
 DRIFT_PX = 0.4
+#: The residual's uncertainty also comes from a jackknife over this many groups of the band's frames.
+JACKKNIFE_GROUPS = 5
 #: A band is confident with at least MIN_LINES pooled lines of MIN_SPREAD_DEG orientation spread,
-#: from MIN_FRAMES frames, and a residual known to MAX_RESIDUAL_STD_PX (one standard deviation).
-MIN_LINES, MIN_SPREAD_DEG, MIN_FRAMES, MAX_RESIDUAL_STD_PX = 12, 30.0, 3, 0.12
+#: from MIN_FRAMES frames (enough for the jackknife), and a residual known to MAX_RESIDUAL_STD_PX
+#: (one standard deviation).
+MIN_LINES, MIN_SPREAD_DEG, MIN_FRAMES, MAX_RESIDUAL_STD_PX = 12, 30.0, 2 * JACKKNIFE_GROUPS, 0.15
 #: The residual is fitted as k1 alone (its centre freed where the data determine it): a second
 #: coefficient fitted to a small residual mostly fits the edge detector's noise.
 RESIDUAL_K2 = False
@@ -142,17 +149,64 @@ def measure_band(band, frames, shape, model_at, centre="auto", drift_px=DRIFT_PX
             reasons.append(f"lines of one orientation only ({spread:.0f} deg spread, need {MIN_SPREAD_DEG:g})")
     if not reasons:
         c0 = DivisionModel(0.0, (w - 1) / 2, (h - 1) / 2)
-        fit = fit_lines(pts, grp, (h, w), c0, centre=centre, k2=RESIDUAL_K2)
-        ref = fit.refinement
+        ref = residual_fit(pts, grp, (h, w), c0, centre).refinement
+        base = model_at(band.x_median)
         band.residual = ref.model
-        band.residual_px = after_difference(ref.model, model_at(band.x_median), w, h)
-        band.residual_std_px = float(ref.corner_std)
-        if not band.residual_std_px <= MAX_RESIDUAL_STD_PX:
-            reasons.append(f"residual uncertain ({band.residual_std_px:.2f} px, max {MAX_RESIDUAL_STD_PX})")
+        band.residual_px = after_difference(ref.model, base, w, h)
+        band.residual_std_px = sd = max(float(ref.corner_std), _jackknife_std(used, (h, w), c0, base,
+                                                                              band.residual_px))
+        # decided where the residual is known well, or lies clear of the threshold either way
+        clear = abs(band.residual_px - drift_px) > 2 * sd
+        if not (sd <= MAX_RESIDUAL_STD_PX or clear):
+            reasons.append(f"residual uncertain ({band.residual_px:.2f} +- {sd:.2f} px: neither known to "
+                           f"{MAX_RESIDUAL_STD_PX} px nor clear of {drift_px:g} px by two standard deviations)")
     band.reasons = reasons
     band.confident = not reasons
     band.verdict = ("drift" if band.residual_px > drift_px else "ok") if band.confident else "not enough lines"
     return band
+
+
+#: Lines whose RMS straightness residual under the first fit exceeds this many times the median line's
+#: (and 0.25 px) are left out of the second: a curve grouped as a line (a kerb, a shadow, two edges
+#: merged where lines cross) would pull the fit.
+LINE_OUTLIER_FACTOR = 3.0
+
+
+def residual_fit(pts, grp, shape, c0, centre="auto"):
+    """The pooled residual fit, refitted without the lines the first fit leaves bent."""
+    from .refine import straightness_residuals
+
+    fit = fit_lines(pts, grp, shape, c0, centre=centre, k2=RESIDUAL_K2)
+    n = int(grp.max()) + 1 if len(grp) else 0
+    r = straightness_residuals(pts, grp, fit.refinement.model, n)
+    rms = np.sqrt(np.bincount(grp, r * r, minlength=n) / np.maximum(np.bincount(grp, minlength=n), 1))
+    bad = rms > max(LINE_OUTLIER_FACTOR * float(np.median(rms)), 0.25)
+    if not bad.any() or (~bad).sum() < MIN_LINES:
+        return fit
+    keep = ~bad[grp]
+    g = np.unique(grp[keep], return_inverse=True)[1].ravel()
+    return fit_lines(pts[keep], g, shape, fit.refinement.model, centre=centre, k2=RESIDUAL_K2)
+
+
+def _jackknife_std(frames, shape, c0, base, full, groups=JACKKNIFE_GROUPS):
+    """Standard deviation of the residual (px) by the jackknife over groups of frames (every k-th frame
+    left out in turn): the frame-to-frame scatter, which the fit's own covariance (its points taken as
+    independent) understates."""
+    h, w = shape
+    if len(frames) < 2 * groups:
+        return 0.0
+    vals = []
+    for g in range(groups):
+        pts, grp = pooled([f for i, f in enumerate(frames) if i % groups != g])
+        if len(grp) == 0:
+            continue
+        m = residual_fit(pts, grp, shape, c0, centre="fixed").refinement.model
+        # signed: the residual's k1 decides the side
+        vals.append(np.sign(m.k1) * after_difference(m, base, w, h))
+    if len(vals) < 2:
+        return 0.0
+    vals = np.array(vals)
+    return float(np.sqrt((len(vals) - 1) / len(vals) * np.sum((vals - vals.mean()) ** 2)))
 
 
 def band_edges(xs, count):

@@ -57,7 +57,7 @@ def render_flight(scene, models, focals, size, seed=0, noise=1.0):
         ui = point_map(model, w, h)
         ext = np.max(np.abs(ui - c), axis=(0, 1)) * s
         room = np.maximum(np.array([(sw - 1) / 2, (sh - 1) / 2]) - ext, 0)
-        phase = 2 * math.pi * i / max(len(focals), 1)
+        phase = 2 * math.pi * i / max(len(focals), 1) + seed
         centre = np.array([(sw - 1) / 2, (sh - 1) / 2]) + room * 0.8 * np.array([math.sin(phase), math.cos(1.3 * phase)])
         q = (ui - c) * s + centre
         img = cv2.remap(scene, q[..., 0].astype(np.float32), q[..., 1].astype(np.float32), cv2.INTER_AREA
@@ -66,3 +66,18 @@ def render_flight(scene, models, focals, size, seed=0, noise=1.0):
             img = np.clip(img.astype(np.float32) + rng.normal(0, noise, img.shape), 0, 255).astype(np.uint8)
         frames.append(img)
     return frames
+
+
+def line_scene(seed=0, size=(2144, 1424), n=140):
+    """Straight segments of many directions, widths and greys on a mid-grey ground."""
+    import cv2
+
+    rng = np.random.default_rng(seed)
+    w, h = size
+    img = np.full((h, w, 3), 120, np.uint8)
+    for _ in range(n):
+        x0, y0, a, length = rng.uniform(0, w), rng.uniform(0, h), rng.uniform(0, np.pi), rng.uniform(300, 1800)
+        p = (int(x0 - np.cos(a) * length / 2), int(y0 - np.sin(a) * length / 2))
+        q = (int(x0 + np.cos(a) * length / 2), int(y0 + np.sin(a) * length / 2))
+        cv2.line(img, p, q, tuple(int(v) for v in rng.integers(0, 255, 3)), int(rng.integers(3, 11)), cv2.LINE_AA)
+    return img

@@ -1,0 +1,244 @@
+"""The calibration check on rendered flights: real zoom lenses (lensfun) over real photos and a line scene.
+
+Each flight sweeps a lensfun zoom lens's range and back (``FRAMES`` frames,
+360x288 unless ``--size``), panning over a scene, every frame rendered through
+the lens's own division model at its focal length (``perf/flight.py``). Scenes:
+the IPOL building photos (``../shared/data/ipol-lens-distortion``), each first
+straightened with zoomcorr's own estimate of it, over the part of the range
+where the photo is magnified at most ``MAX_MAGNIFICATION`` times; and a scene
+of straight segments drawn at twice the photo's resolution, over the whole
+range. Each flight is checked (``zoomcorr.calib.check``, 6 bands) against:
+
+- the right calibration (the lens's law): a ``drift`` verdict is a false alarm;
+- another copy of the lens: k1 and k2 off by 10-40 % (random signs);
+- the centre shifted by 1-3 % of the frame.
+
+Per band the truth is the largest correction difference between the
+calibration and the lens at the band's median zoom (px at the flight's size,
+and at 720x576 for the README's targets). Reported: detection of drift over
+0.5 px (at 720x576) in bands with at least 20 frames with lines, false alarms
+on the right calibration, the refined law's largest error in its confident
+bands (``--refine``), frames per second of the check.
+
+Run: ``python -m zoomcorr.perf.check_bench [--quick] [--lenses N] [--shared ../shared]``;
+writes ``perf/results/check.json`` and ``check.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..calib.check import DRIFT_PX, check_frames, refined
+from ..calib.importers import lensfun_lenses
+from ..calib.metrics import model_difference
+from ..calib.zoomfit import fit_zoom_law
+from ..host.calibration import Calibration
+from ..host.errors import InputError
+from ..host.imageio import read_image
+from .common import add_output, environment, finish_figure, write_json
+from .flight import line_scene, render_flight, scene_from_photo, sweep
+
+FRAMES = 120
+MAX_MAGNIFICATION = 2.0
+BANDS = 6
+TARGET_SIZE = (720, 576)
+
+
+def photo_scenes(shared, names):
+    from ..calib.estimate import estimate
+
+    out = []
+    folder = Path(shared) / "data" / "ipol-lens-distortion"
+    for name in names:
+        path = folder / name
+        if not path.exists():
+            continue
+        photo = read_image(path)
+        est = estimate(photo)
+        if est.confident:
+            out.append((name, scene_from_photo(photo, est.model)))
+    return out
+
+
+def zoom_lenses(count, size):
+    """``count`` lensfun zoom lenses (rectilinear, >= 5 focal lengths, a 3x range or more), spread over the
+    database, as calibrations at ``size``."""
+    from ..calib.importers import import_lensfun
+
+    cands = [lens for lens in lensfun_lenses() if lens["type"] == "rectilinear" and len(lens["distortion"]) >= 5
+             and max(lens["distortion"]) >= 3 * min(lens["distortion"])]
+    cands.sort(key=lambda lens: (lens["maker"], lens["model"]))
+    out, step = [], max(1, len(cands) // max(count, 1))
+    for lens in cands[::step]:
+        try:
+            out.append(import_lensfun(f"{lens['maker']} {lens['model']}", *size))
+        except InputError:
+            continue
+        if len(out) >= count:
+            break
+    return out
+
+
+def perturbed(cal, kind, rng):
+    """Another lens copy (k1, k2 off by 10-40 %) or the centre shifted by 1-3 % of the frame."""
+    w, h = cal.frame_size
+    good = [s for s in cal.samples if s.get("confident")]
+    f = np.array([s["focal_mm"] for s in good])
+    k1 = np.array([s["k1"] for s in good])
+    k2 = np.array([s["k2"] for s in good])
+    xc = np.array([s["xc"] for s in good])
+    yc = np.array([s["yc"] for s in good])
+    if kind == "copy":
+        a, b = (rng.choice([-1, 1]) * rng.uniform(0.1, 0.4) for _ in range(2))
+        k1, k2, what = k1 * (1 + a), k2 * (1 + b), f"k1 {a:+.0%}, k2 {b:+.0%}"
+    else:
+        ang = rng.uniform(0, 2 * np.pi)
+        d = rng.uniform(0.01, 0.03)
+        xc, yc, what = xc + d * w * np.cos(ang), yc + d * h * np.sin(ang), f"centre moved {d:.1%}"
+    law = fit_zoom_law(f, k1, xc, yc, k2=k2, frame_size=(w, h))
+    samples = [{"focal_mm": float(a), "k1": float(b), "k2": float(c), "xc": float(d), "yc": float(e),
+                "confident": True, "centre_std_px": None} for a, b, c, d, e in zip(f, k1, k2, xc, yc)]
+    return Calibration((w, h), law, samples), what
+
+
+def truth_px(cal, true, x, size):
+    view = true.frames(size)
+    return model_difference(view(cal.at(x)), view(true.at(x)), *size)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="2 lenses, 1 photo, 72 frames")
+    ap.add_argument("--lenses", type=int, default=5, help="lensfun lenses (default 5)")
+    ap.add_argument("--size", default="360x288", help="flight frame size (default 360x288)")
+    ap.add_argument("--shared", default="../shared",
+                    help="folder holding data/ipol-lens-distortion (default: ../shared)")
+    add_output(ap, "check.json")
+    args = ap.parse_args(argv)
+    size = tuple(int(v) for v in args.size.lower().split("x"))
+    frames_n = 72 if args.quick else FRAMES
+    try:
+        lenses = zoom_lenses(2 if args.quick else args.lenses, size)
+    except InputError as exc:
+        print(f"skipped: {exc}")
+        return 0
+    photos = photo_scenes(args.shared, ["building_1_1.png"] if args.quick else
+                          ["building_1_1.png", "building_2_1.png", "building_3_5.png"])
+    scenes = [("segments", line_scene(), False)] + [(n, s, True) for n, s in photos]
+    rng = np.random.default_rng(7)
+    cases, checked_frames, check_seconds = [], 0, 0.0
+    t0 = time.perf_counter()
+    for li, true in enumerate(lenses):
+        lo, hi = true.law.focal_range_mm
+        view = true.frames(size)
+        for sname, scene, is_photo in scenes:
+            # photos: the part of the range where the scene is magnified at most MAX_MAGNIFICATION times
+            top = hi
+            if is_photo:
+                wide = view(true.at(lo))
+                from ..host.geometry import point_map
+                u = point_map(wide, *size)
+                half = np.max(np.abs(u - [(size[0] - 1) / 2, (size[1] - 1) / 2]), axis=(0, 1))
+                s0 = 0.92 * min((scene.shape[1] - 1) / 2 / half[0], (scene.shape[0] - 1) / 2 / half[1])
+                top = min(hi, lo * s0 * MAX_MAGNIFICATION)
+            focals = sweep(lo, top, frames_n)
+            frames = render_flight(scene, [view(true.at(f)) for f in focals], focals, size, seed=li)
+            items = [(im, float(f), i) for i, (im, f) in enumerate(zip(frames, focals))]
+            cals = [("right", true, "the lens's own law")] + [(k, *perturbed(true, k, rng)) for k in
+                                                              ("copy", "copy", "centre")]
+            for kind, cal, what in cals:
+                c = check_frames(items, cal, size, bands=BANDS)
+                checked_frames += c.sampled
+                check_seconds += c.seconds
+                refined_err = None
+                if kind != "right" and any(b.confident for b in c.bands):
+                    try:
+                        new = refined(cal, [c], size)
+                        errs = [truth_px(new, true, x, size) for b in c.bands if b.confident
+                                for x in np.linspace(b.x_range[0], b.x_range[1], 5)]
+                        before = [truth_px(cal, true, x, size) for b in c.bands if b.confident
+                                  for x in np.linspace(b.x_range[0], b.x_range[1], 5)]
+                        refined_err = {"after_px": max(errs), "before_px": max(before)}
+                    except InputError:
+                        pass
+                for b in c.bands:
+                    x = b.x_median if math.isfinite(b.x_median) else math.sqrt(b.x_range[0] * b.x_range[1])
+                    cases.append({"lens": true.provenance.get("lens"), "scene": sname, "calibration": kind,
+                                  "perturbation": what, "band_mm": [round(v, 3) for v in b.x_range],
+                                  "frames": b.frames, "lines": b.lines, "verdict": b.verdict,
+                                  "confident": b.confident, "residual_px": b.residual_px,
+                                  "residual_std_px": b.residual_std_px,
+                                  "truth_px": truth_px(cal, true, x, size),
+                                  "truth_px_720x576": truth_px(cal, true, x, TARGET_SIZE)})
+                if refined_err:
+                    cases[-1]["refined"] = refined_err
+                    cases[-1]["refined_case"] = True
+                print(f"{true.provenance.get('lens')} / {sname} / {kind} ({what}): "
+                      + ", ".join(f"{b.verdict}({b.residual_px:.2f})" for b in c.bands)
+                      + (f"; refined {refined_err['before_px']:.2f} -> {refined_err['after_px']:.2f} px"
+                         if refined_err else ""), flush=True)
+    data = summarise(cases)
+    data.update({"lenses": [c.provenance.get("lens") for c in lenses], "scenes": [s for s, _, _ in scenes],
+                 "frames_per_flight": frames_n, "size": list(size), "bands": BANDS, "drift_px": DRIFT_PX,
+                 "check_frames_per_s": checked_frames / max(check_seconds, 1e-9),
+                 "seconds": time.perf_counter() - t0, "environment": environment(), "cases": cases,
+                 "command": "python -m zoomcorr.perf.check_bench" + (" --quick" if args.quick else "")})
+    write_json(args.output, data)
+    plot(cases, Path(args.output).with_suffix(".png"))
+    print(json.dumps({k: v for k, v in data.items() if k not in ("cases", "environment")}, indent=1))
+    return 0
+
+
+def summarise(cases):
+    enough = [c for c in cases if c["frames"] >= 20]
+    drifted = [c for c in enough if c["calibration"] != "right" and c["truth_px_720x576"] > 0.5]
+    right = [c for c in cases if c["calibration"] == "right"]
+    refined_cases = [c["refined"] for c in cases if c.get("refined")]
+
+    def rate(sel, pred):
+        return round(sum(map(pred, sel)) / len(sel), 4) if sel else None
+    by_scene = {}
+    for scene in sorted({c["scene"] for c in cases}):
+        d = [c for c in drifted if c["scene"] == scene]
+        r = [c for c in right if c["scene"] == scene]
+        by_scene[scene] = {"detected": rate(d, lambda c: c["verdict"] == "drift"), "drift_bands": len(d),
+                           "false_alarms": rate(r, lambda c: c["verdict"] == "drift"), "right_bands": len(r),
+                           "confident_right": rate(r, lambda c: c["confident"])}
+    return {"detection_rate": rate(drifted, lambda c: c["verdict"] == "drift"), "drift_bands": len(drifted),
+            "false_alarm_rate": rate(right, lambda c: c["verdict"] == "drift"), "right_bands": len(right),
+            "not_enough_lines_drifted": rate(drifted, lambda c: c["verdict"] == "not enough lines"),
+            "refined_after_px_median": float(np.median([r["after_px"] for r in refined_cases]))
+            if refined_cases else None,
+            "refined_within_0_3_px": rate(refined_cases, lambda r: r["after_px"] <= 0.3),
+            "refined_before_px_median": float(np.median([r["before_px"] for r in refined_cases]))
+            if refined_cases else None,
+            "by_scene": by_scene}
+
+
+def plot(cases, path):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.5, 5))
+    for kind, colour in (("right", "C2"), ("copy", "C3"), ("centre", "C1")):
+        sel = [c for c in cases if c["calibration"] == kind and c["confident"]]
+        ax.scatter([c["truth_px"] for c in sel], [c["residual_px"] for c in sel], s=10, color=colour,
+                   label=f"{kind} ({len(sel)} confident bands)")
+    top = max([1.0] + [c["truth_px"] for c in cases if c["confident"]])
+    ax.plot([0, top], [0, top], "k--", lw=0.7)
+    ax.axhline(DRIFT_PX, color="C3", lw=0.7, ls=":", label=f"drift threshold {DRIFT_PX} px")
+    ax.set_xlabel("true correction difference at the band's median (px)")
+    ax.set_ylabel("residual the check measured (px)")
+    finish_figure(fig, ax, "calibration check on rendered flights (lensfun lenses)", path, legend_size=7)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

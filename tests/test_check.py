@@ -1,0 +1,150 @@
+"""zoomcorr check: a calibration against a rendered flight, the right one, a wrong one, an open field."""
+
+import dataclasses
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from zoomcorr.calib.check import check_frames, table
+from zoomcorr.calib.metrics import model_difference
+from zoomcorr.calib.zoomfit import fit_zoom_law
+from zoomcorr.host.calibration import Calibration
+from zoomcorr.host.imageio import read_image
+from zoomcorr.host.model import DivisionModel
+from zoomcorr.perf.clips import write_video
+from zoomcorr.perf.flight import line_scene, render_flight, scene_from_photo, sweep
+
+import zoomcorr
+
+EXE = shutil.which("zoomcorr", path=str(Path(sys.executable).parent))
+W, H, N = 360, 288, 96
+#: building_1_1's own estimate (zoomcorr estimate --json): the photo straightened is the scene
+PHOTO_MODEL = DivisionModel(-1.5583772593619244e-06, 518.1454551500655, 351.4826205196153, -1.195166435109047e-12)
+
+
+def run(*args, cwd=None):
+    return subprocess.run([EXE, *map(str, args)], capture_output=True, text=True, timeout=600, check=False, cwd=cwd)
+
+
+def scaled_law(cal, factor):
+    """Another copy of the lens: k1 off by ``factor`` at every focal length (samples and law)."""
+    fs = np.array([4.1, 5.6, 7.8, 13.2, 19.2, 29.0, 35.9, 43.0, 50.0])
+    ms = [cal.at(f) for f in fs]
+    law = fit_zoom_law(fs, [factor * m.k1 for m in ms], [m.xc for m in ms], [m.yc for m in ms],
+                       frame_size=cal.frame_size)
+    samples = [{"focal_mm": float(f), "k1": factor * m.k1, "k2": 0.0, "xc": m.xc, "yc": m.yc, "confident": True,
+                "centre_std_px": None} for f, m in zip(fs, ms)]
+    return Calibration(cal.frame_size, law, samples)
+
+
+@pytest.fixture(scope="module")
+def flight(tmp_path_factory):
+    """A flight over a scene of straight segments (perf/check_bench.py also flies over the real photos)."""
+    d = tmp_path_factory.mktemp("flight")
+    true = Calibration.paper_camera()
+    view = true.frames((W, H))
+    focals = sweep(4.1, 50, N)
+    models = [view(true.at(f)) for f in focals]
+    scene = line_scene()
+    write_video(d / "flight.mp4", render_flight(scene, models, focals, (W, H)), fps=24)
+    write_video(d / "second.mp4", render_flight(scene, models, focals, (W, H), seed=3), fps=24)
+    (d / "flight.csv").write_text("frame,focal_mm\n" + "".join(f"{i},{float(f)!r}\n" for i, f in enumerate(focals)))
+    true.save(d / "right.json")
+    scaled_law(true, 1.3).save(d / "wrong.json")
+    # an open field: texture, no straight lines
+    rng = np.random.default_rng(5)
+    field = (rng.random((90, 134)) * 255).astype(np.uint8)
+    import cv2
+    field = cv2.resize(cv2.GaussianBlur(field, (0, 0), 1.5), (1072, 712), interpolation=cv2.INTER_CUBIC)
+    field = np.dstack([field] * 3)
+    write_video(d / "field.mp4", render_flight(field, [view(true.at(f)) for f in focals[:30]], focals[:30], (W, H)),
+                fps=24)
+    return d
+
+
+def test_the_right_calibration_is_ok_and_a_wrong_one_drifts(flight, tmp_path):
+    r = run("check", flight / "flight.mp4", "--calib", flight / "right.json", "--focal-log", flight / "flight.csv",
+            "--bands", "4", "--json", "-q", "--plot", tmp_path / "right.png")
+    assert r.returncode == 0, r.stdout + r.stderr
+    report = json.loads(r.stdout.strip().splitlines()[-1])
+    assert report["verdict"] == "ok"
+    confident = [b for b in report["bands"] if b["confident"]]
+    assert len(confident) >= 2 and all(b["verdict"] == "ok" for b in confident), report
+    assert set(report["bands"][0]) >= {"focal_mm", "frames", "lines", "residual_px", "confident", "verdict"}
+    assert report["bands"][0]["focal_mm"][0] == pytest.approx(4.1)
+    assert (tmp_path / "right.png").stat().st_size > 1000
+    assert "verdict OK" in r.stdout
+
+    r = run("check", flight / "flight.mp4", "--calib", flight / "wrong.json", "--focal-log", flight / "flight.csv",
+            "--bands", "4", "--json", "-q", "--plot", tmp_path / "wrong.png", "--refine", "-o", tmp_path / "new.json")
+    assert r.returncode == 4, r.stdout + r.stderr
+    report = json.loads(r.stdout.strip().splitlines()[-1])
+    wide = report["bands"][0]
+    assert report["verdict"] == "drift" and wide["verdict"] == "drift" and wide["residual_px"] > 1.0, report
+    # the refined law is nearer the truth where the flight saw lines (README: how near, on the benchmark)
+    true, wrong, new = (Calibration.load(p) for p in (flight / "right.json", flight / "wrong.json",
+                                                       tmp_path / "new.json"))
+    view = true.frames((W, H))
+    for f in (5.0, 6.0, 7.5, 9.0):
+        before = model_difference(view(wrong.at(f)), view(true.at(f)), W, H)
+        after = model_difference(view(new.at(f)), view(true.at(f)), W, H)
+        assert after < 0.5 * before, (f, before, after)
+    assert new.provenance["refined_from_flights"] == ["flight.mp4"] and new.provenance["refined_with_bands"]
+    assert any(s.get("source") == "calibration corrected by the flight" for s in new.samples)
+
+
+def test_an_open_field_says_not_enough_lines(flight, tmp_path):
+    (tmp_path / "field.csv").write_text("frame,focal_mm\n0,4.1\n29,8\n")
+    r = run("check", flight / "field.mp4", "--calib", flight / "right.json", "--focal-log", tmp_path / "field.csv",
+            "--bands", "2", "--json", "-q", cwd=tmp_path)
+    assert r.returncode == 5, r.stdout + r.stderr
+    report = json.loads(r.stdout.strip().splitlines()[-1])
+    assert report["verdict"] == "unknown"
+    assert all(b["verdict"] == "not enough lines" and not b["confident"] for b in report["bands"]), report
+    assert (tmp_path / "zoomcorr-check.png").exists()
+
+
+def test_several_flights_pool_and_bad_arguments(flight, tmp_path):
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    for name in ("flight", "second"):
+        shutil.copy(flight / "flight.csv", logs / f"{name}.csv")
+    r = run("check", flight / "flight.mp4", flight / "second.mp4", "--calib", flight / "right.json", "--focal-logs",
+            logs, "--bands", "3", "--json", "-q", "--plot", tmp_path / "p.png")
+    assert r.returncode == 0, r.stdout + r.stderr
+    report = json.loads(r.stdout.strip().splitlines()[-1])
+    assert [v["name"] for v in report["videos"]] == ["flight.mp4", "second.mp4"]
+    assert report["frames_sampled"] == sum(v["frames_sampled"] for v in report["videos"])
+    assert report["bands"][0]["lines"] == sum(v["bands"][0]["lines"] for v in report["videos"])
+    for args, message in ((["--focal-log", flight / "flight.csv", "--focal-logs", logs], "at most one of"),
+                          (["--focal-log", flight / "flight.csv", "--refine"], "give -o NEW.json"),
+                          (["--focal", "5", "--focal-source", "klv"], "at most one of"),
+                          (["--every", "0", "--focal", "5"], "--every must be at least 1")):
+        r = run("check", flight / "flight.mp4", "--calib", flight / "right.json", *args, "-q", cwd=tmp_path)
+        assert r.returncode == 2 and message in r.stderr, (args, r.stderr)
+    r = run("check", flight / "flight.mp4", flight / "second.mp4", "--calib", flight / "right.json", "--focal-log",
+            flight / "flight.csv", "-q", cwd=tmp_path)
+    assert r.returncode == 2 and "--focal-log is one video" in r.stderr, r.stderr
+
+
+def test_check_frames_in_the_api():
+    """The API on frames in memory: a straight-line scene, the right calibration within 0.2 px, a wrong one
+    measured within 25 % of the truth."""
+    scene = line_scene(seed=1)
+    true = Calibration.paper_camera()
+    view = true.frames((W, H))
+    focals = sweep(4.1, 14.0, 36)
+    frames = render_flight(scene, [view(true.at(f)) for f in focals], focals, (W, H))
+    items = [(im, float(f), i) for i, (im, f) in enumerate(zip(frames, focals))]
+    right = check_frames(items, true, (W, H), bands=2)
+    assert [b.verdict for b in right.bands] == ["ok", "ok"], "\n".join(table(right))
+    assert max(b.residual_px for b in right.bands) < 0.2
+    wrong = check_frames(items, dataclasses.replace(true, law=scaled_law(true, 0.7).law), (W, H), bands=2)
+    for b in wrong.bands:
+        truth = model_difference(view(scaled_law(true, 0.7).at(b.x_median)), view(true.at(b.x_median)), W, H)
+        assert b.verdict == "drift" and abs(b.residual_px - truth) < 0.25 * truth, (b, truth)
+

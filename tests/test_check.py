@@ -13,17 +13,11 @@ from zoomcorr.calib.check import check_frames, table
 from zoomcorr.calib.metrics import model_difference
 from zoomcorr.calib.zoomfit import fit_zoom_law
 from zoomcorr.host.calibration import Calibration
-from zoomcorr.host.imageio import read_image
-from zoomcorr.host.model import DivisionModel
 from zoomcorr.perf.clips import write_video
-from zoomcorr.perf.flight import line_scene, render_flight, scene_from_photo, sweep
-
-import zoomcorr
+from zoomcorr.perf.flight import line_scene, render_flight, sweep
 
 EXE = shutil.which("zoomcorr", path=str(Path(sys.executable).parent))
 W, H, N = 360, 288, 96
-#: building_1_1's own estimate (zoomcorr estimate --json): the photo straightened is the scene
-PHOTO_MODEL = DivisionModel(-1.5583772593619244e-06, 518.1454551500655, 351.4826205196153, -1.195166435109047e-12)
 
 
 def run(*args, cwd=None):

@@ -189,7 +189,9 @@ def main(argv=None):
                  "frames_per_flight": frames_n, "size": list(size), "bands": BANDS, "drift_px": DRIFT_PX,
                  "check_frames_per_s": checked_frames / max(check_seconds, 1e-9),
                  "seconds": time.perf_counter() - t0, "environment": environment(), "cases": cases,
-                 "command": "python -m zoomcorr.perf.check_bench" + (" --quick" if args.quick else "")})
+                 "command": "python -m zoomcorr.perf.check_bench" + (" --quick" if args.quick else "")
+                 + (f" --lenses {args.lenses}" if args.lenses != 5 else "")
+                 + (f" --size {args.size}" if args.size != "360x288" else "")})
     write_json(args.output, data)
     plot(cases, Path(args.output).with_suffix(".png"))
     print(json.dumps({k: v for k, v in data.items() if k not in ("cases", "environment")}, indent=1))

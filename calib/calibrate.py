@@ -11,7 +11,7 @@ import numpy as np
 from ..host.calibration import Calibration
 from ..host.errors import InputError
 from ..host.imageio import output_file
-from ..host.zoomkey import KEYS, check_key, check_sensor_width, check_value, describe, describe_span, to_law
+from ..host.zoomkey import KEYS, check_key, check_sensor_width, check_value, describe, describe_span, spread, to_law
 from .estimate import estimate_joint
 from .zoomfit import candidates, fit_zoom_law, leave_one_out
 
@@ -210,7 +210,6 @@ def sweep_frames(video, focal, count=SWEEP_FRAMES, progress=True):
         raise InputError("a zoom sweep needs a focal log (--focal-log), not one focal length")
     law_x = np.vectorize(lambda v: to_law(focal.zoom_key, v))     # bands in the law's variable
     lo, hi = float(np.min(law_x(keys))), float(np.max(law_x(keys)))
-    spread = np.geomspace if lo > 0 else np.linspace
     edges = spread(lo, hi, int(count) + 1) if hi > lo else np.array([lo, hi])
     best = {}
     src = VideoSource(video)

@@ -34,7 +34,7 @@ import numpy as np
 
 from ..host.errors import InputError
 from ..host.model import DivisionModel
-from ..host.zoomkey import describe_range, from_law
+from ..host.zoomkey import describe_range, from_law, spread
 from .confidence import _orientation_spread_deg
 from .edges import detect_edges
 from .linefit import fit_lines
@@ -214,7 +214,7 @@ def band_edges(xs, count):
     lo, hi = float(np.min(xs)), float(np.max(xs))
     if hi <= lo * (1 + 1e-9) or count < 2:
         return np.array([lo, hi])
-    return np.geomspace(lo, hi, count + 1) if lo > 0 else np.linspace(lo, hi, count + 1)
+    return spread(lo, hi, count + 1)
 
 
 @dataclass
@@ -251,67 +251,65 @@ def _thumb(image):
     return cv2.resize(g, (64, 48), interpolation=cv2.INTER_AREA).astype(np.float32)
 
 
-def sample_frames(video, calibration, focal, every=None, max_frames=240):
-    """Yield (image, law variable, index) of every ``every``-th frame of ``video`` (default: a step giving
-    about ``max_frames`` over the video), near-duplicates of the last kept frame left out; returns
-    (kept, near-duplicates, (width, height)) when exhausted (``StopIteration.value``)."""
-    from ..host.stream.av import VideoSource
+def sample_frames(src, calibration, focal, every=None, max_frames=240, counts=None):
+    """Yield (image, law variable, index) of every ``every``-th frame of the open VideoSource ``src``
+    (default: a step giving about ``max_frames`` over the video), near-duplicates of the last kept frame
+    left out and counted in ``counts["duplicates"]``."""
     from ..host.stream.runner import Frame
 
     if every is not None and int(every) < 1:
         raise InputError(f"--every must be at least 1, got {every}")
-    src = VideoSource(video)
-    try:
-        step = int(every) if every else max(1, (src.frames_hint or max_frames) // max_frames)
-        kept, dup, last = 0, 0, None
-        for item in src:
-            if not isinstance(item, Frame) or item.index % step:
-                continue
-            x = calibration.law.snap(calibration.variable(focal.at(item.index, item.time_s), focal.zoom_key))
-            thumb = _thumb(item.image)
-            if last is not None and float(np.mean(np.abs(thumb - last))) < DUPLICATE_GREY:
-                dup += 1
-                continue
-            last = thumb
-            kept += 1
-            yield item.image, x, item.index
-            if every is None and kept >= max_frames:
-                break
-        return kept, dup, (src.width, src.height)
-    finally:
-        src.close()
+    counts = {} if counts is None else counts
+    counts["duplicates"] = 0
+    step = int(every) if every else max(1, (src.frames_hint or max_frames) // max_frames)
+    kept, last = 0, None
+    for item in src:
+        if not isinstance(item, Frame) or item.index % step:
+            continue
+        x = calibration.law.snap(calibration.variable(focal.at(item.index, item.time_s), focal.zoom_key))
+        thumb = _thumb(item.image)
+        if last is not None and float(np.mean(np.abs(thumb - last))) < DUPLICATE_GREY:
+            counts["duplicates"] += 1
+            continue
+        last = thumb
+        kept += 1
+        yield item.image, x, item.index
+        if every is None and kept >= max_frames:
+            return
 
 
 def lines_of_frames(frames, calibration, size, workers=None, progress=None):
     """:class:`FrameLines` of ``frames`` ((image, law variable, index), any iterable), found in parallel."""
     view = calibration.frames(size)
     law = calibration.law
-
-    def lines_of(item):
-        image, x, index = item
-        return frame_lines(image, view(law.at(x)), index, x)
-
     out = []
+
+    def collect(fut):
+        out.append(fut.result())
+        if progress is not None:
+            progress(len(out))
+
     n = workers or os.cpu_count() or 1
     with ThreadPoolExecutor(max_workers=n) as pool:
         pending = []
-        for item in frames:
-            pending.append(pool.submit(lines_of, item))
+        for image, x, index in frames:
+            pending.append(pool.submit(frame_lines, image, view(law.at(x)), index, x))
             while len(pending) > 2 * n:                # bounded: frames are not all held at once
-                out.append(pending.pop(0).result())
-                if progress is not None:
-                    progress(len(out))
+                collect(pending.pop(0))
         for fut in pending:
-            out.append(fut.result())
-            if progress is not None:
-                progress(len(out))
+            collect(fut)
     return out
 
 
 def check_lines(found, calibration, size, name="flight", bands=6, centre="auto", drift_px=DRIFT_PX):
-    """A :class:`FlightCheck` from frames' lines (one flight, or several pooled)."""
+    """A :class:`FlightCheck` from frames' lines (one flight, or several pooled); the lines are kept
+    (``lines_found``) so that several flights can be pooled without decoding them again."""
     law = calibration.law
     view = calibration.frames(size)
+
+    def model_at(x):
+        return view(law.at(x))
+
     out = []
     xs = [f.x for f in found]
     if xs:
@@ -319,12 +317,12 @@ def check_lines(found, calibration, size, name="flight", bands=6, centre="auto",
         idx = np.clip(np.searchsorted(edges, xs, side="right") - 1, 0, len(edges) - 2)
         for b in range(len(edges) - 1):
             band = Band((float(edges[b]), float(edges[b + 1])), calibration.zoom_key)
-            measure_band(band, [f for f, i in zip(found, idx) if i == b], (size[1], size[0]),
-                         lambda x: view(law.at(x)), centre, drift_px)
+            measure_band(band, [f for f, i in zip(found, idx) if i == b], (size[1], size[0]), model_at, centre,
+                         drift_px)
             out.append(band)
     return FlightCheck(name, calibration.zoom_key, out, sampled=len(found),
-                       with_lines=sum(f.lines >= MIN_FRAME_LINES for f in found), size=tuple(size),
-                       model_at=lambda x: view(law.at(x)))
+                       with_lines=sum(f.lines >= MIN_FRAME_LINES for f in found), lines_found=found,
+                       size=tuple(size), model_at=model_at)
 
 
 def check_frames(frames, calibration, size, bands=6, centre="auto", drift_px=DRIFT_PX, workers=None,
@@ -333,57 +331,39 @@ def check_frames(frames, calibration, size, bands=6, centre="auto", drift_px=DRI
     t0 = time.perf_counter()
     found = lines_of_frames(frames, calibration, size, workers, progress)
     check = check_lines(found, calibration, size, name, bands, centre, drift_px)
-    check.lines_found = found
     check.seconds = time.perf_counter() - t0
     return check
 
 
 def check_video(video, calibration, focal, bands=6, every=None, max_frames=240, centre="auto",
                 drift_px=DRIFT_PX, workers=None, progress=True, log=sys.stderr):
-    """:class:`FlightCheck` of one video: frames sampled, lines found and pooled per band of zoom.
-
-    The frames' lines are kept (``lines_found``) so that several flights can be pooled
-    (:func:`check_lines`) without decoding them again.
-    """
+    """:class:`FlightCheck` of one video: frames sampled, lines found and pooled per band of zoom."""
     from pathlib import Path
 
+    from ..host.stream.av import VideoSource
     from ..host.stream.runner import Progress
 
     t0 = time.perf_counter()
-    gen = sample_frames(video, calibration, focal, every, max_frames)
-    result = {}
-
-    def frames():
-        result["value"] = yield from gen
-
-    bar = Progress(max_frames if every is None else 0, enabled=progress, desc=f"checking {Path(str(video)).name}",
-                   file=log)
+    name = Path(str(video)).name
+    counts = {}
+    src = VideoSource(video)
+    bar = Progress(max_frames if every is None else 0, enabled=progress, desc=f"checking {name}", file=log)
     try:
-        size = _size_of(video)
-        found = lines_of_frames(frames(), calibration, size, workers, bar)
+        size = (src.width, src.height)
+        found = lines_of_frames(sample_frames(src, calibration, focal, every, max_frames, counts), calibration,
+                                size, workers, bar)
     finally:
         bar.close()
-    kept, dup, _ = result.get("value", (0, 0, None))
+        src.close()
     if not found:
         raise InputError(f"{video}: no frames decoded")
-    check = check_lines(found, calibration, size, Path(str(video)).name, bands, centre, drift_px)
-    check.lines_found = found
-    check.duplicates = dup
+    check = check_lines(found, calibration, size, name, bands, centre, drift_px)
+    check.duplicates = counts["duplicates"]
     check.seconds = time.perf_counter() - t0
     line = focal.uncovered()
     if line:
         check.warnings.append(line)
     return check
-
-
-def _size_of(video):
-    from ..host.stream.av import VideoSource
-
-    src = VideoSource(video)
-    try:
-        return src.width, src.height
-    finally:
-        src.close()
 
 
 def table(check):

@@ -30,7 +30,7 @@ from pathlib import Path
 
 from .errors import InputError
 from .imageio import output_file
-from .zoomkey import KEYS, check_key, check_sensor_width, convert
+from .zoomkey import check_key, check_sensor_width, convert
 from .zoomlaw import PAPER_FRAME_SIZE, PAPER_LAW, ZoomLaw
 
 SCHEMA = "zoomcorr.calibration"
@@ -180,9 +180,7 @@ class Calibration:
             raise InputError(f"{where}.frame_size must be at least 2x2, got {w}x{h}")
         if "law" not in d:
             raise InputError(f"{where} misses 'law'")
-        key = d.get("zoom_key", "focal_mm")
-        if key not in KEYS:
-            check_key(key, f"{where}.zoom_key")
+        key = check_key(d.get("zoom_key", "focal_mm"), f"{where}.zoom_key")
         sensor = check_sensor_width(d.get("sensor_width_mm"), f"{where}.sensor_width_mm")
         law = ZoomLaw.from_dict(d["law"], where + ".law", key=key).check(w, h, where + ".law")
         samples = d.get("samples", [])

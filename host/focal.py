@@ -105,9 +105,13 @@ class FocalLog(FocalSource):
         of holding the nearest entry.
     zoom_key : {"focal_mm", "hfov_deg", "zoom"}
         What the values are (focal lengths by default).
+    notes : sequence of str
+        Lines the log's reader had to say (packets left out, samples spread),
+        reported with :meth:`uncovered`.
     """
 
-    def __init__(self, key, keys, focal_mm, name="focal log", end=None, strict=False, zoom_key="focal_mm"):
+    def __init__(self, key, keys, focal_mm, name="focal log", end=None, strict=False, zoom_key="focal_mm",
+                 notes=()):
         if key not in ("frame", "time_s"):
             raise InputError(f"focal log key must be 'frame' or 'time_s', got {key!r}")
         self.key, self.name, self.strict = key, name, strict
@@ -121,6 +125,7 @@ class FocalLog(FocalSource):
         # a zoom that moves the focal length evenly between two entries is followed exactly
         self._x = np.array([to_law(self.zoom_key, v) for v in self.focal_mm]) if self.zoom_key == "hfov_deg" \
             else self.focal_mm
+        self.notes = [n for n in notes if n]
         self._outside = []      # (index, time_s) of frames outside the log
         self._n_outside = 0
 
@@ -148,13 +153,14 @@ class FocalLog(FocalSource):
         return f"frame {v:g}" if self.key == "frame" else f"{v:.3f} s"
 
     def uncovered(self):
-        if not self._n_outside:
-            return None
-        (i0, t0), (i1, t1) = self._outside[0], self._outside[-1]
-        lo, hi = self.span
-        return (f"{self._n_outside} frame(s) lie outside {self.name}, which covers {self._describe(lo)} to "
-                f"{self._describe(hi)}: frames {i0}-{i1} ({t0:.3f}-{t1:.3f} s) held the nearest entry "
-                f"(strict mode refuses this: --strict, or the element's strict property)")
+        lines = list(self.notes)
+        if self._n_outside:
+            (i0, t0), (i1, t1) = self._outside[0], self._outside[-1]
+            lo, hi = self.span
+            lines.append(f"{self._n_outside} frame(s) lie outside {self.name}, which covers {self._describe(lo)} "
+                         f"to {self._describe(hi)}: frames {i0}-{i1} ({t0:.3f}-{t1:.3f} s) held the nearest entry "
+                         f"(strict mode refuses this: --strict, or the element's strict property)")
+        return " / ".join(lines) if lines else None
 
     def __repr__(self):
         return f"FocalLog({self.name}, {self.keys.size} entries by {self.key})"
@@ -197,7 +203,7 @@ def _read_csv(text, p, strict):
         except (IndexError, ValueError):
             raise InputError(f"focal log {p.name} line {n}: expected numbers in {key!r} and {zoom_key!r}, "
                              f"got {row}") from None
-    keys, focals = check_entries(entries, p.name, key, zoom_key)
+    keys, focals = _check_entries(entries, p.name, key, zoom_key)
     return FocalLog(key, keys, focals, name=f"focal log {p.name}", strict=strict, zoom_key=zoom_key)
 
 
@@ -227,24 +233,24 @@ def _read_srt(text, p, strict):
             block_start = None
     if not entries:
         raise InputError(f"focal log {p.name}: SRT telemetry without any 'focal_len' field")
-    keys, focals = check_entries(entries, p.name, "time_s")
+    keys, focals = _check_entries(entries, p.name, "time_s")
     return FocalLog("time_s", keys, focals, name=f"telemetry {p.name}", end=max(end, keys[-1]), strict=strict)
 
 
-def check_entries(entries, name, key, zoom_key="focal_mm", where="line"):
+def _check_entries(entries, name, key, zoom_key="focal_mm"):
     """(keys, values) of ``(line, key, value)`` entries: keys increasing, values in ``zoom_key``'s domain."""
     if not entries:
         raise InputError(f"focal log {name!r} has no rows")
     keys, focals = [], []
     for n, k, f in entries:
         if not math.isfinite(k):
-            raise InputError(f"focal log {name} {where} {n}: {key} {k:g} is not a finite number")
+            raise InputError(f"focal log {name} line {n}: {key} {k:g} is not a finite number")
         try:
             check_value(zoom_key, f)
         except InputError as exc:
-            raise InputError(f"focal log {name} {where} {n}: {exc}") from None
+            raise InputError(f"focal log {name} line {n}: {exc}") from None
         if keys and k <= keys[-1]:
-            raise InputError(f"focal log {name} {where} {n}: {key} {k:g} does not increase "
+            raise InputError(f"focal log {name} line {n}: {key} {k:g} does not increase "
                              f"(previous {keys[-1]:g})")
         keys.append(k)
         focals.append(f)
@@ -253,6 +259,13 @@ def check_entries(entries, name, key, zoom_key="focal_mm", where="line"):
 
 #: The sources read from the video itself (``--focal-source``).
 VIDEO_SOURCES = ("klv", "telemetry")
+
+
+def check_source(source):
+    """``source`` if it is one of VIDEO_SOURCES (or None); :class:`InputError` naming it otherwise."""
+    if source is not None and source not in VIDEO_SOURCES:
+        raise InputError(f"focal source must be one of {', '.join(VIDEO_SOURCES)}, got {source!r}")
+    return source
 
 
 def focal_source(focal=None, focal_log=None, strict=False, source=None, video=None):
@@ -264,11 +277,14 @@ def focal_source(focal=None, focal_log=None, strict=False, source=None, video=No
                          "(--focal-log LOG.csv|.SRT) and the video's own metadata (--focal-source klv|telemetry)")
     if isinstance(focal_log, FocalSource):
         return focal_log
-    if source is not None:
-        if source not in VIDEO_SOURCES:
-            raise InputError(f"focal source must be one of {', '.join(VIDEO_SOURCES)}, got {source!r}")
+    if check_source(source) is not None:
+        from .stream.av import is_url
+
         if video is None:
             raise InputError(f"--focal-source {source} reads a video's own metadata; an image needs --focal")
+        if is_url(video):
+            raise InputError(f"--focal-source {source} reads the metadata of a file before correcting it; for a "
+                             f"live stream use the GStreamer element, whose klv pad takes tsdemux's KLV")
         if source == "klv":
             from .klv import read_klv
             return read_klv(video, strict=strict)

@@ -193,34 +193,21 @@ def _ber(n):
     return bytes([0x80 | len(b)]) + b
 
 
-class KlvLog(FocalLog):
-    """Fields of view by time from KLV packets, with the packets that failed counted for the warning."""
-
-    def __init__(self, times, hfov, name, problems, end=None, strict=False):
-        super().__init__("time_s", times, hfov, name=name, end=end, strict=strict, zoom_key="hfov_deg")
-        self.problems = problems          # [(time_s or None, reason), ...]
-        self.gaps = gaps(self.keys)
-
-    def bad_packets(self):
-        """One line about the packets left out (count, span, first reasons) and the gaps, or None."""
-        parts = []
-        if self.problems:
-            times = [t for t, _ in self.problems if t is not None]
-            span = f" between {min(times):.3f} and {max(times):.3f} s" if times else ""
-            reasons = sorted({r for _, r in self.problems})
-            parts.append(f"{len(self.problems)} KLV packet(s) of {self.name}{span} were left out "
-                         f"({'; '.join(reasons[:3])}{'; ...' if len(reasons) > 3 else ''})")
-        if self.gaps:
-            a, b = max(self.gaps, key=lambda g: g[1] - g[0])
-            parts.append(f"{self.name} has {len(self.gaps)} gap(s) without packets, the longest {b - a:.2f} s "
-                         f"({a:.3f}-{b:.3f} s)")
-        if not parts:
-            return None
-        return "; ".join(parts) + ": the frames there took the field of view interpolated between the packets around them"
-
-    def uncovered(self):
-        lines = [line for line in (self.bad_packets(), super().uncovered()) if line]
-        return " / ".join(lines) if lines else None
+def left_out(name, problems, holes):
+    """One line about the packets left out (count, span, first reasons) and the gaps between packets, or None."""
+    parts = []
+    if problems:
+        times = [t for t, _ in problems if t is not None]
+        span = f" between {min(times):.3f} and {max(times):.3f} s" if times else ""
+        reasons = sorted({r for _, r in problems})
+        parts.append(f"{len(problems)} KLV packet(s) of {name}{span} were left out ({'; '.join(reasons[:3])}"
+                     f"{'; ...' if len(reasons) > 3 else ''})")
+    if holes:
+        a, b = max(holes, key=lambda g: g[1] - g[0])
+        parts.append(f"{name} has {len(holes)} gap(s) without packets, the longest {b - a:.2f} s ({a:.3f}-{b:.3f} s)")
+    if not parts:
+        return None
+    return "; ".join(parts) + ": the frames there took the field of view interpolated between the packets around them"
 
 
 def gaps(times):
@@ -265,7 +252,8 @@ class Timeline:
 
 
 def collect(packets, name="KLV", strict=False):
-    """A :class:`KlvLog` from ``(time_s or None, payload bytes)`` pairs in stream order.
+    """A :class:`~zoomcorr.host.focal.FocalLog` of fields of view from ``(time_s or None, payload bytes)`` pairs
+    in stream order; the packets left out and the gaps are its notes (one warning line).
 
     ``time_s`` is the packet's time from the first video frame (its PTS);
     where no packet has one, tag 2 time stamps count from the first packet.
@@ -305,17 +293,18 @@ def collect(packets, name="KLV", strict=False):
         else:
             times.append(t)
             fovs.append(h)
+    holes = gaps(times)
+    if strict and holes:
+        a, b = holes[0]
+        raise InputError(f"{name}: no KLV packet for {b - a:.2f} s ({a:.3f}-{b:.3f} s) (strict: refused)")
     # a packet holds until the next: the stream covers one typical interval past its last packet
     end = times[-1] + (float(np.median(np.diff(times))) if len(times) > 1 else 0.0)
-    log = KlvLog(np.array(times), np.array(fovs), name, problems, end=end, strict=strict)
-    if strict and log.gaps:
-        a, b = log.gaps[0]
-        raise InputError(f"{name}: no KLV packet for {b - a:.2f} s ({a:.3f}-{b:.3f} s) (strict: refused)")
-    return log
+    return FocalLog("time_s", times, fovs, name=name, end=end, strict=strict, zoom_key="hfov_deg",
+                    notes=[left_out(name, problems, holes)])
 
 
 def read_klv(path, strict=False):
-    """The :class:`KlvLog` of the first KLV data stream of the video file ``path``.
+    """The focal log (fields of view by time, :func:`collect`) of the first KLV data stream of the video ``path``.
 
     One pass over the file's packets, demuxed but not decoded. The packets'
     times count from the first video frame's, as the frames' do.

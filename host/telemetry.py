@@ -4,8 +4,8 @@
 Sony (rtmd), Blackmagic RAW, RED, GoPro, DJI, Insta360 and others record in
 their files; ``Parser(path).telemetry()`` gives one dict per metadata
 sample, ``{group: {tag: value}}``. zoomcorr takes the focal length from the
-``Lens`` group (``FocalLength``, mm; else ``FocalLength35mm`` is refused:
-it is not the lens's own focal length) of every sample that has one.
+``Lens`` group (``FocalLength``, mm) of every sample that has one; a 35 mm
+equivalent is not the lens's own focal length and is not taken.
 
 The library's Python output carries no sample times: where the file holds
 as many samples as the video has frames (Sony, Blackmagic and RED write one
@@ -24,7 +24,7 @@ from .errors import InputError
 from .focal import FocalLog
 
 #: (group, tag) pairs holding the lens's focal length in mm, in order of preference.
-FOCAL_TAGS = (("Lens", "FocalLength"), ("Lens", "ActualFocalLength"))
+FOCAL_TAGS = (("Lens", "FocalLength"),)
 
 
 def _number(value):
@@ -54,18 +54,6 @@ def focal_lengths(samples):
     return out
 
 
-class TelemetryLog(FocalLog):
-    """A focal log from lens metadata, with a note when samples were spread over the duration."""
-
-    def __init__(self, *args, note=None, **kwargs):
-        super().__init__(*args, **kwargs)
-        self.note = note
-
-    def uncovered(self):
-        lines = [line for line in (self.note, super().uncovered()) if line]
-        return " / ".join(lines) if lines else None
-
-
 def from_samples(samples, frames=None, duration_s=None, name="telemetry", strict=False):
     """A focal log from telemetry-parser's samples for a video of ``frames`` frames lasting ``duration_s``."""
     found = focal_lengths(samples)
@@ -77,7 +65,7 @@ def from_samples(samples, frames=None, duration_s=None, name="telemetry", strict
     idx = np.array([i for i, _ in found], np.float64)
     focal = np.array([f for _, f in found], np.float64)
     if frames and abs(n - frames) <= max(1, frames // 100):
-        return TelemetryLog("frame", idx, focal, name=name, end=float(n - 1), strict=strict)
+        return FocalLog("frame", idx, focal, name=name, end=float(n - 1), strict=strict)
     if not duration_s:
         raise InputError(f"{name}: {n} metadata samples, and the video's frame count and duration are unknown: "
                          f"the samples cannot be matched to frames")
@@ -86,7 +74,7 @@ def from_samples(samples, frames=None, duration_s=None, name="telemetry", strict
     if strict:
         raise InputError(note + " (strict: refused)")
     step = duration_s / n
-    return TelemetryLog("time_s", idx * step, focal, name=name, end=float(duration_s), strict=strict, note=note)
+    return FocalLog("time_s", idx * step, focal, name=name, end=float(duration_s), strict=strict, notes=[note])
 
 
 def read_telemetry(video, strict=False):

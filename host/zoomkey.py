@@ -23,6 +23,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from .errors import InputError
 
 KEYS = ("focal_mm", "hfov_deg", "zoom")
@@ -97,6 +99,12 @@ def convert(value, src, dst, sensor_width_mm=None):
     if src == "focal_mm":                       # into a field-of-view law: focal length in sensor widths
         return v / sensor_width_mm
     return sensor_width_mm * to_law("hfov_deg", v)    # into a millimetre law
+
+
+def spread(lo, hi, n):
+    """``n`` values of a law's variable from ``lo`` to ``hi``: even in its log where it is positive (the
+    distortion changes fastest at the wide end), else evenly (a zoom position from 0)."""
+    return np.geomspace(lo, hi, n) if lo > 0 else np.linspace(lo, hi, n)
 
 
 def check_sensor_width(value, where="sensor_width_mm"):

@@ -43,7 +43,7 @@ from ..host.calibration import Calibration
 from ..host.errors import InputError
 from ..host.imageio import read_image
 from .common import add_output, environment, finish_figure, write_json
-from .flight import line_scene, render_flight, scene_from_photo, sweep
+from .flight import line_scene, render_flight, scene_from_photo, sweep, wide_scale
 
 FRAMES = 120
 MAX_MAGNIFICATION = 2.0
@@ -142,12 +142,7 @@ def main(argv=None):
             # photos: the part of the range where the scene is magnified at most MAX_MAGNIFICATION times
             top = hi
             if is_photo:
-                wide = view(true.at(lo))
-                from ..host.geometry import point_map
-                u = point_map(wide, *size)
-                half = np.max(np.abs(u - [(size[0] - 1) / 2, (size[1] - 1) / 2]), axis=(0, 1))
-                s0 = 0.92 * min((scene.shape[1] - 1) / 2 / half[0], (scene.shape[0] - 1) / 2 / half[1])
-                top = min(hi, lo * s0 * MAX_MAGNIFICATION)
+                top = min(hi, lo * wide_scale(scene, view(true.at(lo)), size) * MAX_MAGNIFICATION)
             focals = sweep(lo, top, frames_n)
             frames = render_flight(scene, [view(true.at(f)) for f in focals], focals, size, seed=li)
             items = [(im, float(f), i) for i, (im, f) in enumerate(zip(frames, focals))]

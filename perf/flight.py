@@ -26,11 +26,20 @@ def scene_from_photo(photo, model):
     return cv2.remap(photo, mapx, mapy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT_101)
 
 
-def sweep(lo, hi, n, dwell=0.0):
+def sweep(lo, hi, n):
     """``n`` focal lengths from ``lo`` to ``hi`` and back, even in log f (a zoom's usual travel)."""
     t = np.linspace(0.0, 2.0, n, endpoint=False)
     u = np.where(t < 1, t, 2 - t)
     return lo * (hi / lo) ** u
+
+
+def wide_scale(scene, wide, size):
+    """Scene px per frame px at the widest zoom (lens model ``wide``): its undistorted field fills most
+    of the scene."""
+    w, h = size
+    u = point_map(wide, w, h)
+    half = np.max(np.abs(u - [(w - 1) / 2, (h - 1) / 2]), axis=(0, 1))     # the undistorted half-extent
+    return 0.92 * min((scene.shape[1] - 1) / 2 / half[0], (scene.shape[0] - 1) / 2 / half[1])
 
 
 def render_flight(scene, models, focals, size, seed=0, noise=1.0):
@@ -46,11 +55,8 @@ def render_flight(scene, models, focals, size, seed=0, noise=1.0):
     sh, sw = scene.shape[:2]
     rng = np.random.default_rng(seed)
     fmin = float(np.min(focals))
-    wide = models[int(np.argmin(focals))]
-    u = point_map(wide, w, h)
+    s0 = wide_scale(scene, models[int(np.argmin(focals))], size)
     c = np.array([(w - 1) / 2, (h - 1) / 2])
-    half = np.max(np.abs(u - c), axis=(0, 1))                  # the widest undistorted half-extent
-    s0 = 0.92 * min((sw - 1) / 2 / half[0], (sh - 1) / 2 / half[1])   # scene px per frame px, at fmin
     frames = []
     for i, (model, f) in enumerate(zip(models, focals)):
         s = s0 * fmin / f

@@ -106,14 +106,22 @@ def _calib_map(path):
     return table
 
 
-def _focal_log_for(video, focal_logs):
+def _log_base(video, focal_logs):
+    return Path(focal_logs) / Path(video).stem if focal_logs else Path(video).with_suffix("")
+
+
+def log_places(video, focal_logs):
+    """Where the focal log of ``video`` is looked for, as a message names it (``DIR/flight1.SRT|.srt|.csv``)."""
+    return f"{_log_base(video, focal_logs)}{'|'.join(LOG_SUFFIXES)}"
+
+
+def focal_log_for(video, focal_logs):
     """The focal log of ``video``: in ``focal_logs`` by its stem, or beside it; None if none."""
-    places = [Path(focal_logs) / video.stem] if focal_logs else [video.with_suffix("")]
-    for base in places:
-        for suffix in LOG_SUFFIXES:
-            cand = base.with_name(base.name + suffix)
-            if cand.is_file():
-                return cand
+    base = _log_base(video, focal_logs)
+    for suffix in LOG_SUFFIXES:
+        cand = base.with_name(base.name + suffix)
+        if cand.is_file():
+            return cand
     return None
 
 
@@ -137,7 +145,7 @@ def split(job, seconds, folder):
 def plan(inputs, outdir, calib=None, calib_map=None, focal=None, focal_logs=None, options=None, focal_from=None):
     """Jobs and up-front failures (``{input: reason}``) for ``inputs``."""
     from .host.calibration import Calibration
-    from .host.focal import VIDEO_SOURCES, ConstantFocal
+    from .host.focal import ConstantFocal, check_source
 
     if (calib is None) == (calib_map is None):
         raise InputError("give exactly one of --calib lens.json and --calib-map MAP.csv")
@@ -146,9 +154,7 @@ def plan(inputs, outdir, calib=None, calib_map=None, focal=None, focal_logs=None
                          "(default: a log beside each video)")
     if focal is not None:
         ConstantFocal(focal)                 # a bad value is refused before anything runs
-    if focal_from is not None:
-        if focal_from not in VIDEO_SOURCES:
-            raise InputError(f"focal source must be one of {', '.join(VIDEO_SOURCES)}, got {focal_from!r}")
+    if check_source(focal_from) is not None:
         options = dict(options or {}, focal_from=focal_from)    # each video's own metadata
     outdir = Path(outdir).resolve()
     table = _calib_map(calib_map) if calib_map else None
@@ -182,10 +188,9 @@ def plan(inputs, outdir, calib=None, calib_map=None, focal=None, focal_logs=None
             continue
         log = None
         if focal is None and focal_from is None:
-            log = _focal_log_for(video, focal_logs)
+            log = focal_log_for(video, focal_logs)
             if log is None:
-                where = Path(focal_logs) / video.stem if focal_logs else video.with_suffix("")
-                failed[name] = f"has no focal log ({where}{'|'.join(LOG_SUFFIXES)}) and no --focal was given"
+                failed[name] = f"has no focal log ({log_places(video, focal_logs)}) and no --focal was given"
                 continue
         st = video.stat()
         for f in (cal, log):

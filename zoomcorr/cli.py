@@ -127,9 +127,6 @@ def cmd_correct(args):
     named_image = Path(args.input).suffix.lower() in IMAGE_SUFFIXES
     if is_url(args.input) or (Path(args.input).is_file() and not named_image and not is_image_file(args.input)):
         # a video (or a stream): anything FFmpeg opens that is not an image
-        if args.focal_source is not None and is_url(args.input):
-            raise InputError(f"--focal-source {args.focal_source} reads the metadata of a file before correcting "
-                             f"it; for a live stream use the GStreamer element, whose klv pad takes tsdemux's KLV")
         params, focal = _params(args, video=args.input)
         stats = correct_video(args.input, args.output, params, focal_log=focal, fit=args.fit, size=args.size,
                               crop=args.crop, fill=args.fill, codec=args.codec, crf=args.crf,
@@ -402,9 +399,7 @@ CHECK_EXIT = {"ok": 0, "drift": 4, "unknown": 5}
 def _check_focal(args, video):
     """The focal source of one video for ``check``: --focal, --focal-log (one video), --focal-logs DIR,
     --focal-source, or by default a log beside the video."""
-    from pathlib import Path
-
-    from .batch import LOG_SUFFIXES, _focal_log_for
+    from .batch import focal_log_for, log_places
     from .host.focal import focal_source
 
     if args.focal_log is not None and len(args.videos) > 1:
@@ -414,10 +409,9 @@ def _check_focal(args, video):
     if sum(given) > 1:
         raise InputError("give at most one of --focal, --focal-log, --focal-logs and --focal-source")
     if args.focal is None and args.focal_log is None and args.focal_source is None:
-        log = _focal_log_for(Path(video), args.focal_logs)
+        log = focal_log_for(video, args.focal_logs)
         if log is None:
-            where = Path(args.focal_logs) / Path(video).stem if args.focal_logs else Path(video).with_suffix("")
-            raise InputError(f"{video} has no focal log ({where}{'|'.join(LOG_SUFFIXES)}); give --focal, "
+            raise InputError(f"{video} has no focal log ({log_places(video, args.focal_logs)}); give --focal, "
                              f"--focal-log, --focal-logs or --focal-source")
         return focal_source(focal_log=log, strict=args.strict)
     return focal_source(args.focal, args.focal_log, strict=args.strict, source=args.focal_source, video=video)

@@ -308,8 +308,7 @@ class VideoSink:
 
 
 def correct_video(src, dst, params, focal=None, focal_log=None, *, focal_from=None, fit="same", size=None,
-                  crop=None, fill=0,
-                  codec=None, crf=None, bitrate=None, preset=None, strict=False, progress=True,
+                  crop=None, fill=0, codec=None, crf=None, bitrate=None, preset=None, strict=False, progress=True,
                   planes=True, threads=None, on_frame=None, segment=None, log=sys.stderr, backend=None):
     """Correct a video (a file or a network stream) into a file, streaming.
 
@@ -365,9 +364,6 @@ def correct_video(src, dst, params, focal=None, focal_log=None, *, focal_from=No
 
     dst = Path(dst)
     check_output_path(dst, *([] if is_url(src) else [src]), suffixes=None)
-    if focal_from is not None and is_url(src):
-        raise InputError(f"--focal-source {focal_from} reads the metadata of a file before correcting it; for a "
-                         f"live stream use the GStreamer element, whose klv pad takes tsdemux's KLV")
     focal_src = focal_source(focal, focal_log, strict=strict, source=focal_from, video=src) \
         if isinstance(params, Calibration) else None
     if not isinstance(params, Calibration) and (focal is not None or focal_log is not None or focal_from):

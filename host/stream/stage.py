@@ -17,7 +17,7 @@ import numpy as np
 from ..corrector import Corrector
 from ..errors import InputError
 from ..focal import ConstantFocal, FocalSource
-from ..zoomkey import describe_range
+from ..zoomkey import describe_range, spread
 from ..geometry import Geometry
 from ..model import DivisionModel
 from ..zoomlaw import FocalRangeWarning
@@ -143,7 +143,7 @@ class FrameCorrection:
         else:
             law = self.calibration.law
             lo, hi = law.focal_range_mm
-            models = [self.view(law.at(x)) for x in (np.geomspace(lo, hi, 48) if lo > 0 else np.linspace(lo, hi, 48))]
+            models = [self.view(law.at(x)) for x in spread(lo, hi, 48)]
         make = Geometry.full if self.fit == "full" else Geometry.crop
         return make(models, w, h, size=self.size)
 

@@ -11,9 +11,20 @@ import numpy as np
 from ..host.calibration import Calibration
 from ..host.errors import InputError
 from ..host.imageio import output_file
-from ..host.zoomkey import KEYS, check_key, check_sensor_width, check_value, describe, describe_span, spread, to_law
+from ..host.zoomkey import (
+    KEYS,
+    check_key,
+    check_sensor_width,
+    check_value,
+    describe,
+    describe_span,
+    from_law,
+    spread,
+    to_law,
+)
 from .estimate import estimate_joint
-from .zoomfit import candidates, fit_zoom_law, leave_one_out
+from .zoomfit import candidates, fit_zoom_law, leave_one_out, spline_fitter
+from .zoomprior import uncertainty_of
 
 
 def _reading(name, focal):
@@ -125,35 +136,88 @@ def calibrate_templates(templates, kind="auto", focal_range_mm=None, progress=Tr
     InputError
         No confident focal length, or templates of different sizes.
     """
-    log = log or sys.stderr
-    samples, size = [], None
     sensor_width_mm = check_sensor_width(sensor_width_mm, "sensor width (mm)")
     key, groups = _grouped(templates)
-    for i, (focal, items) in enumerate(groups):
-        est = estimate_joint([im for _, im in items], centre=centre, pattern=pattern, names=[n for n, _ in items])
-        if size is None:
-            size = (est.width, est.height)
-        elif size != (est.width, est.height):
+    samples = Samples(key, len(groups), centre, pattern, progress, log)
+    for focal, items in groups:
+        samples.add(focal, items)
+    return samples.calibration(kind, focal_range_mm, len(templates), sensor_width_mm)
+
+
+class Samples:
+    """Calibration samples estimated one reading at a time (progress lines on ``log``), and the
+    calibration of the confident ones."""
+
+    def __init__(self, key, total, centre="auto", pattern=None, progress=True, log=None):
+        self.key, self.total, self.centre, self.pattern = key, total, centre, pattern
+        self.progress, self.log = progress, log or sys.stderr
+        self.samples, self.size = [], None
+
+    def add(self, focal, items):
+        """Estimate one reading from its templates ``items`` ((name, image), ...) jointly; its sample."""
+        key = self.key
+        est = estimate_joint([im for _, im in items], centre=self.centre, pattern=self.pattern,
+                             names=[n for n, _ in items])
+        if self.size is None:
+            self.size = (est.width, est.height)
+        elif self.size != (est.width, est.height):
             raise InputError(f"templates at {describe(key, focal)} are {est.width}x{est.height}, the others "
-                             f"{size[0]}x{size[1]}")
-        samples.append(sample_of(focal, est, key))
-        if progress:
+                             f"{self.size[0]}x{self.size[1]}")
+        self.samples.append(sample_of(focal, est, key))
+        if self.progress:
             state = "ok" if est.confident else "NOT CONFIDENT (left out): " + "; ".join(est.reasons)
             odd = [p["source"] for p in est.per_image if p["disagrees"]]
-            print(f"[{i + 1}/{len(groups)}] {describe(key, focal)}, {len(items)} image{'s' * (len(items) > 1)} "
-                  f"({est.method}): k1={est.k1:.4g} k2={est.k2:.4g} centre=({est.xc:.1f}, {est.yc:.1f}) "
-                  f"{est.centre_mode}, residual {est.residual_rms:.3f} px, {est.seconds:.2f} s {state}"
-                  + (f"; disagreeing, left out: {', '.join(odd)}" if odd else ""), file=log, flush=True)
-    good = [s for s in samples if s["confident"]]
-    if not good:
-        raise InputError(f"none of the {len(samples)} focal lengths gave a confident estimate: "
-                         + "; ".join(f"{describe(key, s[key])}: {', '.join(s['reasons'])}" for s in samples))
-    span = None if focal_range_mm is None else tuple(sorted(to_law(key, v) for v in focal_range_mm))
-    law = law_of_samples(good, key, span, kind, size)
-    from .. import __version__
-    return Calibration(size, law, samples, {"tool": f"zoomcorr {__version__}", "law_kind": kind,
-                                            "templates": len(templates), "focal_lengths": len(samples),
-                                            "used": len(good)}, sensor_width_mm)
+            print(f"[{len(self.samples)}/{self.total}] {describe(key, focal)}, {len(items)} "
+                  f"image{'s' * (len(items) > 1)} ({est.method}): k1={est.k1:.4g} k2={est.k2:.4g} "
+                  f"centre=({est.xc:.1f}, {est.yc:.1f}) {est.centre_mode}, residual {est.residual_rms:.3f} px, "
+                  f"{est.seconds:.2f} s {state}" + (f"; disagreeing, left out: {', '.join(odd)}" if odd else ""),
+                  file=self.log, flush=True)
+        return self.samples[-1]
+
+    def calibration(self, kind="auto", focal_range_mm=None, templates=None, sensor_width_mm=None):
+        """The :class:`Calibration` of the confident samples so far, with its band."""
+        key, samples = self.key, self.samples
+        good = [s for s in samples if s["confident"]]
+        if not good:
+            raise InputError(f"none of the {len(samples)} focal lengths gave a confident estimate: "
+                             + "; ".join(f"{describe(key, s[key])}: {', '.join(s['reasons'])}" for s in samples))
+        span = None if focal_range_mm is None else tuple(sorted(to_law(key, v) for v in focal_range_mm))
+        law = law_of_samples(good, key, span, kind, self.size)
+        from .. import __version__
+        cal = Calibration(self.size, law, list(samples), {
+            "tool": f"zoomcorr {__version__}", "law_kind": kind, "templates": templates or len(samples),
+            "focal_lengths": len(samples), "used": len(good)}, sensor_width_mm)
+        if law.focal_range_mm[1] > law.focal_range_mm[0]:
+            cal.band = uncertainty_of(cal).band()
+        return cal
+
+
+#: Grid points of the band :func:`band_report` prints (every BAND_STEP-th, and the worst).
+BAND_STEP = 5
+
+
+def band_report(calibration, suggest=2):
+    """Lines for a person: the law's band along its range, and the ``suggest`` readings whose templates
+    would shrink its worst value most (:meth:`~zoomcorr.calib.zoomprior.Uncertainty.suggest`)."""
+    band = calibration.band
+    if band is None:
+        return []
+    law, (w, h) = calibration.law, calibration.frame_size
+    wx, wpx = band.worst()
+    cells = [f"{_short(law, x)} {px:.2f}" for x, px in zip(band.x[::BAND_STEP], band.px[::BAND_STEP])]
+    lines = [f"band (how far the correction may be off, px at {w}x{h}): " + " | ".join(cells),
+             f"  worst {wpx:.2f} px at {_short(law, wx)}"]
+    if suggest:
+        nxt = uncertainty_of(calibration).suggest(suggest)
+        if nxt:
+            lines.append("next to shoot: " + ", then ".join(
+                f"{_short(law, x)} (worst band after it {px:.2f} px)" for x, px in nxt))
+    return lines
+
+
+def _short(law, x):
+    """The law variable ``x`` as a reading of its key, to three significant digits."""
+    return describe(law.key, float(f"{from_law(law.key, x):.3g}"))
 
 
 def law_of_samples(good, key="focal_mm", span=None, kind="auto", frame_size=None):
@@ -181,9 +245,11 @@ def sharpness(image):
     return float(cv2.Laplacian(g, cv2.CV_32F).var())
 
 
-def sweep_frames(video, focal, count=SWEEP_FRAMES, progress=True):
+def sweep_frames(video, focal, count=SWEEP_FRAMES, progress=True, ends=True):
     """Frames of a zoom sweep spread over its focal range: in each of ``count`` bands of the range
-    (equal steps of log f: distortion changes fastest at the wide end) the sharpest frame.
+    (equal steps of log f: distortion changes fastest at the wide end) the sharpest frame, and
+    (``ends``) the sharpest of those logged at either end of the range (so that a law from them
+    covers it all).
 
     Parameters
     ----------
@@ -197,8 +263,8 @@ def sweep_frames(video, focal, count=SWEEP_FRAMES, progress=True):
 
     Returns
     -------
-    list of (name, image, focal_mm)
-        At most ``count`` frames, by focal length; bands no frame fell in are left out.
+    list of (name, image, (zoom key, reading))
+        At most ``count`` + 2 frames, by focal length; bands no frame fell in are left out.
     """
     from ..host.stream.av import VideoSource
     from ..host.stream.runner import Frame, Progress
@@ -220,10 +286,13 @@ def sweep_frames(video, focal, count=SWEEP_FRAMES, progress=True):
             if not isinstance(item, Frame):
                 continue
             f = focal.at(item.index, item.time_s)
-            band = int(np.clip(np.searchsorted(edges, law_x(f), side="right") - 1, 0, len(edges) - 2))
+            x = float(law_x(f))
+            band = int(np.clip(np.searchsorted(edges, x, side="right") - 1, 0, len(edges) - 2))
             sh = sharpness(item.image)
-            if band not in best or sh > best[band][0]:
-                best[band] = (sh, item.index, item.image.copy(), f)
+            at_end = [end for end, v in (("lo", lo), ("hi", hi)) if ends and abs(x - v) <= 1e-9 * max(abs(v), 1)]
+            for slot in [band] + at_end:
+                if slot not in best or sh > best[slot][0]:
+                    best[slot] = (sh, item.index, item.image.copy(), f)
             n += 1
             bar(n)
     finally:
@@ -231,20 +300,61 @@ def sweep_frames(video, focal, count=SWEEP_FRAMES, progress=True):
         src.container.close()
     if not best:
         raise InputError(f"{video}: no video frames decoded")
-    picked = sorted(best.values(), key=lambda b: b[3])
+    picked = sorted({b[1]: b for b in best.values()}.values(), key=lambda b: (b[3], b[1]))
     return [(f"frame {i}", img, (focal.zoom_key, f)) for _, i, img, f in picked]
 
 
-def calibrate_video(video, focal, count=SWEEP_FRAMES, progress=True, log=None, **kwargs):
-    """:func:`calibrate_templates` on the frames :func:`sweep_frames` picks from a zoom sweep."""
+#: A sweep keeps this many candidate frames per frame it calibrates from (:func:`sweep_frames`'s bands).
+SWEEP_CANDIDATES = 3
+
+
+def calibrate_video(video, focal, count=SWEEP_FRAMES, progress=True, log=None, kind="auto", focal_range_mm=None,
+                    centre="auto", pattern=None, sensor_width_mm=None):
+    """A :class:`Calibration` from ``count`` frames of a zoom sweep, taken where the law is least sure.
+
+    :func:`sweep_frames` keeps SWEEP_CANDIDATES * ``count`` candidates (and the frames at both ends of
+    the log's range). The frames at the two ends are calibrated first; then, one at a time, the
+    candidate whose sample would shrink the law's worst band most
+    (:meth:`~zoomcorr.calib.zoomprior.Uncertainty.best_next`), until ``count`` frames are in. Where
+    no law is there yet to go by, the candidate farthest (in 1/f) from those taken. The other
+    arguments are :func:`calibrate_templates`'.
+    """
+    from .zoomprior import position
+
     log = log or sys.stderr
-    frames = sweep_frames(video, focal, count, progress)
+    sensor_width_mm = check_sensor_width(sensor_width_mm, "sensor width (mm)")
+    frames = sweep_frames(video, focal, SWEEP_CANDIDATES * int(count), progress)
+    key = frames[0][2][0]
+    x = np.array([to_law(key, f[2][1]) for f in frames])
+    u = position(x, x.min(), x.max(), key != "zoom")
     if progress:
-        key = frames[0][2][0]
-        print(f"{video}: {len(frames)} frames picked, {describe_span(key, frames[0][2][1], frames[-1][2][1])}",
-              file=log, flush=True)
-    cal = calibrate_templates(frames, progress=progress, log=log, **kwargs)
+        print(f"{video}: {len(frames)} candidate frames, {describe_span(key, frames[0][2][1], frames[-1][2][1])}; "
+              f"calibrating from {min(count, len(frames))}, each where the law is least sure", file=log, flush=True)
+    samples = Samples(key, min(count, len(frames)), centre, pattern, progress, log)
+    todo, taken = list(range(len(frames))), []
+
+    def take(i):
+        todo.remove(i)
+        taken.append(i)
+        name, image, (_, reading) = frames[i]
+        samples.add(reading, [(name, image)])
+
+    for i in sorted({0, len(frames) - 1}):
+        take(i)
+    while todo and len(taken) < count:
+        try:
+            cal = samples.calibration(kind, focal_range_mm)
+        except InputError:    # no confident sample yet
+            cal = None
+        if cal is not None and cal.band is not None:
+            take(todo[uncertainty_of(cal).best_next(x[todo])[0]])
+        else:
+            take(max(todo, key=lambda i: min(abs(u[i] - u[j]) for j in taken)))
+    cal = samples.calibration(kind, focal_range_mm, len(taken), sensor_width_mm)
+    cal.samples.sort(key=lambda s: s[key])
     cal.provenance["video"] = str(video)
+    if progress:
+        print(f"{video}: {len(taken)} frames picked of {len(frames)} candidates", file=log, flush=True)
     return cal
 
 
@@ -262,7 +372,7 @@ def plot_law(calibration, path, reference=None):
     fs = np.linspace(lo, hi, 400)
     xlabel = {"focal_mm": "focal length (mm)", "hfov_deg": "focal length in sensor widths, 1 / (2 tan(hfov/2))",
               "zoom": "zoom position"}[key]
-    fig, axes = plt.subplots(2, 3, figsize=(13, 6), sharex=True, gridspec_kw={"height_ratios": [3, 1.3]})
+    fig, axes = plt.subplots(2, 4, figsize=(17, 6), sharex=True, gridspec_kw={"height_ratios": [3, 1.3]})
     for j, name in enumerate(("k1", "xc", "yc")):
         ax = axes[0, j]
         ax.plot(fs, getattr(law, name)(fs), "C0", lw=1.5,
@@ -279,12 +389,24 @@ def plot_law(calibration, path, reference=None):
         order = np.argsort(f)
         label = (law.choices or {}).get(name)
         fitter = dict(candidates(len(f), name, True, key != "zoom")).get(label)
+        if label and label.startswith("spline"):
+            fitter = spline_fitter(label[7:-1])
         if fitter is not None and len(f) >= 3:
             res = leave_one_out(f[order], v[order], fitter)
             axes[1, j].stem(f[order][1:-1], res)
         axes[1, j].axhline(0, color="k", lw=0.6)
         axes[1, j].set_title("leave-one-out residual", fontsize=8)
         axes[1, j].set_xlabel(xlabel)
+    ax = axes[0, 3]
+    band = calibration.band
+    if band is not None:
+        ax.fill_between(band.x, 0, band.px, color="C0", alpha=0.3, label="band")
+        ax.plot([to_law(key, s[key]) for s in good], [band.at(to_law(key, s[key])) for s in good], "o", color="C1",
+                label="samples")
+        ax.legend(fontsize=7)
+    ax.set_title(f"band: how far the correction may be off (px at {calibration.frame_size[0]}x"
+                 f"{calibration.frame_size[1]})", fontsize=8)
+    axes[1, 3].axis("off")
     fig.tight_layout()
     with output_file(path, suffixes=(".png",)) as tmp:
         fig.savefig(tmp, dpi=90)

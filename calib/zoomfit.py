@@ -5,6 +5,9 @@ kinds as k1; a law whose samples all have k2 = 0 keeps k2 = 0):
 
 ``table``
     The paper's lookup table: linear between neighbouring focal lengths.
+``spline``
+    A shape-preserving cubic (PCHIP) through the samples in 1/f (in the
+    position for a law keyed by zoom position): no swing between samples.
 ``paper``
     Eqs. (15)-(17): for k1 a quadratic in f below a breakpoint and
     a / (f + b)^2 + c above it, the breakpoint chosen by the fit; a straight
@@ -19,7 +22,13 @@ kinds as k1; a law whose samples all have k2 = 0 keeps k2 = 0):
     polynomials in f and in 1/f of degree 1-3 (as the samples allow; a
     constant for the centre), the rational form and (up to 12 samples) the
     paper's for k1 and k2, and, when the law is used only inside the sampled
-    range, the table.
+    range, the table and (for k1 and k2) the spline. Inside the range and up
+    to SPLINE_MAX_SAMPLES samples, k1 and k2 take the spline outright: on
+    lensfun's zoom lenses it predicts held-out focal lengths better than the
+    form leave-one-out picks, from three samples to all but one
+    (``perf/lensfun_bench.py``), as leave-one-out on a few samples is itself
+    noise. Beyond that (a dense sweep) the spline is one candidate, first
+    among those close to the best.
 """
 
 from __future__ import annotations
@@ -31,13 +40,13 @@ import numpy as np
 
 from ..host.errors import InputError
 from ..host.zoomkey import check_key
-from ..host.zoomlaw import ZERO, Piecewise, Polynomial, Rational, Table, ZoomLaw
+from ..host.zoomlaw import ZERO, Piecewise, Polynomial, Rational, Spline, Table, ZoomLaw
 
-KINDS = ("table", "paper", "inverse", "rational", "auto")
+KINDS = ("table", "spline", "paper", "inverse", "rational", "auto")
 
 #: "auto" takes, of the k1 forms within K1_TOLERANCE times the smallest
 #: leave-one-out error, the first in this order.
-K1_PREFERENCE = ("poly2(1/f)", "poly1(1/f)", "rational", "poly3(1/f)", "paper", "table",
+K1_PREFERENCE = ("spline(1/f)", "spline(f)", "poly2(1/f)", "poly1(1/f)", "rational", "poly3(1/f)", "paper", "table",
                  "poly1(f)", "poly2(f)", "poly3(f)")
 K1_TOLERANCE = 1.25
 
@@ -112,14 +121,19 @@ PAPER_MAX_SAMPLES = 12
 COEFFICIENTS = ("k1", "k2")
 
 
-def candidates(n, name, with_table, inverse=True):
+def candidates(n, name, with_table, inverse=True, spline=True):
     """(label, fitter) pairs for 'auto', as the sample count allows; fitters take (f, v, w).
 
     Without ``inverse`` (a law keyed by zoom position, which may be 0), only
-    forms in the variable itself: polynomials and the table.
+    forms in the variable itself: polynomials, the spline and the table. The
+    spline (``spline``: offered) and the table only where the law stays inside
+    the samples' range (``with_table``); the spline for k1 and k2 only.
     """
     out = []
     coefficient = name in COEFFICIENTS
+    if with_table and coefficient and spline:
+        var = "1/f" if inverse else "f"
+        out.append((f"spline({var})", spline_fitter(var)))
     for variable, degree in itertools.product(("f", "1/f") if inverse else ("f",), (0, 1, 2, 3)):
         if n >= degree + 2 and not (degree == 0 and coefficient) and not (degree == 0 and variable == "1/f"):
             out.append((f"poly{degree}({variable})",
@@ -135,11 +149,25 @@ def candidates(n, name, with_table, inverse=True):
     return out
 
 
+#: Up to this many samples 'auto' takes the spline for k1 and k2 where the law stays inside their range;
+#: beyond (a dense sweep, whose samples are noisy) the spline is one candidate of the leave-one-out.
+SPLINE_MAX_SAMPLES = 24
+
+
+def spline_by_default(n, with_table):
+    return with_table and n <= SPLINE_MAX_SAMPLES
+
+
+def spline_fitter(variable="1/f"):
+    """A fitter (f, v, w) -> :class:`Spline` in ``variable`` (weights ignored: it passes through the samples)."""
+    return lambda f, v, w=None: Spline(tuple(map(float, f)), tuple(map(float, v)), variable)
+
+
 def _complexity(label, n):
     """Number of coefficients of a candidate form (for the parsimony rule)."""
     if label.startswith("poly"):
         return int(label[4]) + 1
-    return {"rational": 3, "paper": 6, "table": n}[label]
+    return {"rational": 3, "paper": 6}.get(label, n)   # table, spline: one value per sample
 
 
 def leave_one_out(f, v, fitter, w=None, ends=False):
@@ -187,6 +215,9 @@ def _fit_one(name, f, v, kind, with_table, w=None, inverse=True):
                          f"takes table or auto")
     if kind == "table":
         return Table(tuple(map(float, f)), tuple(map(float, v))), "table"
+    if kind == "spline" or (kind == "auto" and coefficient and spline_by_default(len(f), with_table)):
+        var = "1/f" if inverse else "f"
+        return spline_fitter(var)(f, v), f"spline({var})"
     if kind == "paper":
         return (_paper_k1(f, v), "paper") if coefficient else (poly(f, v, 1, "f", w), "paper (line)")
     if kind == "inverse":
@@ -194,9 +225,13 @@ def _fit_one(name, f, v, kind, with_table, w=None, inverse=True):
         return poly(f, v, min(deg, len(f) - 1), "1/f", w), f"poly{deg}(1/f)"
     if kind == "rational":
         return (_rational(f, v), "rational") if coefficient else (poly(f, v, 1, "f", w), "line")
-    # auto: smallest RMS leave-one-out error
+    return loo_form(name, f, v, with_table, w, inverse)
+
+
+def loo_form(name, f, v, with_table, w=None, inverse=True, spline=True):
+    """The candidate form (:func:`candidates`) of smallest RMS leave-one-out error, fitted, and its label."""
     scores = []
-    for label, fitter in candidates(len(f), name, with_table, inverse):
+    for label, fitter in candidates(len(f), name, with_table, inverse, spline):
         e = _loo_errors(label, fitter, f, v, w, ends=not with_table)
         scores.append((float(np.sqrt(np.mean(e ** 2))) if len(e) else math.inf, label, fitter))
     label, fitter = _choose(scores, name, len(f))
@@ -266,7 +301,7 @@ def _choose(scores, name, n):
     return label, fitter
 
 
-def _fit_coefficients_jointly(f, k1, k2, with_table, radius_px, inverse=True):
+def joint_loo_forms(f, k1, k2, with_table, radius_px, inverse=True, spline=True):
     """k1(f) and k2(f) of one form, chosen by the leave-one-out error of the correction itself.
 
     The two coefficients trade off against each other from one focal length to the next; a form
@@ -279,7 +314,7 @@ def _fit_coefficients_jointly(f, k1, k2, with_table, radius_px, inverse=True):
     sel = slice(None) if ends else slice(1, len(f) - 1)
     truth = r / (1 + np.outer(k1[sel], r * r) + np.outer(k2[sel], r ** 4))
     scores = []
-    for label, fitter in candidates(len(f), "k1", with_table, inverse):
+    for label, fitter in candidates(len(f), "k1", with_table, inverse, spline):
         p1 = k1[sel] + _loo_errors(label, fitter, f, k1, None, ends)
         p2 = k2[sel] + _loo_errors(label, fitter, f, k2, None, ends)
         with np.errstate(invalid="ignore", over="ignore"):
@@ -317,7 +352,7 @@ def fit_zoom_law(focal_mm, k1, xc, yc, kind="auto", focal_range_mm=None, centre_
         distinct. One sample gives a constant law (a fixed lens, or one zoom
         position), two a law linear in 1/f; the kinds choose among forms from
         three samples on.
-    kind : {"table", "paper", "inverse", "rational", "auto"} or dict
+    kind : {"table", "spline", "paper", "inverse", "rational", "auto"} or dict
         One kind for every parameter, or a dict per parameter name.
     focal_range_mm : (float, float), optional
         The range the law may be evaluated in (outside it the nearest end is
@@ -334,7 +369,7 @@ def fit_zoom_law(focal_mm, k1, xc, yc, kind="auto", focal_range_mm=None, centre_
     frame_size : (int, int), optional
         The frames' (width, height). With it and a nonzero k2, ``auto``
         chooses one form for k1 and k2 together, by the leave-one-out error
-        in corrected radius over the frame (see ``_fit_coefficients_jointly``);
+        in corrected radius over the frame (see ``joint_loo_forms``);
         without it, each by its own values.
     key : {"focal_mm", "hfov_deg", "zoom"}
         What the law is keyed by; ``focal_mm`` and ``focal_range_mm`` are
@@ -381,10 +416,10 @@ def fit_zoom_law(focal_mm, k1, xc, yc, kind="auto", focal_range_mm=None, centre_
         w_c = 1.0 / np.maximum(sd, 1e-3)
     curves, choices = {}, {}
     joint = kinds.get("k1", "auto") == "auto" and kinds.get("k2", kinds.get("k1", "auto")) == "auto" \
-        and frame_size is not None and np.any(vals[3])
+        and frame_size is not None and np.any(vals[3]) and not spline_by_default(len(f), with_table)
     if joint:
         (curves["k1"], choices["k1"]), (curves["k2"], choices["k2"]) = \
-            _fit_coefficients_jointly(f, vals[0], vals[3], with_table, math.hypot(*frame_size) / 2, inverse)
+            joint_loo_forms(f, vals[0], vals[3], with_table, math.hypot(*frame_size) / 2, inverse)
     for name, v in zip(("k1", "xc", "yc", "k2"), vals):
         if name not in curves:
             curves[name], choices[name] = _fit_one(name, f, v, kinds.get(name, kinds.get("k1", "auto"))

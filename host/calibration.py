@@ -31,7 +31,7 @@ from pathlib import Path
 from .errors import InputError
 from .imageio import output_file
 from .zoomkey import check_key, check_sensor_width, convert
-from .zoomlaw import PAPER_FRAME_SIZE, PAPER_LAW, ZoomLaw
+from .zoomlaw import PAPER_FRAME_SIZE, PAPER_LAW, Band, ZoomLaw
 
 SCHEMA = "zoomcorr.calibration"
 SCHEMA_VERSION = 2
@@ -124,6 +124,9 @@ class Calibration:
     sensor_width_mm : float, optional
         The sensor's width (of the calibrated frame): with it, a law keyed by
         focal length takes fields of view and the other way round.
+    band : Band, optional
+        How far the law's correction may be off along its range (px at
+        ``frame_size``): see :meth:`band_at`.
     """
 
     frame_size: tuple
@@ -131,6 +134,7 @@ class Calibration:
     samples: list = field(default_factory=list)
     provenance: dict = field(default_factory=dict)
     sensor_width_mm: float = None
+    band: Band = None
 
     @property
     def zoom_key(self):
@@ -150,6 +154,12 @@ class Calibration:
         """
         return self.law.at(self.variable(reading, key), strict=strict)
 
+    def band_at(self, reading, key=None):
+        """How far the correction at ``reading`` may be off (px at the calibrated frame size; None
+        where the calibration carries no band). 90 % of held-out focal lengths of real zoom lenses
+        fall within their band (``zoomcorr.calib.zoomprior``)."""
+        return None if self.band is None else self.band.at(self.law.snap(self.variable(reading, key)))
+
     def to_dict(self):
         d = {"schema": SCHEMA, "schema_version": SCHEMA_VERSION,
              "frame_size": [int(v) for v in self.frame_size], "law": self.law.to_dict(),
@@ -158,6 +168,8 @@ class Calibration:
             d["zoom_key"] = self.zoom_key
         if self.sensor_width_mm is not None:
             d["sensor_width_mm"] = float(self.sensor_width_mm)
+        if self.band is not None:
+            d["band"] = self.band.to_dict()
         return d
 
     @classmethod
@@ -190,7 +202,8 @@ class Calibration:
         prov = d.get("provenance", {})
         if not isinstance(prov, dict):
             raise InputError(f"{where}.provenance must be an object")
-        return cls((w, h), law, samples, prov, sensor)
+        band = Band.from_dict(d["band"], f"{where}.band") if d.get("band") is not None else None
+        return cls((w, h), law, samples, prov, sensor, band)
 
     @classmethod
     def load(cls, path):

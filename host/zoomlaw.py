@@ -92,6 +92,61 @@ class Piecewise:
                 "below": self.below.to_dict(), "above": self.above.to_dict()}
 
 
+@dataclass(frozen=True)
+class Spline:
+    """A shape-preserving cubic through the samples (Fritsch-Carlson, as PCHIP), in ``x = 1/f`` or ``f``.
+
+    Between two samples the curve stays between their values and turns only where the samples do,
+    so a few samples cannot make it swing; beyond the samples it holds the nearest end (as
+    :class:`Table`). Real zoom lenses are smooth in 1/f, the default variable.
+    """
+
+    focal_mm: tuple
+    values: tuple
+    variable: str = "1/f"
+    kind: str = field(default="spline", init=False)
+
+    def __call__(self, f):
+        f = np.asarray(f, dtype=np.float64)
+        x = np.asarray(self.focal_mm, np.float64)
+        if self.variable == "1/f":
+            x, f = 1.0 / x[::-1], 1.0 / f
+            y = np.asarray(self.values[::-1], np.float64)
+        else:
+            y = np.asarray(self.values, np.float64)
+        if len(x) == 1:
+            return np.full(f.shape, y[0])
+        h, d = np.diff(x), np.diff(y) / np.diff(x)
+        m = np.empty(len(x))
+        if len(x) == 2:
+            m[:] = d[0]
+        else:
+            w1, w2 = 2 * h[1:] + h[:-1], h[1:] + 2 * h[:-1]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                inner = (w1 + w2) / (w1 / d[:-1] + w2 / d[1:])
+            m[1:-1] = np.where(d[:-1] * d[1:] > 0, inner, 0.0)
+            m[0], m[-1] = _end_slope(h[0], h[1], d[0], d[1]), _end_slope(h[-1], h[-2], d[-1], d[-2])
+        t = np.clip(f, x[0], x[-1])
+        i = np.clip(np.searchsorted(x, t, side="right") - 1, 0, len(x) - 2)
+        s = (t - x[i]) / h[i]
+        return (y[i] * (1 + 2 * s) * (1 - s) ** 2 + y[i + 1] * s * s * (3 - 2 * s)
+                + h[i] * s * (1 - s) * (m[i] * (1 - s) - m[i + 1] * s))
+
+    def to_dict(self):
+        return {"kind": "spline", "focal_mm": list(self.focal_mm), "values": list(self.values),
+                "variable": self.variable}
+
+
+def _end_slope(h0, h1, d0, d1):
+    """PCHIP's one-sided slope at an end: a three-point estimate, kept from overshooting."""
+    m = ((2 * h0 + h1) * d0 - h0 * d1) / (h0 + h1)
+    if np.sign(m) != np.sign(d0):
+        return 0.0
+    if np.sign(d0) != np.sign(d1) and abs(m) > abs(3 * d0):
+        return 3 * d0
+    return m
+
+
 #: The k2 curve of a one-parameter law.
 ZERO = Polynomial((0.0,))
 
@@ -115,6 +170,15 @@ def curve_from_dict(d, where="curve"):
             if len(f) != len(v) or len(f) < 1 or any(b <= a for a, b in zip(f, f[1:])):
                 raise InputError(f"{where}: table needs equal-length focal_mm (increasing) and values")
             return Table(f, v)
+        if kind == "spline":
+            f = tuple(_finite(where, "focal_mm", v) for v in d["focal_mm"])
+            v = tuple(_finite(where, "values", v) for v in d["values"])
+            var = d.get("variable", "1/f")
+            if len(f) != len(v) or len(f) < 1 or any(b <= a for a, b in zip(f, f[1:])) \
+                    or var not in ("f", "1/f") or (var == "1/f" and f[0] <= 0):
+                raise InputError(f"{where}: spline needs equal-length focal_mm (increasing, > 0 in 1/f) and "
+                                 f"values, variable 'f' or '1/f'")
+            return Spline(f, v, var)
         if kind == "polynomial":
             var = d.get("variable", "f")
             if var not in ("f", "1/f"):
@@ -129,7 +193,48 @@ def curve_from_dict(d, where="curve"):
         if isinstance(exc, InputError):
             raise
         raise InputError(f"{where}: malformed {kind} curve ({type(exc).__name__}: {exc})") from None
-    raise InputError(f"{where}: unknown curve kind {kind!r}; expected table, polynomial, rational or piecewise")
+    raise InputError(f"{where}: unknown curve kind {kind!r}; expected table, spline, polynomial, rational or piecewise")
+
+
+@dataclass
+class Band:
+    """How far a law's correction may be off along its range, px at ``frame_size``.
+
+    ``x``: law-variable values (increasing); ``px``: the band there. Made by
+    :class:`zoomcorr.calib.zoomprior.Uncertainty` from a prior learned on real
+    zoom lenses; kept in the calibration file.
+    """
+
+    x: np.ndarray
+    px: np.ndarray
+    frame_size: tuple
+
+    def at(self, x):
+        """The band at the law variable ``x`` (linear in 1/x between grid points; the ends held)."""
+        xs = np.asarray(self.x)
+        if xs[0] > 0:
+            return float(np.interp(-1 / float(x), -1 / xs, self.px))
+        return float(np.interp(float(x), xs, self.px))
+
+    def worst(self):
+        i = int(np.argmax(self.px))
+        return float(self.x[i]), float(self.px[i])
+
+    def to_dict(self):
+        return {"x": [float(v) for v in self.x], "px": [round(float(v), 4) for v in self.px],
+                "frame_size": [int(v) for v in self.frame_size]}
+
+    @classmethod
+    def from_dict(cls, d, where="band"):
+        try:
+            x, px = np.asarray(d["x"], np.float64), np.asarray(d["px"], np.float64)
+            size = tuple(int(v) for v in d["frame_size"])
+            if x.shape != px.shape or len(x) < 2 or np.any(np.diff(x) <= 0) or not np.all(np.isfinite(px)) \
+                    or len(size) != 2:
+                raise ValueError("x increasing, px finite, of one length")
+        except (KeyError, TypeError, ValueError) as exc:
+            raise InputError(f"{where} must be {{x, px, frame_size}}: {exc}") from None
+        return cls(x, px, size)
 
 
 @dataclass(frozen=True)
@@ -139,7 +244,7 @@ class ZoomLaw:
     Parameters
     ----------
     k1, xc, yc : callable
-        Curves ``f_mm -> value`` (Table, Polynomial, Rational, Piecewise);
+        Curves ``f_mm -> value`` (Table, Spline, Polynomial, Rational, Piecewise);
         k1 in px^-2, the centre in px.
     focal_range_mm : (float, float)
         The calibrated range; outside it :meth:`at` holds the nearest end.

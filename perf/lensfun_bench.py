@@ -1,11 +1,16 @@
-"""Zoom laws on real lenses: leave-one-out prediction over lensfun's database.
+"""Zoom laws on real lenses: held-out focal lengths over lensfun's database.
 
 Every rectilinear zoom lens with at least 5 calibrated focal lengths is
 converted to the division model at 720x576 (``zoomcorr.calib.importers``,
 the importer's defaults: up to a uniform scale, k2 for the whole lens where
-it fits better; ``--model k1``: the one-parameter model). Each interior
-focal length is left out in turn, the law is fitted to the others (k1 and k2
-with the same kind) and evaluated there, and the error is measured against
+it fits better; ``--model k1``: the one-parameter model). Two protocols:
+"all but one" leaves each interior focal length out in turn and fits the law
+to the others; "N given" (lenses with at least 6) gives the law only N of
+them, both ends and those nearest a geometric spacing (for three: the
+widest, the longest and the nearest their geometric mean), and predicts the
+rest. k1 and k2 are fitted with the same kind; ``auto`` is
+``fit_zoom_law``'s default, ``loo_choice`` the same without the spline
+among its candidates (the default before it). The error is measured against
 the lens itself: the largest difference over the frame between the radius
 the law's model corrects to and the true undistorted radius of the left-out
 profile (px), up to a uniform scale (which changes no line's straightness).
@@ -39,12 +44,13 @@ from ..calib.importers import (
     lensfun_lenses,
     lensfun_unit,
 )
-from ..calib.zoomfit import fit_zoom_law, poly
+from ..calib.zoomfit import joint_loo_forms, fit_zoom_law, loo_form, poly
 from ..host.errors import InputError
 from .common import finish_figure, lensfun_parser, write_json
 
 W, H = 720, 576
-KINDS = ("table", "quadratic_f", "rational", "inverse", "auto", "kf_hermite", "lensfun", "floor")
+KINDS = ("table", "quadratic_f", "rational", "inverse", "loo_choice", "spline", "auto", "kf_hermite", "lensfun", "floor")
+PLOTTED = ("loo_choice", "spline", "auto", "lensfun", "floor")
 
 
 def hermite_kf(f, k, x):
@@ -68,6 +74,12 @@ def predict(kind, f, k1, k2, x):
     """(k1, k2) at focal length x from the samples (f, k1, k2) by a law of ``kind``."""
     if kind == "kf_hermite":
         return hermite_kf(f, k1, x), hermite_kf(f, k2, x) if np.any(k2) else 0.0
+    if kind == "loo_choice" and len(f) >= 3:   # auto before the spline: no spline among the candidates
+        if np.any(k2):
+            (c1, _), (c2, _) = joint_loo_forms(f, k1, k2, True, np.hypot(W, H) / 2, spline=False)
+            return float(c1(x)), float(c2(x))
+        return float(loo_form("k1", f, k1, True, spline=False)[0](x)), 0.0
+    kind = "auto" if kind == "loo_choice" else kind     # two samples: a line in 1/f either way
     if kind == "quadratic_f":
         return float(poly(f, k1, 2, "f")(x)), float(poly(f, k2, 2, "f")(x)) if np.any(k2) else 0.0
     c = np.full(len(f), (W - 1) / 2)
@@ -102,20 +114,49 @@ def lensfun_prediction(dist, f, keep, x, rd):
 
 
 def plot(summary, path, title):
-    """Median and 90th percentile per law kind."""
+    """Median (solid) and 90th percentile (dashed) against the number of samples given, per law kind."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    kinds = list(summary)
-    x = np.arange(len(kinds))
-    fig, ax = plt.subplots(figsize=(8, 4))
-    ax.bar(x - 0.2, [summary[k]["median_px"] for k in kinds], 0.4, label="median")
-    ax.bar(x + 0.2, [summary[k]["p90_px"] for k in kinds], 0.4, label="90th percentile")
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    x = np.arange(len(CASES))
+    for j, kind in enumerate(PLOTTED):
+        for stat, ls in (("median_px", "-"), ("p90_px", "--")):
+            y = [summary[c][kind][stat] if kind in summary[c] else np.nan for c in CASES]
+            ax.plot(x, y, ls, marker="o", color=f"C{j}", label=kind if stat == "median_px" else None)
     ax.set_xticks(x)
-    ax.set_xticklabels(kinds, fontsize=8)
-    ax.set_ylabel("leave-one-out error (px)")
-    finish_figure(fig, ax, title, path)
+    ax.set_xticklabels([f"{c} given" if c[0].isdigit() else c for c in CASES])
+    ax.set_yscale("log")
+    ax.set_ylabel("error at a held-out focal length (px)")
+    finish_figure(fig, ax, title + " (solid: median, dashed: 90th percentile)", path)
+
+
+def sparse_pick(f, n):
+    """Indices of ``n`` of the sorted focal lengths ``f``: both ends and those nearest the geometric
+    spacing between them (for three: the widest, the longest, the nearest their geometric mean)."""
+    idx = []
+    for t in np.geomspace(f[0], f[-1], n):
+        idx.append(next(i for i in np.argsort(np.abs(np.log(f / t)), kind="stable") if i not in idx))
+    return sorted(idx)
+
+
+def cases_of(f):
+    """(case, kept indices, left-out indices to predict) for a lens's sorted focal lengths ``f``: every
+    interior one left out in turn ("all but one", lenses with >= 5 samples), and for lenses with
+    >= 6 samples SPARSE_COUNTS samples given, the interior rest predicted."""
+    n = len(f)
+    for i in range(1, n - 1):
+        yield "all but one", np.arange(n) != i, [i]
+    if n >= 6:
+        for count in SPARSE_COUNTS:
+            keep = np.zeros(n, bool)
+            keep[sparse_pick(f, count)] = True
+            yield str(count), keep, [i for i in range(1, n - 1) if not keep[i]]
+
+
+SPARSE_COUNTS = (2, 3, 4, 5)
+CASES = tuple(str(c) for c in SPARSE_COUNTS) + ("all but one",)
 
 
 def main(argv=None):
@@ -133,8 +174,9 @@ def main(argv=None):
         return 0
     t0 = time.perf_counter()
     rd = frame_radii(W, H)
-    errors = {k: [] for k in KINDS}
+    errors = {c: {k: [] for k in KINDS} for c in CASES}
     used = with_k2 = samples = 0
+    lens_count = dict.fromkeys(CASES, 0)
     for lens in lenses:
         dist = lens["distortion"]
         if len(dist) < 5 or lens["type"] != "rectilinear":
@@ -150,36 +192,18 @@ def main(argv=None):
         used += 1
         samples += len(models)
         with_k2 += int(np.sum(k2 != 0))
-        for i in range(1, len(f) - 1):
-            keep = np.arange(len(f)) != i
+        for case, keep, left_out in cases_of(f):
+            lens_count[case] += case != "all but one" or left_out == [1]
             for kind in KINDS:
-                try:
-                    if kind == "floor":
-                        corrected = rd / models[i].denominator(rd * rd)
-                    elif kind == "lensfun":
-                        pred = lensfun_prediction(dist, f, keep, f[i], rd)
-                        if pred is None:
-                            continue
-                        errors[kind].append(error_up_to_scale(pred, truths[i]))
-                        continue
-                    else:
-                        with warnings.catch_warnings():
-                            warnings.simplefilter("ignore")
-                            a, b = predict(kind, f[keep], k1[keep], k2[keep], f[i])
-                        den = 1 + a * rd ** 2 + b * rd ** 4
-                        if not np.all(den > 0):
-                            errors[kind].append(float("inf"))
-                            continue
-                        corrected = rd / den
-                    errors[kind].append(error_up_to_scale(corrected, truths[i]))
-                except (InputError, np.linalg.LinAlgError, ValueError):
-                    errors[kind].append(float("inf"))
+                for i in left_out:
+                    errors[case][kind].append(case_error(kind, dist, f, k1, k2, keep, i, models, truths, rd))
         if args.max_lenses and used >= args.max_lenses:
             break
-    summary = {k: {"median_px": float(np.median(v)), "p90_px": float(np.percentile(v, 90)), "cases": len(v)}
-               for k, v in errors.items() if v}
-    data = {"lenses": used, "samples": samples, "samples_with_k2": with_k2, "frame": [W, H],
-            "conversion": args.model, "summary": summary, "seconds": time.perf_counter() - t0,
+    summary = {c: {k: {"median_px": float(np.median(v)), "p90_px": float(np.percentile(v, 90)), "cases": len(v)}
+                   for k, v in ((k, [e for e in v if e is not None]) for k, v in errors[c].items()) if v}
+               for c in CASES}
+    data = {"lenses": used, "lenses_per_case": lens_count, "samples": samples, "samples_with_k2": with_k2,
+            "frame": [W, H], "conversion": args.model, "summary": summary, "seconds": time.perf_counter() - t0,
             "command": "python -m zoomcorr.perf.lensfun_bench" + (f" --db {args.db}" if args.db else "")
             + (f" --max-lenses {args.max_lenses}" if args.max_lenses else "")
             + (" --model k1" if args.model == "k1" else "")}
@@ -188,6 +212,24 @@ def main(argv=None):
          f"zoom laws on {used} lensfun lenses at {W}x{H}, conversion: {args.model}")
     print(json.dumps(data, indent=1))
     return 0
+
+
+def case_error(kind, dist, f, k1, k2, keep, i, models, truths, rd):
+    """The error (px) of ``kind``'s prediction at focal length ``f[i]`` from the samples ``keep``; None where
+    the kind does not apply (lensfun's spline of a lens that mixes profile kinds)."""
+    try:
+        if kind == "floor":
+            return error_up_to_scale(rd / models[i].denominator(rd * rd), truths[i])
+        if kind == "lensfun":
+            pred = lensfun_prediction(dist, f, keep, f[i], rd)
+            return None if pred is None else error_up_to_scale(pred, truths[i])
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            a, b = predict(kind, f[keep], k1[keep], k2[keep], f[i])
+        den = 1 + a * rd ** 2 + b * rd ** 4
+        return error_up_to_scale(rd / den, truths[i]) if np.all(den > 0) else float("inf")
+    except (InputError, np.linalg.LinAlgError, ValueError):
+        return float("inf")
 
 
 if __name__ == "__main__":

@@ -25,7 +25,7 @@ def paper_samples(focals=F):
     return focals, [m.k1 for m in ms], [m.xc for m in ms], [m.yc for m in ms]
 
 
-@pytest.mark.parametrize("kind", ["table", "paper", "inverse", "rational", "auto"])
+@pytest.mark.parametrize("kind", ["table", "spline", "paper", "inverse", "rational", "auto"])
 def test_fit_reproduces_samples_or_the_law(kind):
     f, k, x, y = paper_samples()
     law = fit_zoom_law(f, k, x, y, kind=kind)

@@ -59,7 +59,8 @@ def test_table_is_linear_between_samples():
 
 
 @pytest.mark.parametrize("d,match", [
-    ({"k1": {"kind": "spline"}, "xc": {}, "yc": {}, "focal_range_mm": [3, 50]}, "unknown curve kind 'spline'"),
+    ({"k1": {"kind": "bspline"}, "xc": {}, "yc": {}, "focal_range_mm": [3, 50]}, "unknown curve kind 'bspline'"),
+    ({"k1": {"kind": "spline"}, "xc": {}, "yc": {}, "focal_range_mm": [3, 50]}, "malformed spline"),
     ({"xc": {}, "yc": {}, "focal_range_mm": [3, 50]}, "misses the curve 'k1'"),
     ({"k1": {"kind": "rational", "a": 1}, "xc": {"kind": "polynomial", "coeffs": [1]},
       "yc": {"kind": "polynomial", "coeffs": [1]}, "focal_range_mm": [3, 50]}, "malformed rational"),

@@ -167,7 +167,7 @@ def cmd_pipe(args):
 def cmd_calibrate(args):
     from pathlib import Path
 
-    from .calib.calibrate import calibrate_templates, plot_law
+    from .calib.calibrate import band_report, calibrate_templates, plot_law
     from .host.imageio import read_image
 
     out = _check_json_output(args.output)
@@ -192,6 +192,8 @@ def cmd_calibrate(args):
     used = sum(1 for s in cal.samples if s["confident"])
     print(f"{out}: law {cal.law.choices} from {used} of {len(cal.samples)} templates, "
           f"{cal.law.describe_range()}; plot {plot}")
+    for line in band_report(cal, args.suggest):
+        print(line)
     return 0
 
 
@@ -203,6 +205,16 @@ def _size(text):
     if w < 2 or h < 2:
         raise argparse.ArgumentTypeError(f"frame size must be at least 2x2, got {text!r}")
     return w, h
+
+
+def _count(text):
+    try:
+        n = int(text)
+    except ValueError:
+        n = -1
+    if n < 0:
+        raise argparse.ArgumentTypeError(f"expected a count of 0 or more, got {text!r}")
+    return n
 
 
 def _bitrate(text):
@@ -271,9 +283,10 @@ def _add_law(p):
     from .calib.zoomfit import KINDS
 
     p.add_argument("--law", default="auto", choices=("auto", *(k for k in KINDS if k != "auto")),
-                   help="zoom law kind (default auto: the forms with the smallest leave-one-out error; "
-                        "table: linear between the samples; paper: eqs. 15-17; inverse: polynomials in "
-                        "1/f; rational: a / (f + b)^2 + c)")
+                   help="zoom law kind (default auto: for k1 and k2 the spline where the law stays inside "
+                        "the templates' range, else the forms with the smallest leave-one-out error; "
+                        "table: linear between the samples; spline: shape-preserving cubic in 1/f; paper: "
+                        "eqs. 15-17; inverse: polynomials in 1/f; rational: a / (f + b)^2 + c)")
 
 
 def _add_model(p):
@@ -601,6 +614,9 @@ def build_parser():
                    help="the lens's range if wider than the templates' (in the templates' key: mm, degrees "
                         "or zoom positions)")
     p.add_argument("--plot", metavar="PNG", help="plot of the law (default: beside the output)")
+    p.add_argument("--suggest", type=_count, default=2, metavar="N",
+                   help="name the N focal lengths (readings) whose templates would shrink the law's worst band "
+                        "most (default 2; 0: none)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress lines")
     p.set_defaults(func=cmd_calibrate)
 

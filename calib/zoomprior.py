@@ -1,0 +1,537 @@
+"""What real zoom lenses do along their range: a prior learned from lensfun, the law's band, the next shot.
+
+A zoom law is fitted to a few calibrated focal lengths and used at all the
+others. How far off it may be between them is not in the samples alone: it
+depends on how real lenses bend. lensfun's database holds several hundred
+calibrated zoom lenses; their distortion along the range, in a normalised
+form, gives a Gaussian prior over the curve, and conditioning that prior on a
+calibration's samples gives a posterior spread at every focal length.
+
+The normalised form (every lens alike, whatever its sensor, range or frame):
+
+- the correction ``r_u - r_d`` at ``RADII`` (fractions of the half-diagonal
+  ``R``), divided by ``R``;
+- along ``u``, the position in the range in 1/f (0 at the wide end, 1 at the
+  long end; for a law keyed by zoom position, the position itself);
+- each lens's curve divided by its largest correction (the prior is of the
+  shape; the scale comes from the samples).
+
+The prior is a mean and a low-rank covariance on ``GRID`` points of ``u`` for
+each radius (``zoomcorr/data/zoom_prior.json``, built by
+``python -m zoomcorr.calib.zoomprior``). The band a calibration prints
+(:class:`Uncertainty`) adds the posterior spread, the law's disagreement with
+the posterior mean and a floor, with three constants chosen by lens-level
+cross-validation when the prior is built, so that the band holds the true
+error at COVERAGE of held-out focal lengths; px of the calibration's frame.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import re
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..host.errors import InputError
+from ..host.zoomlaw import Band, Spline
+
+#: Radii of the normalised correction, fractions of the half-diagonal.
+RADII = (0.5, 1.0)
+#: Points of u (position in the range) the prior is defined on.
+GRID = 41
+#: The frame lensfun's profiles are converted at (any frame gives the same normalised curves).
+REFERENCE_FRAME = (720, 576)
+#: Noise of a sample (px at its frame) where the estimate gives none.
+SAMPLE_NOISE_PX = 0.05
+#: Eigen-directions kept of the prior's covariance: this share of its variance.
+KEPT_VARIANCE = 0.9999
+#: The prior shipped in the package (zoomcorr/data in the repository).
+PRIOR_NAME = "zoom_prior.json"
+
+
+def half_diagonal(frame_size):
+    w, h = frame_size
+    return math.hypot((w - 1) / 2, (h - 1) / 2)
+
+
+def corrections(k1, k2, frame_size):
+    """The correction r_u - r_d at RADII, relative to the half-diagonal: shape (n, len(RADII))."""
+    R = half_diagonal(frame_size)
+    r = np.asarray(RADII) * R
+    k1, k2 = np.atleast_1d(k1)[:, None], np.atleast_1d(k2)[:, None]
+    return (r / (1 + k1 * r * r + k2 * r ** 4) - r) / R
+
+
+def coefficients(delta, frame_size):
+    """(k1, k2) whose corrections at RADII are ``delta`` (relative to the half-diagonal)."""
+    R = half_diagonal(frame_size)
+    r = np.asarray(RADII) * R
+    M = np.column_stack([r * r, r ** 4])
+    return np.linalg.solve(M, r / (r + np.asarray(delta) * R) - 1)
+
+
+def position(x, lo, hi, inverse=True):
+    """u in [0, 1] of the law variable ``x`` over the range [lo, hi]: in 1/f, or in x for a zoom position."""
+    x = np.asarray(x, np.float64)
+    if hi <= lo:
+        return np.zeros_like(x)
+    return (1 / lo - 1 / x) / (1 / lo - 1 / hi) if inverse else (x - lo) / (hi - lo)
+
+
+def variable(u, lo, hi, inverse=True):
+    """The law variable at position ``u`` (the inverse of :func:`position`)."""
+    u = np.asarray(u, np.float64)
+    return 1 / (1 / lo - u * (1 / lo - 1 / hi)) if inverse else lo + u * (hi - lo)
+
+
+def interpolation(u):
+    """Rows that interpolate a curve on the grid linearly at positions ``u``."""
+    g = np.linspace(0, 1, GRID)
+    u = np.clip(np.atleast_1d(np.asarray(u, np.float64)), 0, 1)
+    j = np.clip(np.searchsorted(g, u, side="right") - 1, 0, GRID - 2)
+    t = (u - g[j]) / (g[1] - g[0])
+    A = np.zeros((len(u), GRID))
+    A[np.arange(len(u)), j] = 1 - t
+    A[np.arange(len(u)), j + 1] = t
+    return A
+
+
+def lens_curve(f, k1, k2, frame_size):
+    """A lens's normalised curve on the grid (len(RADII) * GRID values) from its samples (f, k1, k2):
+    the corrections interpolated shape-preservingly in 1/f, divided by their largest magnitude."""
+    order = np.argsort(f)
+    f = np.asarray(f, np.float64)[order]
+    d = corrections(np.asarray(k1)[order], np.asarray(k2)[order], frame_size)
+    x = variable(np.linspace(0, 1, GRID), f[0], f[-1])
+    c = np.concatenate([Spline(tuple(f), tuple(d[:, j]))(x) for j in range(len(RADII))])
+    return c / max(float(np.max(np.abs(c))), 1e-12)
+
+
+@dataclass
+class Prior:
+    """Mean and covariance (``factor @ factor.T``) of the normalised curves, and the band's calibration."""
+
+    mean: np.ndarray
+    factor: np.ndarray
+    alpha: float = 1.0
+    beta: float = 0.0
+    floor: float = 0.0     # relative to the half-diagonal
+    lenses: int = 0
+    source: str = ""
+
+    @classmethod
+    def learn(cls, curves, **kw):
+        X = np.asarray(curves, np.float64)
+        mean = X.mean(0)
+        vals, vecs = np.linalg.eigh(np.cov(X.T))
+        vals, vecs = np.maximum(vals[::-1], 0), vecs[:, ::-1]
+        keep = int(np.searchsorted(np.cumsum(vals) / vals.sum(), KEPT_VARIANCE)) + 1
+        return cls(mean, vecs[:, :keep] * np.sqrt(vals[:keep]), lenses=len(X), **kw)
+
+    @property
+    def covariance(self):
+        # a small ridge: the low-rank covariance alone cannot take a sample off its span
+        return self.factor @ self.factor.T + 1e-8 * np.eye(len(self.mean))
+
+    def to_dict(self):
+        return {"schema": "zoomcorr-zoom-prior", "radii": list(RADII), "grid": GRID, "lenses": self.lenses,
+                "source": self.source, "alpha": self.alpha, "beta": self.beta,
+                "floor": self.floor,
+                "mean": [round(float(v), 6) for v in self.mean],
+                "factor": [[round(float(v), 6) for v in row] for row in self.factor]}
+
+    @classmethod
+    def from_dict(cls, d, where="zoom prior"):
+        try:
+            if d.get("schema") != "zoomcorr-zoom-prior" or tuple(d["radii"]) != RADII or d["grid"] != GRID:
+                raise ValueError("another schema, radii or grid")
+            mean, factor = np.asarray(d["mean"], np.float64), np.asarray(d["factor"], np.float64)
+            if mean.shape != (len(RADII) * GRID,) or factor.ndim != 2 or factor.shape[0] != len(mean) \
+                    or not (np.all(np.isfinite(mean)) and np.all(np.isfinite(factor))):
+                raise ValueError("mean or factor of the wrong shape or not finite")
+            return cls(mean, factor, float(d["alpha"]), float(d["beta"]), float(d["floor"]), int(d["lenses"]),
+                       str(d["source"]))
+        except (AttributeError, KeyError, TypeError, ValueError) as exc:
+            raise InputError(f"{where} is not a zoomcorr zoom prior ({exc})") from None
+
+    @classmethod
+    def load(cls, path=None):
+        """The prior in ``path``, by default the package's (memoised)."""
+        if path is None:
+            global _SHIPPED
+            if _SHIPPED is None:
+                from importlib import resources
+                _SHIPPED = cls.load(Path(str(resources.files("zoomcorr").joinpath("data", PRIOR_NAME))))
+            return _SHIPPED
+        p = Path(path)
+        try:
+            return cls.from_dict(json.loads(p.read_text()), where=str(p))
+        except (OSError, json.JSONDecodeError) as exc:
+            raise InputError(f"cannot read the zoom prior {p}: {exc}") from None
+
+    def posterior(self, u, delta, noise):
+        """Mean and covariance on the grid given normalised corrections ``delta`` (n, len(RADII)) at
+        positions ``u`` with standard deviations ``noise`` (n,), all in the prior's normalised units."""
+        A1 = interpolation(u)
+        n, nr = len(A1), len(RADII)
+        A = np.zeros((n * nr, GRID * nr))
+        for j in range(nr):
+            A[j * n:(j + 1) * n, j * GRID:(j + 1) * GRID] = A1
+        K = self.covariance
+        KA = K @ A.T
+        S = A @ KA + np.diag(np.tile(np.asarray(noise, np.float64) ** 2, nr))
+        y = np.asarray(delta, np.float64).T.ravel()
+        mean = self.mean + KA @ np.linalg.solve(S, y - A @ self.mean)
+        return mean, K - KA @ np.linalg.solve(S, KA.T)
+
+    def corner_sd(self, cov):
+        """The posterior standard deviation of the corner's correction at every grid point."""
+        j = RADII.index(1.0)
+        return np.sqrt(np.maximum(np.diag(cov)[j * GRID:(j + 1) * GRID], 0))
+
+
+_SHIPPED = None
+
+
+class Uncertainty:
+    """The prior conditioned on a calibration's samples over its law's range, and the law's band.
+
+    The band at a focal length is ``alpha`` posterior standard deviations of
+    the corner's correction, plus ``beta`` times the law's distance there from
+    the posterior mean (where the data and the prior disagree, the law is less
+    sure), plus ``floor``: the prior's three constants.
+
+    Parameters
+    ----------
+    x : array_like
+        The samples' law variable (mm, sensor widths, or zoom positions).
+    k1, k2 : array_like
+        Their coefficients (px^-2, px^-4) at ``frame_size``.
+    noise_px : array_like or None
+        Each sample's own uncertainty (px at its frame, e.g. the estimate's
+        border standard deviation); at least SAMPLE_NOISE_PX.
+    frame_size : (int, int)
+    span : (float, float)
+        The law's range in its variable.
+    law : ZoomLaw, optional
+        The law the band is for (without it, the band has no disagreement term).
+    inverse : bool
+        Positions in 1/x (focal lengths, sensor widths) or in x (zoom positions).
+    prior : Prior, optional
+        The package's by default.
+    """
+
+    def __init__(self, x, k1, k2, noise_px, frame_size, span, law=None, inverse=True, prior=None):
+        self.prior = prior or Prior.load()
+        self.frame_size, self.span, self.inverse = tuple(frame_size), tuple(map(float, span)), inverse
+        self.R = half_diagonal(frame_size)
+        self.x = np.asarray(x, np.float64)
+        delta = corrections(np.asarray(k1, np.float64), np.asarray(k2, np.float64), frame_size)
+        self.scale = max(float(np.max(np.abs(delta))), 1e-4)
+        noise = np.array([SAMPLE_NOISE_PX if v is None or not math.isfinite(v) else max(v, SAMPLE_NOISE_PX)
+                          for v in (noise_px if noise_px is not None else [None] * len(self.x))])
+        self.u = position(self.x, *self.span, inverse)
+        self.noise = noise / self.R / self.scale
+        self.mean, self.cov = self.prior.posterior(self.u, delta / self.scale, self.noise)
+        self.grid_x = variable(np.linspace(0, 1, GRID), *self.span, inverse)
+        self.sd_px = self.sd(self.cov)
+        self.disagreement_px = np.zeros(GRID)
+        if law is not None:
+            mean = self.mean.reshape(len(RADII), GRID).T * self.scale
+            for i, xg in enumerate(self.grid_x):
+                m = law.at(min(max(xg, law.focal_range_mm[0]), law.focal_range_mm[1]))
+                k1m, k2m = coefficients(mean[i], frame_size)
+                self.disagreement_px[i] = law_error(m.k1, m.k2, k1m, k2m, frame_size)
+
+    def sd(self, cov):
+        """One posterior standard deviation of the corner's correction on the grid, px."""
+        return self.prior.corner_sd(cov) * self.scale * self.R
+
+    def band_px(self, cov=None):
+        """The band on the grid (px); with ``cov``, after the samples that leave that covariance (the
+        disagreement shrinks as the standard deviation does)."""
+        p = self.prior
+        sd = self.sd_px if cov is None else self.sd(cov)
+        shrink = sd / np.maximum(self.sd_px, 1e-12)
+        return p.alpha * sd + p.beta * self.disagreement_px * shrink + p.floor * self.R
+
+    def band(self):
+        x, px = self.grid_x, self.band_px()
+        order = np.argsort(x)
+        return Band(x[order], px[order], self.frame_size)
+
+    def terms(self, x):
+        """(standard deviation, disagreement) px at the law variable ``x``: the band's two variable terms."""
+        order = np.argsort(self.grid_x)
+        return tuple(Band(self.grid_x[order], v[order], self.frame_size).at(x)
+                     for v in (self.sd_px, self.disagreement_px))
+
+    def after(self, x, cov=None):
+        """The covariance after one more sample at the law variable ``x`` (of the samples' median noise),
+        from ``cov`` (the posterior's by default)."""
+        cov = self.cov if cov is None else cov
+        A1 = interpolation([position(x, *self.span, self.inverse)])[0]
+        nr = len(RADII)
+        A = np.zeros((nr, GRID * nr))
+        for j in range(nr):
+            A[j, j * GRID:(j + 1) * GRID] = A1
+        CA = cov @ A.T
+        noise = float(np.median(self.noise))
+        return cov - CA @ np.linalg.solve(A @ CA + noise ** 2 * np.eye(nr), CA.T)
+
+    def best_next(self, xs, cov=None):
+        """Of the law-variable values ``xs``, the index of the one whose sample would shrink the band
+        most, the worst band (px) it leaves and the covariance.
+
+        "Most": the smallest 4-norm of the band over the grid, which is led by the worst value but
+        does not trade a wide region for a hair off two equal peaks (as the worst value alone would).
+        """
+        best = None
+        for i, x in enumerate(xs):
+            new = self.after(x, cov)
+            band = self.band_px(new)
+            score = float(np.mean(band ** 4))
+            if best is None or score < best[0]:
+                best = (score, i, float(np.max(band)), new)
+        return best[1:]
+
+    def suggest(self, count=2):
+        """The next ``count`` law-variable values to calibrate at, each with the worst band (px) it would
+        leave: greedily, the grid point whose sample shrinks the band most (:meth:`best_next`; not one
+        within half a grid step of a sample or an earlier suggestion)."""
+        cov, taken, out = None, list(self.u), []
+        grid = np.linspace(0, 1, GRID)
+        for _ in range(int(count)):
+            free = [u for u in grid if min(abs(u - t) for t in taken) >= 0.5 / (GRID - 1)]
+            if not free:
+                break
+            xs = variable(np.array(free), *self.span, self.inverse)
+            i, worst, cov = self.best_next(xs, cov)
+            taken.append(free[i])
+            out.append((float(xs[i]), worst))
+        return out
+
+
+def uncertainty_of(calibration, prior=None):
+    """The :class:`Uncertainty` of a calibration's law from its confident samples."""
+    from ..host.zoomkey import to_law
+
+    law = calibration.law
+    good = [s for s in calibration.samples if s.get("confident")]
+    key = law.key
+    return Uncertainty([to_law(key, s[key]) for s in good], [s["k1"] for s in good],
+                       [s.get("k2", 0.0) for s in good], [s.get("border_std_px") for s in good],
+                       calibration.frame_size, law.focal_range_mm, law, key != "zoom", prior)
+
+
+# --- building the prior from lensfun's database ---------------------------------------------------
+
+def lensfun_zoom_lenses(db=None, progress=False):
+    """(group, focal lengths, k1, k2, lensfun entry) of every rectilinear lensfun lens with >= 3 focal
+    lengths, converted at REFERENCE_FRAME (the importer's "best": k2 where it fits better). ``group``:
+    (maker, model) lower-cased, so that one lens in several mounts or crops is one group."""
+    from .importers import lens_models, lensfun_lenses
+
+    out = []
+    lenses = lensfun_lenses(db)
+    for n, lens in enumerate(lenses):
+        dist = lens["distortion"]
+        if len(dist) < 3 or lens["type"] != "rectilinear":
+            continue
+        try:
+            models = [m for _, m, _, _ in lens_models(dist, *REFERENCE_FRAME, "best")]
+        except InputError:
+            continue
+        group = (lens["maker"].lower(), re.sub(r"\s+", " ", lens["model"].lower()))
+        out.append((group, np.array(list(dist), np.float64), np.array([m.k1 for m in models]),
+                    np.array([m.k2 for m in models]), lens))
+        if progress and n % 50 == 0:
+            print(f"  {n}/{len(lenses)} lensfun entries read", file=sys.stderr, flush=True)
+    return out
+
+
+#: Lenses with at least this many focal lengths shape the prior (a curve needs its interior).
+MIN_PRIOR_SAMPLES = 5
+
+
+def learn_prior(lenses, exclude=frozenset(), **kw):
+    """:meth:`Prior.learn` from :func:`lensfun_zoom_lenses`'s lenses, leaving out the groups ``exclude``."""
+    return Prior.learn([lens_curve(f, k1, k2, REFERENCE_FRAME) for g, f, k1, k2, _ in lenses
+                        if len(f) >= MIN_PRIOR_SAMPLES and g not in exclude], **kw)
+
+
+def folds(lenses, n=10):
+    """Lens groups split into ``n`` folds (sorted, round robin): a lens is never in the prior that judges it."""
+    groups = sorted({g for g, *_ in lenses})
+    return [set(groups[i::n]) for i in range(n)]
+
+
+def sparse_pick(f, n):
+    """Indices of ``n`` of the sorted focal lengths ``f``: both ends and those nearest a geometric
+    spacing between them (for three: the widest, the longest and the nearest their geometric mean)."""
+    idx = []
+    for t in np.geomspace(f[0], f[-1], n):
+        idx.append(next(i for i in np.argsort(np.abs(np.log(f / t)), kind="stable") if i not in idx))
+    return sorted(idx)
+
+
+#: The sample counts the held-out protocol gives a law ("N given"), besides "all but one".
+SPARSE_COUNTS = (2, 3, 4, 5)
+CASES = tuple(str(c) for c in SPARSE_COUNTS) + ("all but one",)
+
+
+def cases_of(f):
+    """(case, kept mask, left-out indices) for a lens's sorted focal lengths ``f``: every interior one
+    left out in turn ("all but one", lenses with >= 5), and for lenses with >= 6, SPARSE_COUNTS of them
+    given (:func:`sparse_pick`) and the interior rest predicted."""
+    n = len(f)
+    if n >= 5:
+        for i in range(1, n - 1):
+            yield "all but one", np.arange(n) != i, [i]
+    if n >= 6:
+        for count in SPARSE_COUNTS:
+            keep = np.zeros(n, bool)
+            keep[sparse_pick(f, count)] = True
+            yield str(count), keep, [i for i in range(1, n - 1) if not keep[i]]
+
+
+def law_error(k1, k2, k1_true, k2_true, frame_size):
+    """Largest difference (px) between the radii two models correct the frame's radii to, up to a
+    uniform scale (which straightens or bends no line)."""
+    from .importers import frame_radii
+
+    rd = frame_radii(*frame_size)
+    a, b = rd / (1 + k1 * rd ** 2 + k2 * rd ** 4), rd / (1 + k1_true * rd ** 2 + k2_true * rd ** 4)
+    if not (np.all(np.isfinite(a)) and np.all(a >= 0)):
+        return math.inf
+    s = float(np.dot(a, b) / max(np.dot(a, a), 1e-300))
+    return float(np.max(np.abs(s * a - b)))
+
+
+def cross_validate(lenses, prior_of, cases=CASES):
+    """Held-out errors of the default law (``fit_zoom_law``) and the band's terms, lens by lens.
+
+    ``lenses``: :func:`lensfun_zoom_lenses`'s tuples; ``prior_of(group)``: the prior that may judge a lens
+    of that group (learned without it). Returns rows (case, error, standard deviation, disagreement), px
+    at REFERENCE_FRAME: the band there is ``alpha * sd + beta * disagreement + floor``.
+    """
+    from .zoomfit import fit_zoom_law
+
+    rows = []
+    for g, f, k1, k2, _ in lenses:
+        order = np.argsort(f)
+        f, k1, k2 = f[order], k1[order], k2[order]
+        prior = None
+        for case, keep, left_out in cases_of(f):
+            if case not in cases or not left_out:
+                continue
+            prior = prior or prior_of(g)
+            c = np.zeros(int(keep.sum()))
+            law = fit_zoom_law(f[keep], k1[keep], c, c, k2=k2[keep], frame_size=REFERENCE_FRAME)
+            unc = Uncertainty(f[keep], k1[keep], k2[keep], None, REFERENCE_FRAME, law.focal_range_mm, law,
+                              prior=prior)
+            for i in left_out:
+                m = law.at(f[i])
+                rows.append((case, law_error(m.k1, m.k2, k1[i], k2[i], REFERENCE_FRAME), *unc.terms(f[i])))
+    return rows
+
+
+#: The share of held-out focal lengths whose true error the band must hold.
+COVERAGE = 0.9
+
+
+def calibrate_band(rows):
+    """(alpha, beta, floor px) of the band from :func:`cross_validate`'s rows: at least COVERAGE of
+    every case covered, and the band as tight as that allows (the largest, over the cases, of its
+    median ratio to the true error)."""
+    cases = sorted({r[0] for r in rows})
+    data = {c: np.array([r[1:] for r in rows if r[0] == c]) for c in cases}
+    best = None
+    for floor in np.arange(0.0, 0.51, 0.025):
+        for beta in np.concatenate([[0.0], np.geomspace(0.1, 10, 25)]):
+            for alpha in np.geomspace(0.05, 20, 121):
+                ok, worst = True, 0.0
+                for e, sd, dis in (d.T for d in data.values()):
+                    band = alpha * sd + beta * dis + floor
+                    if np.mean(e <= band) < COVERAGE:
+                        ok = False
+                        break
+                    worst = max(worst, float(np.median(band / np.maximum(e, 1e-3))))
+                if ok:   # the smallest alpha that covers: larger ones only widen the band
+                    if best is None or worst < best[0]:
+                        best = (worst, float(alpha), float(beta), float(floor))
+                    break
+    if best is None:
+        raise InputError("no band calibration reaches the coverage")
+    return best[1:]
+
+
+def band_summary(rows):
+    """Per case: the band's coverage and its median ratio to the true error."""
+    out = {}
+    for case in CASES:
+        pairs = [(e, b) for c, e, b in rows if c == case]
+        if pairs:
+            e, b = np.array(pairs).T
+            out[case] = {"coverage": float(np.mean(e <= b)), "median_band_over_error":
+                         float(np.median(b / np.maximum(e, 1e-3))), "median_error_px": float(np.median(e)),
+                         "p90_error_px": float(np.percentile(e, 90)), "cases": len(e)}
+    return out
+
+
+def main(argv=None):
+    """Build zoomcorr/data/zoom_prior.json from lensfun's database."""
+    from ..host.imageio import output_file
+
+    ap = argparse.ArgumentParser(description="Build the zoom-law prior from lensfun's database "
+                                 "(run in the repository's root).")
+    ap.add_argument("--db", help="lensfun XML file or folder (default: the system's)")
+    ap.add_argument("-o", "--output", default=f"zoomcorr/data/{PRIOR_NAME}", help="the prior file (default: %(default)s)")
+    ap.add_argument("--cache", metavar="PICKLE", help="keep the converted lenses in this file, and read them "
+                    "from it when it exists (the conversion takes minutes)")
+    args = ap.parse_args(argv)
+    if args.cache and Path(args.cache).exists():
+        import pickle
+        lenses = pickle.loads(Path(args.cache).read_bytes())
+    else:
+        lenses = lensfun_zoom_lenses(args.db, progress=True)
+        if args.cache:
+            import pickle
+            Path(args.cache).write_bytes(pickle.dumps([lens[:4] + (None,) for lens in lenses]))
+    parts = folds(lenses)
+    fold_of = {g: i for i, part in enumerate(parts) for g in part}
+    priors = {}
+
+    def prior_of(g):
+        i = fold_of[g]
+        if i not in priors:
+            priors[i] = learn_prior(lenses, parts[i])
+        return priors[i]
+
+    rows = cross_validate(lenses, prior_of)
+    alpha, beta, floor_px = calibrate_band(rows)
+    R = half_diagonal(REFERENCE_FRAME)
+    scaled = [(c, e, alpha * sd + beta * dis + floor_px) for c, e, sd, dis in rows]
+    import importlib.metadata
+    prior = learn_prior(lenses, alpha=alpha, beta=beta, floor=floor_px / R)
+    prior.source = (f"lensfun database (CC BY-SA 3.0): {prior.lenses} rectilinear zoom lenses with >= "
+                    f"{MIN_PRIOR_SAMPLES} focal lengths shape it, of {len(lenses)} with >= 3 read; built by "
+                    f"python -m zoomcorr.calib.zoomprior, zoomcorr {importlib.metadata.version('zoomcorr')}")
+    d = prior.to_dict()
+    d["validation"] = {"protocol": "10 folds by (maker, model); the default law (fit_zoom_law, kind auto); "
+                                   "error and band px at 720x576",
+                       "alpha": alpha, "beta": beta, "floor_px": floor_px, "cases": band_summary(scaled)}
+    with output_file(args.output, suffixes=(".json",)) as tmp:
+        Path(tmp).write_text(json.dumps(d, separators=(",", ":")) + "\n")
+    print(json.dumps(d["validation"], indent=1))
+    print(f"{args.output}: prior of {prior.lenses} lenses, {prior.factor.shape[1]} directions")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,176 @@
+"""The spline law, the prior learned from lensfun, the law's band and the next focal lengths to shoot."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from zoomcorr import InputError
+from zoomcorr.calib import zoomprior as zp
+from zoomcorr.calib.calibrate import band_report
+from zoomcorr.calib.synth import chessboard, render_distorted
+from zoomcorr.calib.zoomfit import fit_zoom_law
+from zoomcorr.host.calibration import Calibration
+from zoomcorr.host.zoomlaw import PAPER_LAW, Band, Spline, curve_from_dict
+
+EXE = str(Path(sys.executable).parent / "zoomcorr")
+
+
+def test_the_spline_passes_through_its_samples_and_keeps_their_shape():
+    f = np.array([4.0, 6.0, 9.0, 15.0, 30.0, 50.0])
+    v = np.array([-3.0, -1.0, -0.2, 0.3, 0.5, 0.45])   # rising, then a turn between the last two
+    s = Spline(tuple(f), tuple(v))
+    assert np.allclose(s(f), v, atol=1e-12)
+    fs = np.linspace(4, 50, 2000)
+    ys = s(fs)
+    for a, b, va, vb in zip(f, f[1:], v, v[1:]):
+        seg = ys[(fs >= a) & (fs <= b)]
+        # between two samples the curve stays between their values, monotone (no swing)
+        assert seg.min() >= min(va, vb) - 1e-12 and seg.max() <= max(va, vb) + 1e-12
+        d = np.diff(seg)
+        assert np.all(d >= -1e-12) or np.all(d <= 1e-12)
+    assert s(3.0) == pytest.approx(v[0]) and s(80.0) == pytest.approx(v[-1])   # ends held
+    assert curve_from_dict(s.to_dict()) == s
+
+
+def test_the_spline_reproduces_a_law_linear_in_1_over_f_exactly():
+    f = np.array([4.1, 5.6, 13.2, 50.0])
+    law = Spline(tuple(f), tuple(-2e-7 + 3e-6 / f))
+    for x in (4.5, 7.0, 20.0, 44.0):
+        assert law(x) == pytest.approx(-2e-7 + 3e-6 / x, rel=1e-12)
+    zoom = Spline((0.0, 0.5, 1.0), (1.0, 2.0, 3.0), "f")
+    assert zoom(0.25) == pytest.approx(1.5)
+
+
+def test_auto_takes_the_spline_inside_the_range_and_a_form_beyond_it():
+    f = np.array([4.1, 7.8, 19.2, 43.0])
+    ms = [PAPER_LAW.at(x) for x in f]
+    args = (f, [m.k1 for m in ms], [m.xc for m in ms], [m.yc for m in ms])
+    inside = fit_zoom_law(*args)
+    assert inside.choices["k1"] == "spline(1/f)"
+    # the paper's law between four of its templates: within 0.1 % of the corner's correction
+    for x in (5.0, 12.0, 30.0):
+        assert abs(inside.at(x).k1 - PAPER_LAW.at(x).k1) < 1.5e-8
+    beyond = fit_zoom_law(*args, focal_range_mm=(3.0, 50.0))
+    assert not beyond.choices["k1"].startswith("spline")
+
+
+@pytest.fixture(scope="module")
+def prior():
+    return zp.Prior.load()
+
+
+def test_the_shipped_prior_loads_and_says_where_it_came_from(prior):
+    assert prior.lenses >= 200 and "lensfun" in prior.source and "CC BY-SA" in prior.source
+    assert prior.mean.shape == (len(zp.RADII) * zp.GRID,) and prior.factor.shape[0] == len(prior.mean)
+    assert prior.alpha > 0 and prior.beta >= 0 and prior.floor >= 0
+    d = json.loads((Path(zp.__file__).parent.parent / "data" / zp.PRIOR_NAME).read_text())
+    cases = d["validation"]["cases"]
+    assert all(c["coverage"] >= zp.COVERAGE for c in cases.values())   # as built, by cross-validation
+
+
+def test_corrections_and_coefficients_are_inverse():
+    size = (720, 576)
+    d = zp.corrections([-6e-7], [2e-13], size)
+    assert d.shape == (1, 2) and d[0, 1] > 0   # barrel: corrected radii grow
+    assert np.allclose(zp.coefficients(d[0], size), [-6e-7, 2e-13], rtol=1e-9)
+    assert zp.position(zp.variable(0.3, 4.0, 50.0), 4.0, 50.0) == pytest.approx(0.3)
+
+
+def paper_uncertainty(focals, prior, span=None):
+    ms = [PAPER_LAW.at(x) for x in focals]
+    c = [m.xc for m in ms]
+    law = fit_zoom_law(focals, [m.k1 for m in ms], c, c, focal_range_mm=span)
+    return law, zp.Uncertainty(focals, [m.k1 for m in ms], [0.0] * len(ms), None, (720, 576),
+                               law.focal_range_mm, law, prior=prior)
+
+
+def test_the_band_is_narrow_at_the_samples_and_wide_between_them(prior):
+    law, unc = paper_uncertainty([4.1, 13.2, 50.0], prior)
+    band = unc.band()
+    assert np.all(np.diff(band.x) > 0) and np.all(band.px > 0)
+    at = {x: band.at(x) for x in (4.1, 6.5, 13.2, 30.0, 50.0)}
+    assert at[6.5] > at[4.1] and at[6.5] > at[13.2] and at[30.0] > at[50.0]
+    # the paper's own law between three templates is off by less than its band
+    for x in (5.0, 6.5, 9.0, 25.0, 40.0):
+        m, t = law.at(x), PAPER_LAW.at(x)
+        assert zp.law_error(m.k1, m.k2, t.k1, t.k2, (720, 576)) <= band.at(x)
+
+
+def test_the_suggested_focal_length_shrinks_the_worst_band(prior):
+    focals = [4.1, 13.2, 50.0]
+    _, unc = paper_uncertainty(focals, prior)
+    worst = unc.band().worst()[1]
+    (x1, w1), (x2, w2) = unc.suggest(2)
+    assert w2 <= w1 < worst
+    assert all(min(abs(1 / x - 1 / f) for f in focals) > 0.005 for x in (x1, x2))   # not a sample again
+    # taking the suggestion does shrink the worst band, as foretold (within the band's floor)
+    _, more = paper_uncertainty(sorted(focals + [x1]), prior)
+    assert more.band().worst()[1] < worst
+
+
+def test_cross_validation_and_the_band_calibration_on_a_few_lenses(prior):
+    rng = np.random.default_rng(3)
+    lenses = []
+    for i in range(12):
+        f = np.geomspace(10, 10 * rng.uniform(3, 8), 7)
+        k1 = -1.2e-6 * (10 / f) ** 1.5 + rng.normal(0, 2e-8, len(f)) + 2e-7
+        lenses.append(((f"maker{i}", "zoom"), f, k1, np.zeros(len(f)), None))
+    rows = zp.cross_validate(lenses, lambda g: prior, cases=("3", "all but one"))
+    assert {r[0] for r in rows} == {"3", "all but one"} and all(np.isfinite(r[1]) for r in rows)
+    alpha, beta, floor = zp.calibrate_band(rows)
+    summary = zp.band_summary([(c, e, alpha * s + beta * d + floor) for c, e, s, d in rows])
+    assert all(v["coverage"] >= zp.COVERAGE for v in summary.values())
+    parts = zp.folds(lenses, 4)
+    assert sum(len(p) for p in parts) == 12 and not set.intersection(*parts)
+
+
+def test_a_calibration_keeps_its_band(tmp_path, prior):
+    law, unc = paper_uncertainty([4.1, 13.2, 50.0], prior)
+    cal = Calibration((720, 576), law, [], {}, band=unc.band())
+    cal.save(tmp_path / "lens.json")
+    back = Calibration.load(tmp_path / "lens.json")
+    assert back.band_at(6.5) == pytest.approx(cal.band.at(6.5), abs=1e-4)
+    assert Calibration((720, 576), law).band_at(6.5) is None
+    d = json.loads((tmp_path / "lens.json").read_text())
+    d["band"]["px"] = d["band"]["px"][:-1]
+    (tmp_path / "bad.json").write_text(json.dumps(d))
+    with pytest.raises(InputError, match="band must be"):
+        Calibration.load(tmp_path / "bad.json")
+    with pytest.raises(InputError, match="band must be"):
+        Band.from_dict({"x": [1, 2]}, "band")
+
+
+def test_a_corrupt_prior_is_one_clear_error(tmp_path):
+    p = tmp_path / "prior.json"
+    p.write_text('{"schema": "zoomcorr-zoom-prior", "radii": [0.5, 1.0], "grid": 41, "mean": [1]}')
+    with pytest.raises(InputError, match="is not a zoomcorr zoom prior"):
+        zp.Prior.load(p)
+    p.write_text("{")
+    with pytest.raises(InputError, match="cannot read the zoom prior"):
+        zp.Prior.load(p)
+
+
+def test_cli_calibrate_from_three_templates_prints_the_band_and_the_next_shots(tmp_path):
+    board = lambda x, y: chessboard(x, y, square=40, origin=(7, 3), angle_deg=2)  # noqa: E731
+    args = []
+    for f in (4.1, 13.2, 50.0):
+        p = tmp_path / f"t{f}.png"
+        cv2.imwrite(str(p), render_distorted(board, PAPER_LAW.at(f), 720, 576, noise=1.0))
+        args.append(f"{p}@{f}")
+    r = subprocess.run([EXE, "calibrate", *args, "-o", str(tmp_path / "lens.json"), "-q", "--suggest", "2"],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    out = r.stdout.splitlines()
+    assert out[1].startswith("band (how far the correction may be off, px at 720x576): 4.1 mm ")
+    assert out[2].startswith("  worst ") and out[3].startswith("next to shoot: ") and ", then " in out[3]
+    cal = Calibration.load(tmp_path / "lens.json")
+    assert cal.law.choices["k1"] == "spline(1/f)" and cal.band is not None
+    assert band_report(cal, 0) == out[1:3]
+    r = subprocess.run([EXE, "calibrate", *args, "-o", str(tmp_path / "x.json"), "--suggest", "two"],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and "expected a count of 0 or more, got 'two'" in r.stderr

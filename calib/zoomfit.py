@@ -22,13 +22,12 @@ kinds as k1; a law whose samples all have k2 = 0 keeps k2 = 0):
     polynomials in f and in 1/f of degree 1-3 (as the samples allow; a
     constant for the centre), the rational form and (up to 12 samples) the
     paper's for k1 and k2, and, when the law is used only inside the sampled
-    range, the table and (for k1 and k2) the spline. Inside the range and up
-    to SPLINE_MAX_SAMPLES samples, k1 and k2 take the spline outright: on
-    lensfun's zoom lenses it predicts held-out focal lengths better than the
-    form leave-one-out picks, from three samples to all but one
-    (``perf/lensfun_bench.py``), as leave-one-out on a few samples is itself
-    noise. Beyond that (a dense sweep) the spline is one candidate, first
-    among those close to the best.
+    range, the table. But inside the range and up to SPLINE_MAX_SAMPLES
+    samples, k1 and k2 take the spline: on lensfun's zoom lenses it predicts
+    held-out focal lengths better than the form leave-one-out picks, from
+    three samples to all but one (``perf/lensfun_bench.py``), as
+    leave-one-out on a few samples is itself noise. A dense sweep's many
+    noisy samples get a smooth form, which averages the noise out.
 """
 
 from __future__ import annotations
@@ -46,7 +45,7 @@ KINDS = ("table", "spline", "paper", "inverse", "rational", "auto")
 
 #: "auto" takes, of the k1 forms within K1_TOLERANCE times the smallest
 #: leave-one-out error, the first in this order.
-K1_PREFERENCE = ("spline(1/f)", "spline(f)", "poly2(1/f)", "poly1(1/f)", "rational", "poly3(1/f)", "paper", "table",
+K1_PREFERENCE = ("poly2(1/f)", "poly1(1/f)", "rational", "poly3(1/f)", "paper", "table",
                  "poly1(f)", "poly2(f)", "poly3(f)")
 K1_TOLERANCE = 1.25
 
@@ -121,19 +120,14 @@ PAPER_MAX_SAMPLES = 12
 COEFFICIENTS = ("k1", "k2")
 
 
-def candidates(n, name, with_table, inverse=True, spline=True):
+def candidates(n, name, with_table, inverse=True):
     """(label, fitter) pairs for 'auto', as the sample count allows; fitters take (f, v, w).
 
     Without ``inverse`` (a law keyed by zoom position, which may be 0), only
-    forms in the variable itself: polynomials, the spline and the table. The
-    spline (``spline``: offered) and the table only where the law stays inside
-    the samples' range (``with_table``); the spline for k1 and k2 only.
+    forms in the variable itself: polynomials and the table.
     """
     out = []
     coefficient = name in COEFFICIENTS
-    if with_table and coefficient and spline:
-        var = "1/f" if inverse else "f"
-        out.append((f"spline({var})", spline_fitter(var)))
     for variable, degree in itertools.product(("f", "1/f") if inverse else ("f",), (0, 1, 2, 3)):
         if n >= degree + 2 and not (degree == 0 and coefficient) and not (degree == 0 and variable == "1/f"):
             out.append((f"poly{degree}({variable})",
@@ -150,7 +144,8 @@ def candidates(n, name, with_table, inverse=True, spline=True):
 
 
 #: Up to this many samples 'auto' takes the spline for k1 and k2 where the law stays inside their range;
-#: beyond (a dense sweep, whose samples are noisy) the spline is one candidate of the leave-one-out.
+#: beyond (a dense sweep, whose samples are noisy) a smooth form of the leave-one-out, which averages
+#: the noise out where the spline would follow it.
 SPLINE_MAX_SAMPLES = 24
 
 
@@ -228,10 +223,10 @@ def _fit_one(name, f, v, kind, with_table, w=None, inverse=True):
     return loo_form(name, f, v, with_table, w, inverse)
 
 
-def loo_form(name, f, v, with_table, w=None, inverse=True, spline=True):
+def loo_form(name, f, v, with_table, w=None, inverse=True):
     """The candidate form (:func:`candidates`) of smallest RMS leave-one-out error, fitted, and its label."""
     scores = []
-    for label, fitter in candidates(len(f), name, with_table, inverse, spline):
+    for label, fitter in candidates(len(f), name, with_table, inverse):
         e = _loo_errors(label, fitter, f, v, w, ends=not with_table)
         scores.append((float(np.sqrt(np.mean(e ** 2))) if len(e) else math.inf, label, fitter))
     label, fitter = _choose(scores, name, len(f))
@@ -301,7 +296,7 @@ def _choose(scores, name, n):
     return label, fitter
 
 
-def joint_loo_forms(f, k1, k2, with_table, radius_px, inverse=True, spline=True):
+def joint_loo_forms(f, k1, k2, with_table, radius_px, inverse=True):
     """k1(f) and k2(f) of one form, chosen by the leave-one-out error of the correction itself.
 
     The two coefficients trade off against each other from one focal length to the next; a form
@@ -314,7 +309,7 @@ def joint_loo_forms(f, k1, k2, with_table, radius_px, inverse=True, spline=True)
     sel = slice(None) if ends else slice(1, len(f) - 1)
     truth = r / (1 + np.outer(k1[sel], r * r) + np.outer(k2[sel], r ** 4))
     scores = []
-    for label, fitter in candidates(len(f), "k1", with_table, inverse, spline):
+    for label, fitter in candidates(len(f), "k1", with_table, inverse):
         p1 = k1[sel] + _loo_errors(label, fitter, f, k1, None, ends)
         p2 = k2[sel] + _loo_errors(label, fitter, f, k2, None, ends)
         with np.errstate(invalid="ignore", over="ignore"):

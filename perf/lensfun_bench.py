@@ -9,8 +9,8 @@ to the others; "N given" (lenses with at least 6) gives the law only N of
 them, both ends and those nearest a geometric spacing (for three: the
 widest, the longest and the nearest their geometric mean), and predicts the
 rest. k1 and k2 are fitted with the same kind; ``auto`` is
-``fit_zoom_law``'s default, ``loo_choice`` the same without the spline
-among its candidates (the default before it). The error is measured against
+``fit_zoom_law``'s default (the spline), ``loo_choice`` the form of
+smallest leave-one-out error (the default before the spline). The error is measured against
 the lens itself: the largest difference over the frame between the radius
 the law's model corrects to and the true undistorted radius of the left-out
 profile (px), up to a uniform scale (which changes no line's straightness).
@@ -44,7 +44,8 @@ from ..calib.importers import (
     lensfun_lenses,
     lensfun_unit,
 )
-from ..calib.zoomfit import joint_loo_forms, fit_zoom_law, loo_form, poly
+from ..calib.zoomfit import fit_zoom_law, joint_loo_forms, loo_form, poly
+from ..calib.zoomprior import CASES, cases_of
 from ..host.errors import InputError
 from .common import finish_figure, lensfun_parser, write_json
 
@@ -74,11 +75,11 @@ def predict(kind, f, k1, k2, x):
     """(k1, k2) at focal length x from the samples (f, k1, k2) by a law of ``kind``."""
     if kind == "kf_hermite":
         return hermite_kf(f, k1, x), hermite_kf(f, k2, x) if np.any(k2) else 0.0
-    if kind == "loo_choice" and len(f) >= 3:   # auto before the spline: no spline among the candidates
+    if kind == "loo_choice" and len(f) >= 3:   # auto before the spline: the form of leave-one-out
         if np.any(k2):
-            (c1, _), (c2, _) = joint_loo_forms(f, k1, k2, True, np.hypot(W, H) / 2, spline=False)
+            (c1, _), (c2, _) = joint_loo_forms(f, k1, k2, True, np.hypot(W, H) / 2)
             return float(c1(x)), float(c2(x))
-        return float(loo_form("k1", f, k1, True, spline=False)[0](x)), 0.0
+        return float(loo_form("k1", f, k1, True)[0](x)), 0.0
     kind = "auto" if kind == "loo_choice" else kind     # two samples: a line in 1/f either way
     if kind == "quadratic_f":
         return float(poly(f, k1, 2, "f")(x)), float(poly(f, k2, 2, "f")(x)) if np.any(k2) else 0.0
@@ -130,33 +131,6 @@ def plot(summary, path, title):
     ax.set_yscale("log")
     ax.set_ylabel("error at a held-out focal length (px)")
     finish_figure(fig, ax, title + " (solid: median, dashed: 90th percentile)", path)
-
-
-def sparse_pick(f, n):
-    """Indices of ``n`` of the sorted focal lengths ``f``: both ends and those nearest the geometric
-    spacing between them (for three: the widest, the longest, the nearest their geometric mean)."""
-    idx = []
-    for t in np.geomspace(f[0], f[-1], n):
-        idx.append(next(i for i in np.argsort(np.abs(np.log(f / t)), kind="stable") if i not in idx))
-    return sorted(idx)
-
-
-def cases_of(f):
-    """(case, kept indices, left-out indices to predict) for a lens's sorted focal lengths ``f``: every
-    interior one left out in turn ("all but one", lenses with >= 5 samples), and for lenses with
-    >= 6 samples SPARSE_COUNTS samples given, the interior rest predicted."""
-    n = len(f)
-    for i in range(1, n - 1):
-        yield "all but one", np.arange(n) != i, [i]
-    if n >= 6:
-        for count in SPARSE_COUNTS:
-            keep = np.zeros(n, bool)
-            keep[sparse_pick(f, count)] = True
-            yield str(count), keep, [i for i in range(1, n - 1) if not keep[i]]
-
-
-SPARSE_COUNTS = (2, 3, 4, 5)
-CASES = tuple(str(c) for c in SPARSE_COUNTS) + ("all but one",)
 
 
 def main(argv=None):

@@ -53,7 +53,7 @@ def make_sweep(folder, frames=FRAMES):
         images.append(np.repeat(g[:, :, None], 3, axis=2))
     video, log = Path(folder) / "sweep.mp4", Path(folder) / "sweep.csv"
     write_video(video, images, fps=25, crf=12)
-    log.write_text("frame,focal_mm\n" + "".join(f"{i},{f!r}\n" for i, f in enumerate(focals)))
+    log.write_text("frame,focal_mm\n" + "".join(f"{i},{float(f)!r}\n" for i, f in enumerate(focals)))
     return video, log
 
 

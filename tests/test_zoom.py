@@ -190,7 +190,8 @@ def test_one_and_two_samples(tmp_path):
 
 
 def test_calibrate_from_a_zoom_sweep(tmp_path):
-    """calibrate --video --focal-log: the sharpest frame in each band of the focal range, then the law."""
+    """calibrate --video --focal-log: the sharpest frame in each band of the focal range are the candidates;
+    the ends of the sweep are calibrated, then the candidates where the law is least sure."""
     from zoomcorr.perf.clips import write_video
 
     focals = np.geomspace(4.1, 43.0, 10)
@@ -208,6 +209,8 @@ def test_calibrate_from_a_zoom_sweep(tmp_path):
     cal = Calibration.load(tmp_path / "lens.json")
     assert len(cal.samples) == 5 and all(s["confident"] for s in cal.samples)
     assert "frame 3" not in [s["source"] for s in cal.samples]        # the blurred one lost to frame 2
+    assert cal.law.focal_range_mm == (focals[0], focals[-1])            # both ends of the sweep taken
+    assert cal.band is not None
     for s in cal.samples:
         assert abs(s["k1"] - PAPER_LAW.at(s["focal_mm"]).k1) < 2e-8
     assert cal.provenance["video"].endswith("sweep.mp4")

@@ -39,7 +39,7 @@ import numpy as np
 
 from ..host.errors import InputError
 from ..host.zoomkey import check_key
-from ..host.zoomlaw import ZERO, Piecewise, Polynomial, Rational, Spline, Table, ZoomLaw
+from ..host.zoomlaw import ZERO, CorrectionSpline, Piecewise, Polynomial, Rational, Spline, Table, ZoomLaw
 
 KINDS = ("table", "spline", "paper", "inverse", "rational", "auto")
 
@@ -147,6 +147,13 @@ def candidates(n, name, with_table, inverse=True):
 #: beyond (a dense sweep, whose samples are noisy) a smooth form of the leave-one-out, which averages
 #: the noise out where the spline would follow it.
 SPLINE_MAX_SAMPLES = 24
+
+
+def correction_radii(frame_size):
+    """The radii (px) a pair of k1 and k2 splines interpolates the correction at: half the frame's
+    half-diagonal and all of it."""
+    R = math.hypot((frame_size[0] - 1) / 2, (frame_size[1] - 1) / 2)
+    return (0.5 * R, R)
 
 
 def spline_by_default(n, with_table):
@@ -410,9 +417,15 @@ def fit_zoom_law(focal_mm, k1, xc, yc, kind="auto", focal_range_mm=None, centre_
                       if np.any(np.isfinite(sd)) else 1.0)
         w_c = 1.0 / np.maximum(sd, 1e-3)
     curves, choices = {}, {}
-    joint = kinds.get("k1", "auto") == "auto" and kinds.get("k2", kinds.get("k1", "auto")) == "auto" \
-        and frame_size is not None and np.any(vals[3]) and not spline_by_default(len(f), with_table)
-    if joint:
+    k1_kind, k2_kind = kinds.get("k1", "auto"), kinds.get("k2", kinds.get("k1", "auto"))
+    with_k2 = frame_size is not None and bool(np.any(vals[3]))
+    pair = with_k2 and (k1_kind == k2_kind == "spline"
+                        or (k1_kind == k2_kind == "auto" and spline_by_default(len(f), with_table)))
+    if pair:   # k1 and k2 together: splines of the correction at two radii
+        var = "1/f" if inverse else "f"
+        curves["k1"], curves["k2"] = CorrectionSpline.fit(f, vals[0], vals[3], correction_radii(frame_size), var)
+        choices["k1"] = choices["k2"] = f"correction spline({var})"
+    elif with_k2 and k1_kind == k2_kind == "auto":
         (curves["k1"], choices["k1"]), (curves["k2"], choices["k2"]) = \
             joint_loo_forms(f, vals[0], vals[3], with_table, math.hypot(*frame_size) / 2, inverse)
     for name, v in zip(("k1", "xc", "yc", "k2"), vals):

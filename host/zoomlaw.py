@@ -137,6 +137,48 @@ class Spline:
                 "variable": self.variable}
 
 
+@dataclass(frozen=True)
+class CorrectionSpline:
+    """k1 or k2 from splines (:class:`Spline`) of the correction ``r_u - r_d`` at two radii.
+
+    k1 and k2 trade off from one focal length to the next (a sample fitted with k2 and its neighbour
+    without), so splines of each coefficient on its own can pair into a correction that neither
+    neighbour has. The correction at two radii (px) is what the samples agree on: it is
+    interpolated, and (k1, k2) solved from it, exactly reproducing every sample.
+    """
+
+    focal_mm: tuple
+    radii_px: tuple
+    corrections_px: tuple       # per radius, one value per sample
+    coefficient: str = "k1"
+    variable: str = "1/f"
+    kind: str = field(default="correction_spline", init=False)
+
+    def __call__(self, f):
+        r = np.asarray(self.radii_px, np.float64)
+        d = [Spline(self.focal_mm, tuple(c), self.variable)(f) for c in self.corrections_px]
+        # 1 + k1 r^2 + k2 r^4 = r / (r + d) at both radii
+        q0, q1 = r[0] / (r[0] + d[0]) - 1, r[1] / (r[1] + d[1]) - 1
+        det = r[0] ** 2 * r[1] ** 4 - r[1] ** 2 * r[0] ** 4
+        if self.coefficient == "k1":
+            return (q0 * r[1] ** 4 - q1 * r[0] ** 4) / det
+        return (r[0] ** 2 * q1 - r[1] ** 2 * q0) / det
+
+    @classmethod
+    def fit(cls, f, k1, k2, radii_px, variable="1/f"):
+        """The (k1, k2) pair of curves through the samples."""
+        r = np.asarray(radii_px, np.float64)[:, None]
+        k1, k2 = np.asarray(k1, np.float64)[None, :], np.asarray(k2, np.float64)[None, :]
+        c = r / (1 + k1 * r * r + k2 * r ** 4) - r
+        data = (tuple(map(float, f)), tuple(map(float, radii_px)), tuple(tuple(map(float, row)) for row in c))
+        return cls(*data, "k1", variable), cls(*data, "k2", variable)
+
+    def to_dict(self):
+        return {"kind": "correction_spline", "coefficient": self.coefficient, "focal_mm": list(self.focal_mm),
+                "radii_px": list(self.radii_px), "corrections_px": [list(c) for c in self.corrections_px],
+                "variable": self.variable}
+
+
 def _end_slope(h0, h1, d0, d1):
     """PCHIP's one-sided slope at an end: a three-point estimate, kept from overshooting."""
     m = ((2 * h0 + h1) * d0 - h0 * d1) / (h0 + h1)
@@ -179,6 +221,18 @@ def curve_from_dict(d, where="curve"):
                 raise InputError(f"{where}: spline needs equal-length focal_mm (increasing, > 0 in 1/f) and "
                                  f"values, variable 'f' or '1/f'")
             return Spline(f, v, var)
+        if kind == "correction_spline":
+            f = tuple(_finite(where, "focal_mm", v) for v in d["focal_mm"])
+            r = tuple(_finite(where, "radii_px", v) for v in d["radii_px"])
+            c = tuple(tuple(_finite(where, "corrections_px", v) for v in row) for row in d["corrections_px"])
+            var, coef = d.get("variable", "1/f"), d.get("coefficient")
+            if len(r) != 2 or not 0 < r[0] < r[1] or len(c) != 2 or any(len(row) != len(f) for row in c) \
+                    or len(f) < 1 or any(b <= a for a, b in zip(f, f[1:])) or coef not in ("k1", "k2") \
+                    or var not in ("f", "1/f") or (var == "1/f" and f[0] <= 0):
+                raise InputError(f"{where}: correction_spline needs focal_mm (increasing), two radii_px "
+                                 f"(0 < r1 < r2), two rows of corrections_px, coefficient k1 or k2, variable "
+                                 f"'f' or '1/f'")
+            return CorrectionSpline(f, r, c, coef, var)
         if kind == "polynomial":
             var = d.get("variable", "f")
             if var not in ("f", "1/f"):
@@ -193,7 +247,7 @@ def curve_from_dict(d, where="curve"):
         if isinstance(exc, InputError):
             raise
         raise InputError(f"{where}: malformed {kind} curve ({type(exc).__name__}: {exc})") from None
-    raise InputError(f"{where}: unknown curve kind {kind!r}; expected table, spline, polynomial, rational or piecewise")
+    raise InputError(f"{where}: unknown curve kind {kind!r}; expected table, spline, correction_spline, polynomial, rational or piecewise")
 
 
 @dataclass

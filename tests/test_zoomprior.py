@@ -46,6 +46,28 @@ def test_the_spline_reproduces_a_law_linear_in_1_over_f_exactly():
     assert zoom(0.25) == pytest.approx(1.5)
 
 
+def test_k1_and_k2_together_follow_the_correction_and_keep_every_sample():
+    f = np.array([4.0, 6.0, 10.0, 20.0, 40.0])
+    k1 = np.array([-9e-7, -5e-7, -2.4e-7, -6e-8, 1e-8])
+    k2 = np.array([2e-13, 0.0, 4e-14, 0.0, 0.0])     # k2 kept at some focal lengths only
+    c = np.full(5, 359.5)
+    law = fit_zoom_law(f, k1, c, c, k2=k2, frame_size=(720, 576))
+    assert law.choices["k1"] == law.choices["k2"] == "correction spline(1/f)"
+    for x, a, b in zip(f, k1, k2):
+        m = law.at(x)
+        assert m.k1 == pytest.approx(a, rel=1e-9) and m.k2 == pytest.approx(b, rel=1e-9, abs=1e-24)
+    # between two samples the corner's correction stays between theirs
+    r = np.hypot(359.5, 287.5)
+    corner = lambda m: r / (1 + m.k1 * r * r + m.k2 * r ** 4) - r  # noqa: E731
+    for lo, hi in zip(f, f[1:]):
+        ends = sorted([corner(law.at(lo)), corner(law.at(hi))])
+        for x in np.linspace(lo, hi, 7)[1:-1]:
+            assert ends[0] - 1e-9 <= corner(law.at(x)) <= ends[1] + 1e-9
+    assert curve_from_dict(law.k2.to_dict()) == law.k2
+    with pytest.raises(InputError, match="correction_spline needs"):
+        curve_from_dict(dict(law.k1.to_dict(), radii_px=[300.0, 100.0]))
+
+
 def test_auto_takes_the_spline_inside_the_range_and_a_form_beyond_it():
     f = np.array([4.1, 7.8, 19.2, 43.0])
     ms = [PAPER_LAW.at(x) for x in f]

@@ -24,10 +24,12 @@ kinds as k1; a law whose samples all have k2 = 0 keeps k2 = 0):
     paper's for k1 and k2, and, when the law is used only inside the sampled
     range, the table. But inside the range and up to SPLINE_MAX_SAMPLES
     samples, k1 and k2 take the spline: on lensfun's zoom lenses it predicts
-    held-out focal lengths better than the form leave-one-out picks, from
-    three samples to all but one (``perf/lensfun_bench.py``), as
-    leave-one-out on a few samples is itself noise. A dense sweep's many
-    noisy samples get a smooth form, which averages the noise out.
+    held-out focal lengths from three to five samples much better than the
+    form leave-one-out picks (``perf/lensfun_bench.py``), as leave-one-out
+    on so few samples is itself noise. With more, estimated samples are
+    better served by a smooth form, which averages their noise out
+    (``perf/zoom_calib_bench.py``: the spline through 8-10 estimated
+    templates lowered the median error but raised the worst).
 """
 
 from __future__ import annotations
@@ -143,10 +145,10 @@ def candidates(n, name, with_table, inverse=True):
     return out
 
 
-#: Up to this many samples 'auto' takes the spline for k1 and k2 where the law stays inside their range;
-#: beyond (a dense sweep, whose samples are noisy) a smooth form of the leave-one-out, which averages
-#: the noise out where the spline would follow it.
-SPLINE_MAX_SAMPLES = 24
+#: Up to this many samples 'auto' takes the spline for k1 and k2 where the law stays inside their range
+#: (leave-one-out on so few is itself noise); from there on the form of smallest leave-one-out error,
+#: which averages the samples' noise out where the spline would follow it.
+SPLINE_MAX_SAMPLES = 6
 
 
 def correction_radii(frame_size):

@@ -293,7 +293,7 @@ def test_benchmarks_run_on_a_small_database(tmp_path):
             t = data["table"]["1920x1080"]
             assert t["profiles"] == 5 and t["k1k2"]["median_px"] <= t["k1"]["median_px"]
         elif module == "lensfun_bench":
-            assert data["lenses"] == 1 and data["summary"]["auto"]["cases"] == 3
+            assert data["lenses"] == 1 and data["summary"]["all but one"]["auto"]["cases"] == 3
         else:
             s = data["summary"]["1920x1080"]
             assert s["cases"] == 2 and s["median_rms_px"] < s["median_raw_px"]

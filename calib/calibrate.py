@@ -403,9 +403,13 @@ def plot_law(calibration, path, reference=None):
         ax.fill_between(band.x, 0, band.px, color="C0", alpha=0.3, label="band")
         ax.plot([to_law(key, s[key]) for s in good], [band.at(to_law(key, s[key])) for s in good], "o", color="C1",
                 label="samples")
+        for i, (x, _) in enumerate(uncertainty_of(calibration).suggest(2)):
+            ax.axvline(x, color="C2", ls="--", lw=0.9, label="next to shoot" if i == 0 else None)
         ax.legend(fontsize=7)
     ax.set_title(f"band: how far the correction may be off (px at {calibration.frame_size[0]}x"
                  f"{calibration.frame_size[1]})", fontsize=8)
+    ax.tick_params(labelbottom=True)
+    ax.set_xlabel(xlabel)
     axes[1, 3].axis("off")
     fig.tight_layout()
     with output_file(path, suffixes=(".png",)) as tmp:

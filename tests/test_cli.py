@@ -30,6 +30,14 @@ def test_help(cmd):
     assert r.returncode == 0 and "usage: zoomcorr" in r.stdout
 
 
+def test_a_reader_that_stops_early_is_no_error():
+    """zoomcorr ... | head: the pipe closed before the output is written ends quietly (141, as a shell's SIGPIPE)."""
+    p = subprocess.Popen([EXE, "gst-plugin-path"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    p.stdout.close()
+    err = p.stderr.read().decode()
+    assert p.wait(timeout=60) == 141 and err == ""
+
+
 def test_info_lists_devices():
     r = run("info")
     assert r.returncode == 0, r.stderr

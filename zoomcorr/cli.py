@@ -784,10 +784,15 @@ def main(argv=None):
     else:
         warnings.showwarning = _one_line_warning
     try:
-        return args.func(args)
+        rc = args.func(args)
+        sys.stdout.flush()      # here, where a closed pipe is caught, not at the interpreter's exit
+        return rc
     except KeyboardInterrupt:
         print("zoomcorr: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:   # stdout closed early (zoomcorr ... | head): the reader wanted no more
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())   # no second error at exit
+        return 141
     except (InputError, ZoomcorrError) as exc:
         if args.debug:
             raise

@@ -38,7 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from ..host.errors import InputError
-from ..host.zoomlaw import Band, Spline
+from ..host.zoomlaw import ErrorBand, Spline
 
 #: Radii of the normalised correction, fractions of the half-diagonal.
 RADII = (0.5, 1.0)
@@ -263,12 +263,12 @@ class Uncertainty:
     def band(self):
         x, px = self.grid_x, self.band_px()
         order = np.argsort(x)
-        return Band(x[order], px[order], self.frame_size)
+        return ErrorBand(x[order], px[order], self.frame_size, "1/f" if self.inverse else "f")
 
     def terms(self, x):
         """(standard deviation, disagreement) px at the law variable ``x``: the band's two variable terms."""
         order = np.argsort(self.grid_x)
-        return tuple(Band(self.grid_x[order], v[order], self.frame_size).at(x)
+        return tuple(ErrorBand(self.grid_x[order], v[order], self.frame_size, "1/f" if self.inverse else "f").at(x)
                      for v in (self.sd_px, self.disagreement_px))
 
     def after(self, x, cov=None):
@@ -491,7 +491,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description="Build the zoom-law prior from lensfun's database "
                                  "(run in the repository's root).")
     ap.add_argument("--db", help="lensfun XML file or folder (default: the system's)")
-    ap.add_argument("-o", "--output", default=f"zoomcorr/data/{PRIOR_NAME}", help="the prior file (default: %(default)s)")
+    ap.add_argument("-o", "--output", default=f"zoomcorr/data/{PRIOR_NAME}",
+                    help="the prior file (default: %(default)s)")
     ap.add_argument("--cache", metavar="PICKLE", help="keep the converted lenses in this file, and read them "
                     "from it when it exists (the conversion takes minutes)")
     args = ap.parse_args(argv)

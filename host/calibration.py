@@ -31,7 +31,7 @@ from pathlib import Path
 from .errors import InputError
 from .imageio import output_file
 from .zoomkey import check_key, check_sensor_width, convert
-from .zoomlaw import PAPER_FRAME_SIZE, PAPER_LAW, Band, ZoomLaw
+from .zoomlaw import PAPER_FRAME_SIZE, PAPER_LAW, ErrorBand, ZoomLaw
 
 SCHEMA = "zoomcorr.calibration"
 SCHEMA_VERSION = 2
@@ -124,7 +124,7 @@ class Calibration:
     sensor_width_mm : float, optional
         The sensor's width (of the calibrated frame): with it, a law keyed by
         focal length takes fields of view and the other way round.
-    band : Band, optional
+    band : ErrorBand, optional
         How far the law's correction may be off along its range (px at
         ``frame_size``): see :meth:`band_at`.
     """
@@ -134,7 +134,7 @@ class Calibration:
     samples: list = field(default_factory=list)
     provenance: dict = field(default_factory=dict)
     sensor_width_mm: float = None
-    band: Band = None
+    band: ErrorBand = None
 
     @property
     def zoom_key(self):
@@ -202,7 +202,7 @@ class Calibration:
         prov = d.get("provenance", {})
         if not isinstance(prov, dict):
             raise InputError(f"{where}.provenance must be an object")
-        band = Band.from_dict(d["band"], f"{where}.band") if d.get("band") is not None else None
+        band = ErrorBand.from_dict(d["band"], f"{where}.band") if d.get("band") is not None else None
         return cls((w, h), law, samples, prov, sensor, band)
 
     @classmethod

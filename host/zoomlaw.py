@@ -247,26 +247,29 @@ def curve_from_dict(d, where="curve"):
         if isinstance(exc, InputError):
             raise
         raise InputError(f"{where}: malformed {kind} curve ({type(exc).__name__}: {exc})") from None
-    raise InputError(f"{where}: unknown curve kind {kind!r}; expected table, spline, correction_spline, polynomial, rational or piecewise")
+    raise InputError(f"{where}: unknown curve kind {kind!r}; expected table, spline, correction_spline, "
+                     f"polynomial, rational or piecewise")
 
 
 @dataclass
-class Band:
+class ErrorBand:
     """How far a law's correction may be off along its range, px at ``frame_size``.
 
-    ``x``: law-variable values (increasing); ``px``: the band there. Made by
-    :class:`zoomcorr.calib.zoomprior.Uncertainty` from a prior learned on real
-    zoom lenses; kept in the calibration file.
+    ``x``: law-variable values (increasing); ``px``: the band there; ``variable``: what the band is
+    interpolated in between them ("1/f" for focal lengths and sensor widths, "f" for zoom positions).
+    Made by :class:`zoomcorr.calib.zoomprior.Uncertainty` from a prior learned on real zoom lenses;
+    kept in the calibration file.
     """
 
     x: np.ndarray
     px: np.ndarray
     frame_size: tuple
+    variable: str = "1/f"
 
     def at(self, x):
-        """The band at the law variable ``x`` (linear in 1/x between grid points; the ends held)."""
-        xs = np.asarray(self.x)
-        if xs[0] > 0:
+        """The band at the law variable ``x`` (linear in the band's variable between values; the ends held)."""
+        xs = np.asarray(self.x, np.float64)
+        if self.variable == "1/f":
             return float(np.interp(-1 / float(x), -1 / xs, self.px))
         return float(np.interp(float(x), xs, self.px))
 
@@ -276,19 +279,20 @@ class Band:
 
     def to_dict(self):
         return {"x": [float(v) for v in self.x], "px": [round(float(v), 4) for v in self.px],
-                "frame_size": [int(v) for v in self.frame_size]}
+                "frame_size": [int(v) for v in self.frame_size], "variable": self.variable}
 
     @classmethod
     def from_dict(cls, d, where="band"):
         try:
             x, px = np.asarray(d["x"], np.float64), np.asarray(d["px"], np.float64)
             size = tuple(int(v) for v in d["frame_size"])
+            var = d.get("variable", "1/f")
             if x.shape != px.shape or len(x) < 2 or np.any(np.diff(x) <= 0) or not np.all(np.isfinite(px)) \
-                    or len(size) != 2:
-                raise ValueError("x increasing, px finite, of one length")
+                    or len(size) != 2 or var not in ("f", "1/f") or (var == "1/f" and x[0] <= 0):
+                raise ValueError("x increasing (> 0 in 1/f), px finite, of one length, variable 'f' or '1/f'")
         except (KeyError, TypeError, ValueError) as exc:
-            raise InputError(f"{where} must be {{x, px, frame_size}}: {exc}") from None
-        return cls(x, px, size)
+            raise InputError(f"{where} must be {{x, px, frame_size, variable}}: {exc}") from None
+        return cls(x, px, size, var)
 
 
 @dataclass(frozen=True)

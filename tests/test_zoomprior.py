@@ -15,7 +15,7 @@ from zoomcorr.calib.calibrate import band_report
 from zoomcorr.calib.synth import chessboard, render_distorted
 from zoomcorr.calib.zoomfit import fit_zoom_law
 from zoomcorr.host.calibration import Calibration
-from zoomcorr.host.zoomlaw import PAPER_LAW, Band, Spline, curve_from_dict
+from zoomcorr.host.zoomlaw import PAPER_LAW, ErrorBand, Spline, curve_from_dict
 
 EXE = str(Path(sys.executable).parent / "zoomcorr")
 
@@ -164,7 +164,9 @@ def test_a_calibration_keeps_its_band(tmp_path, prior):
     with pytest.raises(InputError, match="band must be"):
         Calibration.load(tmp_path / "bad.json")
     with pytest.raises(InputError, match="band must be"):
-        Band.from_dict({"x": [1, 2]}, "band")
+        ErrorBand.from_dict({"x": [1, 2]}, "band")
+    zoom = ErrorBand(np.array([0.0, 0.5, 1.0]), np.array([1.0, 2.0, 1.0]), (720, 576), "f")
+    assert ErrorBand.from_dict(zoom.to_dict()).at(0.25) == pytest.approx(1.5)   # a zoom position: linear
 
 
 def test_a_corrupt_prior_is_one_clear_error(tmp_path):

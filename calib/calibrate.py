@@ -24,7 +24,7 @@ from ..host.zoomkey import (
 )
 from .estimate import estimate_joint
 from .zoomfit import candidates, fit_zoom_law, leave_one_out, spline_fitter
-from .zoomprior import uncertainty_of
+from .zoomprior import position, uncertainty_of
 
 
 def _reading(name, focal):
@@ -152,6 +152,8 @@ class Samples:
         self.key, self.total, self.centre, self.pattern = key, total, centre, pattern
         self.progress, self.log = progress, log or sys.stderr
         self.samples, self.size = [], None
+        #: the last :meth:`calibration`'s :class:`~zoomcorr.calib.zoomprior.Uncertainty` (None: no band)
+        self.uncertainty = None
 
     def add(self, focal, items):
         """Estimate one reading from its templates ``items`` ((name, image), ...) jointly; its sample."""
@@ -177,6 +179,7 @@ class Samples:
     def calibration(self, kind="auto", focal_range_mm=None, templates=None, sensor_width_mm=None):
         """The :class:`Calibration` of the confident samples so far, with its band."""
         key, samples = self.key, self.samples
+        self.uncertainty = None
         good = [s for s in samples if s["confident"]]
         if not good:
             raise InputError(f"none of the {len(samples)} focal lengths gave a confident estimate: "
@@ -187,8 +190,9 @@ class Samples:
         cal = Calibration(self.size, law, list(samples), {
             "tool": f"zoomcorr {__version__}", "law_kind": kind, "templates": templates or len(samples),
             "focal_lengths": len(samples), "used": len(good)}, sensor_width_mm)
-        if law.focal_range_mm[1] > law.focal_range_mm[0]:
-            cal.band = uncertainty_of(cal).band()
+        self.uncertainty = uncertainty_of(cal) if law.focal_range_mm[1] > law.focal_range_mm[0] else None
+        if self.uncertainty is not None:
+            cal.band = self.uncertainty.band()
         return cal
 
 
@@ -196,9 +200,14 @@ class Samples:
 BAND_STEP = 5
 
 
-def band_report(calibration, suggest=2):
-    """Lines for a person: the law's band along its range, and the ``suggest`` readings whose templates
-    would shrink its worst value most (:meth:`~zoomcorr.calib.zoomprior.Uncertainty.suggest`)."""
+def next_shots(calibration, count=2):
+    """The ``count`` (law variable, worst band after it) whose templates would shrink the calibration's
+    band most (:meth:`~zoomcorr.calib.zoomprior.Uncertainty.suggest`); none without a band."""
+    return uncertainty_of(calibration).suggest(count) if calibration.band is not None and count else []
+
+
+def band_report(calibration, shots=()):
+    """Lines for a person: the law's band along its range, and the next shots (:func:`next_shots`)."""
     band = calibration.band
     if band is None:
         return []
@@ -207,11 +216,9 @@ def band_report(calibration, suggest=2):
     cells = [f"{_short(law, x)} {px:.2f}" for x, px in zip(band.x[::BAND_STEP], band.px[::BAND_STEP])]
     lines = [f"band (how far the correction may be off, px at {w}x{h}): " + " | ".join(cells),
              f"  worst {wpx:.2f} px at {_short(law, wx)}"]
-    if suggest:
-        nxt = uncertainty_of(calibration).suggest(suggest)
-        if nxt:
-            lines.append("next to shoot: " + ", then ".join(
-                f"{_short(law, x)} (worst band after it {px:.2f} px)" for x, px in nxt))
+    if shots:
+        lines.append("next to shoot: " + ", then ".join(
+            f"{_short(law, x)} (worst band after it {px:.2f} px)" for x, px in shots))
     return lines
 
 
@@ -319,8 +326,6 @@ def calibrate_video(video, focal, count=SWEEP_FRAMES, progress=True, log=None, k
     no law is there yet to go by, the candidate farthest (in 1/f) from those taken. The other
     arguments are :func:`calibrate_templates`'.
     """
-    from .zoomprior import position
-
     log = log or sys.stderr
     sensor_width_mm = check_sensor_width(sensor_width_mm, "sensor width (mm)")
     frames = sweep_frames(video, focal, SWEEP_CANDIDATES * int(count), progress)
@@ -343,11 +348,11 @@ def calibrate_video(video, focal, count=SWEEP_FRAMES, progress=True, log=None, k
         take(i)
     while todo and len(taken) < count:
         try:
-            cal = samples.calibration(kind, focal_range_mm)
-        except InputError:    # no confident sample yet
-            cal = None
-        if cal is not None and cal.band is not None:
-            take(todo[uncertainty_of(cal).best_next(x[todo])[0]])
+            samples.calibration(kind, focal_range_mm)
+        except InputError:    # no confident sample yet, so no uncertainty
+            pass
+        if samples.uncertainty is not None:
+            take(todo[samples.uncertainty.best_next(x[todo])[0]])
         else:
             take(max(todo, key=lambda i: min(abs(u[i] - u[j]) for j in taken)))
     cal = samples.calibration(kind, focal_range_mm, len(taken), sensor_width_mm)
@@ -358,8 +363,9 @@ def calibrate_video(video, focal, count=SWEEP_FRAMES, progress=True, log=None, k
     return cal
 
 
-def plot_law(calibration, path, reference=None):
-    """k1(f), xc(f), yc(f): samples, the fitted law, leave-one-out residuals; PNG at ``path``."""
+def plot_law(calibration, path, reference=None, shots=()):
+    """k1(f), xc(f), yc(f): samples, the fitted law, leave-one-out residuals; the band and the next
+    ``shots`` (:func:`next_shots`); PNG at ``path``."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -403,7 +409,7 @@ def plot_law(calibration, path, reference=None):
         ax.fill_between(band.x, 0, band.px, color="C0", alpha=0.3, label="band")
         ax.plot([to_law(key, s[key]) for s in good], [band.at(to_law(key, s[key])) for s in good], "o", color="C1",
                 label="samples")
-        for i, (x, _) in enumerate(uncertainty_of(calibration).suggest(2)):
+        for i, (x, _) in enumerate(shots):
             ax.axvline(x, color="C2", ls="--", lw=0.9, label="next to shoot" if i == 0 else None)
         ax.legend(fontsize=7)
     ax.set_title(f"band: how far the correction may be off (px at {calibration.frame_size[0]}x"

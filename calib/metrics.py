@@ -48,6 +48,14 @@ def points_difference(ua, ub):
     return float(np.max(np.hypot(*(da - s * db).T)))
 
 
+def radius_difference(corrected, truth):
+    """Largest ``|s corrected - truth|`` over corresponding radii (px) at the least-squares uniform scale s:
+    the radial counterpart of :func:`points_difference`."""
+    corrected, truth = np.asarray(corrected, np.float64), np.asarray(truth, np.float64)
+    s = float(np.dot(corrected, truth) / max(np.dot(corrected, corrected), 1e-300))
+    return float(np.max(np.abs(s * corrected - truth)))
+
+
 def checkpoint_rmse(true: DivisionModel, est: DivisionModel, width, height, step=16):
     """RMSE (px) between true and estimated undistortion of a grid of checkpoints.
 

@@ -41,7 +41,17 @@ import numpy as np
 
 from ..host.errors import InputError
 from ..host.zoomkey import check_key
-from ..host.zoomlaw import ZERO, CorrectionSpline, Piecewise, Polynomial, Rational, Spline, Table, ZoomLaw
+from ..host.zoomlaw import (
+    ZERO,
+    CorrectionSpline,
+    Piecewise,
+    Polynomial,
+    Rational,
+    Spline,
+    Table,
+    ZoomLaw,
+    correction_radii,
+)
 
 KINDS = ("table", "spline", "paper", "inverse", "rational", "auto")
 
@@ -149,13 +159,6 @@ def candidates(n, name, with_table, inverse=True):
 #: (leave-one-out on so few is itself noise); from there on the form of smallest leave-one-out error,
 #: which averages the samples' noise out where the spline would follow it.
 SPLINE_MAX_SAMPLES = 6
-
-
-def correction_radii(frame_size):
-    """The radii (px) a pair of k1 and k2 splines interpolates the correction at: half the frame's
-    half-diagonal and all of it."""
-    R = math.hypot((frame_size[0] - 1) / 2, (frame_size[1] - 1) / 2)
-    return (0.5 * R, R)
 
 
 def spline_by_default(n, with_table):

@@ -28,6 +28,7 @@ error at COVERAGE of held-out focal lengths; px of the calibration's frame.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import math
 import re
@@ -38,10 +39,20 @@ from pathlib import Path
 import numpy as np
 
 from ..host.errors import InputError
-from ..host.zoomlaw import ErrorBand, Spline
+from ..host.zoomkey import to_law
+from ..host.zoomlaw import (
+    CORRECTION_RADII,
+    ErrorBand,
+    Spline,
+    coefficients_of,
+    correction_radii,
+    corrections_of,
+    half_diagonal,
+)
+from .metrics import radius_difference
 
 #: Radii of the normalised correction, fractions of the half-diagonal.
-RADII = (0.5, 1.0)
+RADII = CORRECTION_RADII
 #: Points of u (position in the range) the prior is defined on.
 GRID = 41
 #: The frame lensfun's profiles are converted at (any frame gives the same normalised curves).
@@ -54,25 +65,16 @@ KEPT_VARIANCE = 0.9999
 PRIOR_NAME = "zoom_prior.json"
 
 
-def half_diagonal(frame_size):
-    w, h = frame_size
-    return math.hypot((w - 1) / 2, (h - 1) / 2)
-
-
 def corrections(k1, k2, frame_size):
     """The correction r_u - r_d at RADII, relative to the half-diagonal: shape (n, len(RADII))."""
-    R = half_diagonal(frame_size)
-    r = np.asarray(RADII) * R
-    k1, k2 = np.atleast_1d(k1)[:, None], np.atleast_1d(k2)[:, None]
-    return (r / (1 + k1 * r * r + k2 * r ** 4) - r) / R
+    return corrections_of(np.atleast_1d(k1), np.atleast_1d(k2), correction_radii(frame_size)) \
+        / half_diagonal(frame_size)
 
 
 def coefficients(delta, frame_size):
     """(k1, k2) whose corrections at RADII are ``delta`` (relative to the half-diagonal)."""
-    R = half_diagonal(frame_size)
-    r = np.asarray(RADII) * R
-    M = np.column_stack([r * r, r ** 4])
-    return np.linalg.solve(M, r / (r + np.asarray(delta) * R) - 1)
+    d = np.asarray(delta, np.float64) * half_diagonal(frame_size)
+    return coefficients_of((d[..., 0], d[..., 1]), correction_radii(frame_size))
 
 
 def position(x, lo, hi, inverse=True):
@@ -99,6 +101,13 @@ def interpolation(u):
     A[np.arange(len(u)), j] = 1 - t
     A[np.arange(len(u)), j + 1] = t
     return A
+
+
+def observation(u):
+    """The matrix that reads both radii's corrections at positions ``u`` off a curve on the grid: rows
+    radius by radius, each sample in turn."""
+    A1 = interpolation(u)
+    return np.kron(np.eye(len(RADII)), A1)
 
 
 def lens_curve(f, k1, k2, frame_size):
@@ -163,11 +172,7 @@ class Prior:
     def load(cls, path=None):
         """The prior in ``path``, by default the package's (memoised)."""
         if path is None:
-            global _SHIPPED
-            if _SHIPPED is None:
-                from importlib import resources
-                _SHIPPED = cls.load(Path(str(resources.files("zoomcorr").joinpath("data", PRIOR_NAME))))
-            return _SHIPPED
+            return _shipped()
         p = Path(path)
         try:
             return cls.from_dict(json.loads(p.read_text()), where=str(p))
@@ -177,14 +182,10 @@ class Prior:
     def posterior(self, u, delta, noise):
         """Mean and covariance on the grid given normalised corrections ``delta`` (n, len(RADII)) at
         positions ``u`` with standard deviations ``noise`` (n,), all in the prior's normalised units."""
-        A1 = interpolation(u)
-        n, nr = len(A1), len(RADII)
-        A = np.zeros((n * nr, GRID * nr))
-        for j in range(nr):
-            A[j * n:(j + 1) * n, j * GRID:(j + 1) * GRID] = A1
+        A = observation(u)
         K = self.covariance
         KA = K @ A.T
-        S = A @ KA + np.diag(np.tile(np.asarray(noise, np.float64) ** 2, nr))
+        S = A @ KA + np.diag(np.tile(np.asarray(noise, np.float64) ** 2, len(RADII)))
         y = np.asarray(delta, np.float64).T.ravel()
         mean = self.mean + KA @ np.linalg.solve(S, y - A @ self.mean)
         return mean, K - KA @ np.linalg.solve(S, KA.T)
@@ -195,7 +196,10 @@ class Prior:
         return np.sqrt(np.maximum(np.diag(cov)[j * GRID:(j + 1) * GRID], 0))
 
 
-_SHIPPED = None
+@functools.cache
+def _shipped():
+    from importlib import resources
+    return Prior.load(Path(str(resources.files("zoomcorr").joinpath("data", PRIOR_NAME))))
 
 
 class Uncertainty:
@@ -260,29 +264,24 @@ class Uncertainty:
         shrink = sd / np.maximum(self.sd_px, 1e-12)
         return p.alpha * sd + p.beta * self.disagreement_px * shrink + p.floor * self.R
 
+    def _on_grid(self, px):
+        return ErrorBand(self.grid_x, px, self.frame_size, "1/f" if self.inverse else "f")
+
     def band(self):
-        x, px = self.grid_x, self.band_px()
-        order = np.argsort(x)
-        return ErrorBand(x[order], px[order], self.frame_size, "1/f" if self.inverse else "f")
+        return self._on_grid(self.band_px())
 
     def terms(self, x):
         """(standard deviation, disagreement) px at the law variable ``x``: the band's two variable terms."""
-        order = np.argsort(self.grid_x)
-        return tuple(ErrorBand(self.grid_x[order], v[order], self.frame_size, "1/f" if self.inverse else "f").at(x)
-                     for v in (self.sd_px, self.disagreement_px))
+        return tuple(self._on_grid(v).at(x) for v in (self.sd_px, self.disagreement_px))
 
     def after(self, x, cov=None):
         """The covariance after one more sample at the law variable ``x`` (of the samples' median noise),
         from ``cov`` (the posterior's by default)."""
         cov = self.cov if cov is None else cov
-        A1 = interpolation([position(x, *self.span, self.inverse)])[0]
-        nr = len(RADII)
-        A = np.zeros((nr, GRID * nr))
-        for j in range(nr):
-            A[j, j * GRID:(j + 1) * GRID] = A1
+        A = observation([position(x, *self.span, self.inverse)])
         CA = cov @ A.T
         noise = float(np.median(self.noise))
-        return cov - CA @ np.linalg.solve(A @ CA + noise ** 2 * np.eye(nr), CA.T)
+        return cov - CA @ np.linalg.solve(A @ CA + noise ** 2 * np.eye(len(A)), CA.T)
 
     def best_next(self, xs, cov=None):
         """Of the law-variable values ``xs``, the index of the one whose sample would shrink the band
@@ -319,8 +318,6 @@ class Uncertainty:
 
 def uncertainty_of(calibration, prior=None):
     """The :class:`Uncertainty` of a calibration's law from its confident samples."""
-    from ..host.zoomkey import to_law
-
     law = calibration.law
     good = [s for s in calibration.samples if s.get("confident")]
     key = law.key
@@ -409,8 +406,7 @@ def law_error(k1, k2, k1_true, k2_true, frame_size):
     a, b = rd / (1 + k1 * rd ** 2 + k2 * rd ** 4), rd / (1 + k1_true * rd ** 2 + k2_true * rd ** 4)
     if not (np.all(np.isfinite(a)) and np.all(a >= 0)):
         return math.inf
-    s = float(np.dot(a, b) / max(np.dot(a, a), 1e-300))
-    return float(np.max(np.abs(s * a - b)))
+    return radius_difference(a, b)
 
 
 def cross_validate(lenses, prior_of, cases=CASES):

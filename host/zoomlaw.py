@@ -11,9 +11,11 @@ position.
 
 from __future__ import annotations
 
+import bisect
 import math
 import warnings
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -106,16 +108,16 @@ class Spline:
     variable: str = "1/f"
     kind: str = field(default="spline", init=False)
 
-    def __call__(self, f):
-        f = np.asarray(f, dtype=np.float64)
+    @cached_property
+    def _pieces(self):
+        """Nodes, values, interval widths and PCHIP slopes in the spline's variable (once per curve:
+        a law is evaluated every frame)."""
         x = np.asarray(self.focal_mm, np.float64)
+        y = np.asarray(self.values, np.float64)
         if self.variable == "1/f":
-            x, f = 1.0 / x[::-1], 1.0 / f
-            y = np.asarray(self.values[::-1], np.float64)
-        else:
-            y = np.asarray(self.values, np.float64)
+            x, y = 1.0 / x[::-1], y[::-1]
         if len(x) == 1:
-            return np.full(f.shape, y[0])
+            return x, y, None, None
         h, d = np.diff(x), np.diff(y) / np.diff(x)
         m = np.empty(len(x))
         if len(x) == 2:
@@ -126,11 +128,29 @@ class Spline:
                 inner = (w1 + w2) / (w1 / d[:-1] + w2 / d[1:])
             m[1:-1] = np.where(d[:-1] * d[1:] > 0, inner, 0.0)
             m[0], m[-1] = _end_slope(h[0], h[1], d[0], d[1]), _end_slope(h[-1], h[-2], d[-1], d[-2])
-        t = np.clip(f, x[0], x[-1])
-        i = np.clip(np.searchsorted(x, t, side="right") - 1, 0, len(x) - 2)
+        return x, y, h, m
+
+    def __call__(self, f):
+        x, y, h, m = self._pieces
+        if np.ndim(f) == 0:       # one focal length (a frame's): plain floats, no array overhead
+            x, y, h, m = self._scalar_pieces
+            t = min(max(1.0 / float(f) if self.variable == "1/f" else float(f), x[0]), x[-1])
+            if h is None:
+                return y[0]
+            i = min(max(bisect.bisect_right(x, t) - 1, 0), len(x) - 2)
+        else:
+            f = np.asarray(f, dtype=np.float64)
+            if h is None:
+                return np.full(f.shape, y[0])
+            t = np.clip(1.0 / f if self.variable == "1/f" else f, x[0], x[-1])
+            i = np.clip(np.searchsorted(x, t, side="right") - 1, 0, len(x) - 2)
         s = (t - x[i]) / h[i]
         return (y[i] * (1 + 2 * s) * (1 - s) ** 2 + y[i + 1] * s * s * (3 - 2 * s)
                 + h[i] * s * (1 - s) * (m[i] * (1 - s) - m[i + 1] * s))
+
+    @cached_property
+    def _scalar_pieces(self):
+        return tuple(None if a is None else a.tolist() for a in self._pieces)
 
     def to_dict(self):
         return {"kind": "spline", "focal_mm": list(self.focal_mm), "values": list(self.values),
@@ -154,22 +174,19 @@ class CorrectionSpline:
     variable: str = "1/f"
     kind: str = field(default="correction_spline", init=False)
 
+    @cached_property
+    def _splines(self):
+        return [Spline(self.focal_mm, tuple(c), self.variable) for c in self.corrections_px]
+
     def __call__(self, f):
-        r = np.asarray(self.radii_px, np.float64)
-        d = [Spline(self.focal_mm, tuple(c), self.variable)(f) for c in self.corrections_px]
-        # 1 + k1 r^2 + k2 r^4 = r / (r + d) at both radii
-        q0, q1 = r[0] / (r[0] + d[0]) - 1, r[1] / (r[1] + d[1]) - 1
-        det = r[0] ** 2 * r[1] ** 4 - r[1] ** 2 * r[0] ** 4
-        if self.coefficient == "k1":
-            return (q0 * r[1] ** 4 - q1 * r[0] ** 4) / det
-        return (r[0] ** 2 * q1 - r[1] ** 2 * q0) / det
+        c0, c1 = (s(f) for s in self._splines)
+        k1, k2 = coefficients_of((c0, c1), self.radii_px)
+        return k1 if self.coefficient == "k1" else k2
 
     @classmethod
     def fit(cls, f, k1, k2, radii_px, variable="1/f"):
         """The (k1, k2) pair of curves through the samples."""
-        r = np.asarray(radii_px, np.float64)[:, None]
-        k1, k2 = np.asarray(k1, np.float64)[None, :], np.asarray(k2, np.float64)[None, :]
-        c = r / (1 + k1 * r * r + k2 * r ** 4) - r
+        c = corrections_of(k1, k2, radii_px).T
         data = (tuple(map(float, f)), tuple(map(float, radii_px)), tuple(tuple(map(float, row)) for row in c))
         return cls(*data, "k1", variable), cls(*data, "k2", variable)
 
@@ -177,6 +194,38 @@ class CorrectionSpline:
         return {"kind": "correction_spline", "coefficient": self.coefficient, "focal_mm": list(self.focal_mm),
                 "radii_px": list(self.radii_px), "corrections_px": [list(c) for c in self.corrections_px],
                 "variable": self.variable}
+
+
+#: Where a law's correction is described (pairs of k1 and k2 splines, the zoom-law prior): these
+#: fractions of the frame's half-diagonal.
+CORRECTION_RADII = (0.5, 1.0)
+
+
+def half_diagonal(frame_size):
+    """Distance (px) from the frame's centre to its corner pixel centres."""
+    w, h = frame_size
+    return math.hypot((w - 1) / 2, (h - 1) / 2)
+
+
+def correction_radii(frame_size):
+    """CORRECTION_RADII in px of ``frame_size``."""
+    return tuple(c * half_diagonal(frame_size) for c in CORRECTION_RADII)
+
+
+def corrections_of(k1, k2, radii_px):
+    """The correction ``r_u - r_d`` (px) at each of two radii: shape (..., 2) for k1, k2 of shape (...)."""
+    r = np.asarray(radii_px, np.float64)
+    k1, k2 = np.asarray(k1, np.float64)[..., None], np.asarray(k2, np.float64)[..., None]
+    return r / (1 + k1 * r * r + k2 * r ** 4) - r
+
+
+def coefficients_of(corrections, radii_px):
+    """(k1, k2) whose corrections at the two radii are ``corrections`` (px: a pair of numbers or arrays):
+    ``1 + k1 r^2 + k2 r^4 = r / (r + d)`` at both."""
+    (r0, r1), (c0, c1) = radii_px, corrections
+    q0, q1 = r0 / (r0 + c0) - 1, r1 / (r1 + c1) - 1
+    det = r0 ** 2 * r1 ** 4 - r1 ** 2 * r0 ** 4
+    return (q0 * r1 ** 4 - q1 * r0 ** 4) / det, (r0 ** 2 * q1 - r1 ** 2 * q0) / det
 
 
 def _end_slope(h0, h1, d0, d1):

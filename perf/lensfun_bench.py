@@ -9,7 +9,7 @@ to the others; "N given" (lenses with at least 6) gives the law only N of
 them, both ends and those nearest a geometric spacing (for three: the
 widest, the longest and the nearest their geometric mean), and predicts the
 rest. k1 and k2 are fitted with the same kind; ``auto`` is
-``fit_zoom_law``'s default (the spline), ``loo_choice`` the form of
+``fit_zoom_law``'s default (the spline up to 6 samples), ``loo_choice`` the form of
 smallest leave-one-out error (the default before the spline). The error is measured against
 the lens itself: the largest difference over the frame between the radius
 the law's model corrects to and the true undistorted radius of the left-out
@@ -44,6 +44,7 @@ from ..calib.importers import (
     lensfun_lenses,
     lensfun_unit,
 )
+from ..calib.metrics import radius_difference
 from ..calib.zoomfit import fit_zoom_law, joint_loo_forms, loo_form, poly
 from ..calib.zoomprior import CASES, cases_of
 from ..host.errors import InputError
@@ -93,12 +94,6 @@ def true_radii(model, params, rd):
     """The undistorted radius (px) of each distorted radius ``rd`` under a lensfun profile at W x H."""
     unit = lensfun_unit(W, H)
     return invert_radial(lambda r: lensfun_forward(model, params, r), rd / unit) * unit
-
-
-def error_up_to_scale(corrected, truth):
-    """Largest |s corrected - truth| (px) at the least-squares uniform scale s."""
-    s = float(np.dot(corrected, truth) / max(np.dot(corrected, corrected), 1e-300))
-    return float(np.max(np.abs(s * corrected - truth)))
 
 
 def lensfun_prediction(dist, f, keep, x, rd):
@@ -166,8 +161,10 @@ def main(argv=None):
         used += 1
         samples += len(models)
         with_k2 += int(np.sum(k2 != 0))
-        for case, keep, left_out in cases_of(f):
-            lens_count[case] += case != "all but one" or left_out == [1]
+        cases = list(cases_of(f))
+        for case in {c for c, _, _ in cases}:
+            lens_count[case] += 1
+        for case, keep, left_out in cases:
             for kind in KINDS:
                 for i in left_out:
                     errors[case][kind].append(case_error(kind, dist, f, k1, k2, keep, i, models, truths, rd))
@@ -193,15 +190,15 @@ def case_error(kind, dist, f, k1, k2, keep, i, models, truths, rd):
     the kind does not apply (lensfun's spline of a lens that mixes profile kinds)."""
     try:
         if kind == "floor":
-            return error_up_to_scale(rd / models[i].denominator(rd * rd), truths[i])
+            return radius_difference(rd / models[i].denominator(rd * rd), truths[i])
         if kind == "lensfun":
             pred = lensfun_prediction(dist, f, keep, f[i], rd)
-            return None if pred is None else error_up_to_scale(pred, truths[i])
+            return None if pred is None else radius_difference(pred, truths[i])
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             a, b = predict(kind, f[keep], k1[keep], k2[keep], f[i])
         den = 1 + a * rd ** 2 + b * rd ** 4
-        return error_up_to_scale(rd / den, truths[i]) if np.all(den > 0) else float("inf")
+        return radius_difference(rd / den, truths[i]) if np.all(den > 0) else float("inf")
     except (InputError, np.linalg.LinAlgError, ValueError):
         return float("inf")
 

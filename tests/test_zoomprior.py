@@ -34,6 +34,7 @@ def test_the_spline_passes_through_its_samples_and_keeps_their_shape():
         d = np.diff(seg)
         assert np.all(d >= -1e-12) or np.all(d <= 1e-12)
     assert s(3.0) == pytest.approx(v[0]) and s(80.0) == pytest.approx(v[-1])   # ends held
+    assert [s(x) for x in fs[::97]] == pytest.approx(ys[::97], rel=1e-12)     # one focal length as many
     assert curve_from_dict(s.to_dict()) == s
 
 
@@ -194,7 +195,7 @@ def test_cli_calibrate_from_three_templates_prints_the_band_and_the_next_shots(t
     assert out[2].startswith("  worst ") and out[3].startswith("next to shoot: ") and ", then " in out[3]
     cal = Calibration.load(tmp_path / "lens.json")
     assert cal.law.choices["k1"] == "spline(1/f)" and cal.band is not None
-    assert band_report(cal, 0) == out[1:3]
+    assert band_report(cal) == out[1:3]
     r = subprocess.run([EXE, "calibrate", *args, "-o", str(tmp_path / "x.json"), "--suggest", "two"],
                        capture_output=True, text=True)
     assert r.returncode == 2 and "expected a count of 0 or more, got 'two'" in r.stderr

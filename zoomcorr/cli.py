@@ -167,7 +167,7 @@ def cmd_pipe(args):
 def cmd_calibrate(args):
     from pathlib import Path
 
-    from .calib.calibrate import band_report, calibrate_templates, plot_law
+    from .calib.calibrate import band_report, calibrate_templates, next_shots, plot_law
     from .host.imageio import read_image
 
     out = _check_json_output(args.output)
@@ -188,11 +188,12 @@ def cmd_calibrate(args):
         cal = calibrate_templates([(name, read_image(p), f) for name, p, f in items], **options)
     cal.save(out)
     plot = Path(args.plot) if args.plot else out.with_suffix(".png")
-    plot_law(cal, plot)
+    shots = next_shots(cal, args.suggest)
+    plot_law(cal, plot, shots=shots)
     used = sum(1 for s in cal.samples if s["confident"])
     print(f"{out}: law {cal.law.choices} from {used} of {len(cal.samples)} templates, "
           f"{cal.law.describe_range()}; plot {plot}")
-    for line in band_report(cal, args.suggest):
+    for line in band_report(cal, shots):
         print(line)
     return 0
 
@@ -284,7 +285,8 @@ def _add_law(p):
 
     p.add_argument("--law", default="auto", choices=("auto", *(k for k in KINDS if k != "auto")),
                    help="zoom law kind (default auto: for k1 and k2 the spline where the law stays inside "
-                        "the templates' range, else the forms with the smallest leave-one-out error; "
+                        "the templates' range and they are at most 6, else the forms with the smallest "
+                        "leave-one-out error; "
                         "table: linear between the samples; spline: shape-preserving cubic in 1/f; paper: "
                         "eqs. 15-17; inverse: polynomials in 1/f; rational: a / (f + b)^2 + c)")
 

@@ -69,22 +69,29 @@ def fast_atan2(y, x):
 
 
 def undistorted_edges(pts, model, frame):
-    """Undistorted (x - ox, y - oy), normal angle beta in [0, pi), validity, and 1 + k1 r_d^2 + k2 r_d^4."""
-    d = pts[:, :2] - model.centre
-    den = model.denominator(np.sum(d * d, axis=1))
+    """Undistorted (x - ox, y - oy), normal angle beta in [0, pi), validity, and 1 + k1 r_d^2 + k2 r_d^4.
+
+    Points at or beyond the model's pole (not valid) get NaN. The normals transform as
+    :meth:`~zoomcorr.host.model.DivisionModel.undistort_normals` (``J = g I + h d d^T``); the
+    arithmetic runs on the columns, not on (N, 2) arrays.
+    """
+    px, py, qx, qy = (pts[:, j] for j in range(4))
+    dx, dy = px - model.xc, py - model.yc
+    r2 = dx * dx + dy * dy
+    den = model.denominator(r2)
     valid = den > 0
-    u = np.full((len(pts), 2), np.nan)
-    n = np.full((len(pts), 2), np.nan)
-    if valid.any():
-        u[valid] = model.undistort_points(pts[valid, :2])
-        n[valid] = model.undistort_normals(pts[valid, :2], pts[valid, 2:])
-    beta = fast_atan2(n[:, 1], n[:, 0])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        g = np.where(valid, 1.0 / den, np.nan)
+        x = model.xc + dx / np.where(valid, den, np.nan) - frame.ox
+        y = model.yc + dy / np.where(valid, den, np.nan) - frame.oy
+        h = -2.0 * (model.k1 + 2.0 * model.k2 * r2) * g * g
+        f = h * (dx * qx + dy * qy) / (g + h * r2)
+        mx, my = qx - f * dx, qy - f * dy
+        norm = np.sqrt(mx * mx + my * my)
+        beta = fast_atan2(my / norm, mx / norm)
     beta = np.where(beta < 0, beta + np.pi, beta)
     beta = np.where(beta >= np.pi, beta - np.pi, beta)
-    x, y = u[:, 0] - frame.ox, u[:, 1] - frame.oy
     return x, y, beta, valid, den
-
-
 
 
 @functools.lru_cache(maxsize=8)

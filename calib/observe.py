@@ -181,7 +181,8 @@ def observe(image, name="", centre="auto", config: SearchConfig = DEFAULT_CONFIG
     refs = [r for r in refs if not at_edge(r[0].model, w, h)] or refs[-1:]
     best_rms = min(r.residual_rms for r, _ in refs)
     ref, f = max((r for r in refs if r[0].residual_rms <= REFINE_RMS_FACTOR * best_rms), key=lambda r: r[0].inliers)
-    ref = refine(edges, ref.model, config, fit_centre=f, centre_window=CENTRE_WINDOW, rounds=2)
+    ref = refine(edges, ref.model, config, fit_centre=f, centre_window=CENTRE_WINDOW, rounds=2,
+                 first_groups=ref.groups)
     o.search_model, o.search_votes = res.model.scaled(sx, sy), res.votes
     o.levels, o.candidates = res.levels, res.candidates
     o.set_edge_groups(ref.groups)

@@ -76,8 +76,11 @@ def group_points(edges: Edges, model: DivisionModel, config: SearchConfig, min_p
     # group is one connected edge.
     out = np.full(len(groups), -1)
     n_out = 0
+    # each line's points in index order, from one stable sort
+    by_line = np.argsort(groups, kind="stable")
+    ends = np.searchsorted(groups[by_line], np.arange(len(lines) + 1), side="left")
     for q in range(len(lines)):
-        idx = np.flatnonzero(groups == q)
+        idx = by_line[ends[q]:ends[q + 1]]
         if len(idx) < min_points:
             continue
         t = -x[idx] * math.sin(lines[q, 0]) + y[idx] * math.cos(lines[q, 0])
@@ -101,9 +104,10 @@ MERGE_ANGLE_DEG = 1.0
 
 
 def moments(p):
-    """(n, sum x, sum y, sum xx, sum xy, sum yy) of points ``p``."""
+    """[n, sum x, sum y, sum xx, sum xy, sum yy] of points ``p``, as Python floats (:func:`line_fit`
+    runs on them in loops, where NumPy scalars cost more than the arithmetic)."""
     x, y = p[:, 0], p[:, 1]
-    return np.array([len(p), x.sum(), y.sum(), (x * x).sum(), (x * y).sum(), (y * y).sum()])
+    return [float(len(p)), float(x.sum()), float(y.sum()), float((x * x).sum()), float((x * y).sum()), float((y * y).sum())]
 
 
 def line_fit(mom):
@@ -135,9 +139,9 @@ def merge_collinear(u, groups):
     mom = np.zeros((n, 6))
     np.add.at(mom, groups[sel], np.column_stack([np.ones(sel.sum()), u[sel, 0], u[sel, 1], u[sel, 0] ** 2,
                                                   u[sel, 0] * u[sel, 1], u[sel, 1] ** 2]))
-    angle = np.array([line_fit(m)[1] for m in mom])
+    acc = mom.tolist()   # Python floats: line_fit runs in the loops below
+    angle = np.array([line_fit(m)[1] for m in acc])
     parent = list(range(n))
-    acc = {q: mom[q].copy() for q in range(n)}
 
     def root(q):
         while parent[q] != q:
@@ -152,7 +156,7 @@ def merge_collinear(u, groups):
             ra, rb = root(a), root(b)
             if ra == rb:
                 continue
-            both = acc[ra] + acc[rb]
+            both = [p + q for p, q in zip(acc[ra], acc[rb])]
             if line_fit(both)[0] <= MERGE_RMS_PX:
                 parent[rb] = ra
                 acc[ra] = both
@@ -183,47 +187,103 @@ def _split_by_polarity(seg, polarity, u, min_points):
     return [seg] if len(seg) >= min_points else []
 
 
+class Straightness:
+    """Straightness residuals of fixed points on known lines, for one model or several.
+
+    The residual of a point is its signed distance to the total-least-squares
+    line of its group, both undistorted, divided by the map's stretch across
+    the line there (so in distorted px). The lines are refitted for every
+    model. Distances to a fitted line do not depend on where the undistorted
+    points sit, so the centre is not added back.
+
+    Parameters
+    ----------
+    points : ndarray (N, 2)
+        Distorted points, px.
+    groups : ndarray of int (N,)
+        The line of each point, 0 .. n_groups - 1.
+    n_groups : int
+    """
+
+    def __init__(self, points, groups, n_groups):
+        p = np.asarray(points, dtype=np.float64)
+        self.points, self.x, self.y = p, np.ascontiguousarray(p[:, 0]), np.ascontiguousarray(p[:, 1])
+        self.groups, self.n_groups = np.asarray(groups), int(n_groups)
+        self.count = np.bincount(self.groups, minlength=self.n_groups).astype(np.float64)
+
+    def __call__(self, model: DivisionModel):
+        """The residuals (N,) under ``model``."""
+        return self._one(model.k1, model.k2, model.xc, model.yc)
+
+    def of(self, coefficients):
+        """The residuals (M, N) under M models, rows of (k1, k2, xc, yc).
+
+        One model at a time: arrays of one row stay small enough for the
+        allocator's free lists, where stacked rows cost page faults."""
+        return np.array([self._one(*c) for c in np.asarray(coefficients, dtype=np.float64)])
+
+    def _one(self, k1, k2, xc, yc):
+        g_, n = self.groups, self.n_groups
+        dx0, dy0 = self.x - xc, self.y - yc
+        r2 = dx0 * dx0 + dy0 * dy0
+        denom = 1.0 + r2 * (k1 + k2 * r2)
+        if not (denom > 0).all():
+            DivisionModel(k1, xc, yc, k2).undistort_points(self.points)   # raises its DomainError
+        g = 1.0 / denom
+        ux, uy = dx0 * g, dy0 * g
+        dx = ux - (np.bincount(g_, ux, n) / self.count)[g_]
+        dy = uy - (np.bincount(g_, uy, n) / self.count)[g_]
+        sxx, syy, sxy = np.bincount(g_, dx * dx, n), np.bincount(g_, dy * dy, n), np.bincount(g_, dx * dy, n)
+        # normal of the TLS line: eigenvector of the smaller eigenvalue of the scatter
+        theta = 0.5 * np.arctan2(2 * sxy, sxx - syy) + np.pi / 2
+        nx, ny = np.cos(theta)[g_], np.sin(theta)[g_]
+        dist = dx * nx + dy * ny
+        # stretch of the map across the line at the point: |J n|, J = g I + h d d^T, so
+        # |J n|^2 = g^2 + (d.n)^2 h (2 g + h r^2)
+        h = -2.0 * (k1 + 2.0 * k2 * r2) * g * g
+        dn = dx0 * nx + dy0 * ny
+        return dist / np.sqrt(g * g + dn * dn * h * (2.0 * g + h * r2))
+
+
 def straightness_residuals(points, groups, model: DivisionModel, n_groups):
-    """Signed distance (distorted px) of each point to its group's fitted line, after undistortion."""
-    u = model.undistort_points(points)
-    cnt = np.bincount(groups, minlength=n_groups).astype(float)
-    mx = np.bincount(groups, u[:, 0], n_groups) / cnt
-    my = np.bincount(groups, u[:, 1], n_groups) / cnt
-    dx, dy = u[:, 0] - mx[groups], u[:, 1] - my[groups]
-    sxx = np.bincount(groups, dx * dx, n_groups)
-    syy = np.bincount(groups, dy * dy, n_groups)
-    sxy = np.bincount(groups, dx * dy, n_groups)
-    # normal of the TLS line: eigenvector of the smaller eigenvalue of the scatter
-    theta = 0.5 * np.arctan2(2 * sxy, sxx - syy) + np.pi / 2
-    nx, ny = np.cos(theta)[groups], np.sin(theta)[groups]
-    dist = dx * nx + dy * ny
-    # stretch of the map across the line at the point: |J n|, J = g I + h d d^T
-    d = points - model.centre
-    r2 = np.sum(d * d, axis=1)
-    g = 1.0 / model.denominator(r2)
-    h = -2.0 * (model.k1 + 2.0 * model.k2 * r2) * g * g
-    dn = d[:, 0] * nx + d[:, 1] * ny
-    jx, jy = g * nx + h * dn * d[:, 0], g * ny + h * dn * d[:, 1]
-    return dist / np.hypot(jx, jy)
+    """Signed distance (distorted px) of each point to its group's fitted line, after undistortion
+    (:class:`Straightness`, once)."""
+    return Straightness(points, groups, n_groups)(model)
 
 
 def _parameterisation(start: DivisionModel, fit_centre, fit_k2, R):
-    """theta <-> model: k1 R^2, [k2 R^4], [xc / R, yc / R] (all of order 1)."""
-    def model_of(theta):
-        k2 = theta[1] / R ** 4 if fit_k2 else start.k2
-        c = theta[-2:] * R if fit_centre else (start.xc, start.yc)
-        return DivisionModel(theta[0] / R ** 2, c[0], c[1], k2)
+    """theta <-> coefficients (k1, k2, xc, yc): theta is k1 R^2, [k2 R^4], [xc / R, yc / R] (all of order 1).
+
+    Returns theta, ``coefficients(thetas)`` (rows of theta to rows of coefficients) and ``model_of(theta)``.
+    """
+    def coefficients(t):
+        t = np.atleast_2d(t)
+        out = np.tile([start.k1, start.k2, start.xc, start.yc], (len(t), 1))
+        out[:, 0] = t[:, 0] / R ** 2
+        if fit_k2:
+            out[:, 1] = t[:, 1] / R ** 4
+        if fit_centre:
+            out[:, 2:] = t[:, -2:] * R
+        return out
+
+    def model_of(t):
+        k1, k2, xc, yc = coefficients(t)[0]
+        return DivisionModel(k1, xc, yc, k2)
 
     theta = [start.k1 * R ** 2] + ([start.k2 * R ** 4] if fit_k2 else []) \
         + ([start.xc / R, start.yc / R] if fit_centre else [])
-    return np.array(theta), model_of
+    return np.array(theta), coefficients, model_of
+
+
+def _steps(theta):
+    """The forward-difference steps of each parameter."""
+    return 1e-7 * np.maximum(1.0, np.abs(theta))
 
 
 def _jacobian(fun, theta, base):
     """Forward differences of ``fun`` at ``theta`` (``base = fun(theta)``), one column per parameter."""
     J = np.empty(base.shape + (len(theta),))
-    for k in range(len(theta)):
-        step = 1e-7 * max(1.0, abs(theta[k]))
+    for k, step in enumerate(_steps(theta)):
         tp = theta.copy()
         tp[k] += step
         J[..., k] = (fun(tp) - base) / step
@@ -241,7 +301,7 @@ def robust_cost(edges: Edges, groups, model: DivisionModel, huber=1.0):
 
 def refine(edges: Edges, start: DivisionModel, config: SearchConfig = DEFAULT_CONFIG, fit_centre=True,
            rounds=3, iterations=30, huber=1.0, max_k1_fraction=0.98, centre_window=0.2, fit_k2=False,
-           groups=None, max_fit_points=8000):
+           groups=None, max_fit_points=8000, first_groups=None):
     """Levenberg-Marquardt fit of (k1[, k2][, xc, yc]) that straightens the inlier edges.
 
     Parameters
@@ -271,6 +331,10 @@ def refine(edges: Edges, start: DivisionModel, config: SearchConfig = DEFAULT_CO
     max_fit_points : int
         The fit uses at most this many inliers (every k-th); the covariance
         is scaled to all of them.
+    first_groups : ndarray of int, optional
+        The point groups under ``start`` where the caller has them (the
+        ``groups`` of an earlier refinement that ended at ``start``): the
+        first round starts from them instead of forming them again.
 
     Returns
     -------
@@ -286,13 +350,13 @@ def refine(edges: Edges, start: DivisionModel, config: SearchConfig = DEFAULT_CO
             return abs(m.k1) < max_k1_fraction * m.k1_limit(w, h)
         return m.radial_limit() > m.r_max(w, h) / math.sqrt(max_k1_fraction)
 
-    theta, model_of = _parameterisation(start, fit_centre, fit_k2, R)
+    theta, coefficients, model_of = _parameterisation(start, fit_centre, fit_k2, R)
     model = start
     fixed = groups is not None
     if fixed:
         rounds = 1
     else:
-        groups = group_points(edges, model, config)
+        groups = group_points(edges, model, config) if first_groups is None else first_groups
     info = (0, np.inf)
     for rnd in range(rounds):
         sel = groups >= 0
@@ -307,15 +371,22 @@ def refine(edges: Edges, start: DivisionModel, config: SearchConfig = DEFAULT_CO
         if np.bincount(grp, minlength=n_groups).min() < 3:
             pts, grp, thin = edges.points[sel], groups[sel], 1
 
-        def residuals(t, pts=pts, grp=grp, n_groups=n_groups):
-            return straightness_residuals(pts, grp, model_of(t), n_groups)
+        plan = Straightness(pts, grp, n_groups)
+
+        def residuals(t):
+            return plan.of(coefficients(t))[0]
+
+        def jacobian(t, base):
+            # every parameter's forward difference in one evaluation of the plan
+            steps = _steps(t)
+            return ((plan.of(coefficients(t + np.diag(steps))) - base) / steps[:, None]).T
 
         lam = 1e-3
         r = residuals(theta)
         for _ in range(iterations):
             wgt = np.where(np.abs(r) <= huber, 1.0, huber / np.maximum(np.abs(r), 1e-12))
             cost = np.sum(wgt * r * r)
-            J = _jacobian(residuals, theta, r)
+            J = jacobian(theta, r)
             A = J.T @ (wgt[:, None] * J)
             g = J.T @ (wgt * r)
             improved = False

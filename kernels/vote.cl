@@ -92,6 +92,17 @@ inline float fast_atan2(float y, float x)
     return y < 0.f ? -a : a;
 }
 
+/* The flat Hough bin of (x, y) in beta bin b (cos, sin of its centre
+ * angle): floor((rho + rho_max) / rho_step), a truncation where >= 0; -1
+ * outside the rho range. */
+inline int rho_bin(float x, float y, int b, float c, float s, float rho_max, float rho_step, int n_rho)
+{
+    const float rho = x * c + y * s;
+    const float fr = (rho + rho_max) / rho_step;
+    const int br = (int)fr;
+    return fr >= 0.f && br < n_rho ? b * n_rho + br : -1;
+}
+
 /* Sum of the 3x3 bins around (b, r), the beta axis wrapped. */
 inline int box_sum(__global const int *acc, int b, int r, int n_beta, int n_rho)
 {
@@ -150,42 +161,37 @@ void vote_candidates(__global const float4 *pts, int n_pts,
         /* 1. Undistort points and normals; each point votes in the beta bin
          * of its own normal and the two beside it (the orientation
          * restriction), rho computed at each bin's centre angle. Bins are
-         * kept per point in the order (own, own - 1, own + 1). */
+         * kept per point in the order (own, own - 1, own + 1). Written
+         * without branches or a private array, so that the compiler can
+         * vectorise the loop. */
         for (int i = lid; i < n_pts; i += WG) {
-            const float4 u = undistort_edge(pts[i], cand.x, cand.y, cand.z);
-            int vb[3] = {-1, -1, -1};
-            float beta = 0.f, valid = 0.f;
+            const float4 p = pts[i];
+            const float4 u = undistort_edge(p, cand.x, cand.y, cand.z);
             const float x = u.x - ox, y = u.y - oy;
-            if (u.x == u.x) {   /* not NaN (beyond the pole) */
-                /* 1 + k1 r_d^2: converts distances at this point back to
-                 * distorted pixels (see step 4) */
-                const float ddx = pts[i].x - cand.y, ddy = pts[i].y - cand.z;
-                valid = 1.f + cand.x * (ddx * ddx + ddy * ddy);
-                beta = fast_atan2(u.w, u.z);
-                if (beta < 0.f) beta += PI_F;
-                if (beta >= PI_F) beta -= PI_F;
-                const int bb = MIN_((int)(beta / beta_step), n_beta - 1);
-                for (int o = 0; o < 3; ++o) {
-                    int b = o == 0 ? bb : (o == 1 ? bb - 1 : bb + 1);
-                    b = b < 0 ? b + n_beta : (b >= n_beta ? b - n_beta : b);
-                    const float rho = x * bin_cos[b] + y * bin_sin[b];
-                    /* floor((rho + rho_max) / rho_step), in range: truncation where >= 0 */
-                    const float fr = (rho + rho_max) / rho_step;
-                    const int br = (int)fr;
-                    if (fr >= 0.f && br < n_rho) {
-                        const int bin = b * n_rho + br;
-                        vb[o] = bin;
-#if !SERIAL_HISTOGRAM
-                        if (ATOMIC_INC(&acc[bin]) == hot_votes - 1) {
-                            const int k = ATOMIC_INC(&n_hot);
-                            if (k < MAX_HOT) hot[k] = bin;
-                        }
-#endif
-                    }
-                }
-            }
+            /* not NaN (beyond the pole); 1 + k1 r_d^2 converts distances at
+             * this point back to distorted pixels (see step 4) */
+            const bool ok = u.x == u.x;
+            const float ddx = p.x - cand.y, ddy = p.y - cand.z;
+            const float valid = ok ? 1.f + cand.x * (ddx * ddx + ddy * ddy) : 0.f;
+            float beta = ok ? fast_atan2(u.w, u.z) : 0.f;
+            beta = beta < 0.f ? beta + PI_F : beta;
+            beta = beta >= PI_F ? beta - PI_F : beta;
+            const int bb = MIN_((int)(beta / beta_step), n_beta - 1);
+            const int bm = bb == 0 ? n_beta - 1 : bb - 1, bp = bb == n_beta - 1 ? 0 : bb + 1;
+            const int4 vb = ok ? (int4)(rho_bin(x, y, bb, bin_cos[bb], bin_sin[bb], rho_max, rho_step, n_rho),
+                                        rho_bin(x, y, bm, bin_cos[bm], bin_sin[bm], rho_max, rho_step, n_rho),
+                                        rho_bin(x, y, bp, bin_cos[bp], bin_sin[bp], rho_max, rho_step, n_rho), -1)
+                               : (int4)(-1);
             upts[i] = (float4)(x, y, beta, valid);
-            ubin[i] = (int4)(vb[0], vb[1], vb[2], -1);
+            ubin[i] = vb;
+#if !SERIAL_HISTOGRAM
+            const int bs[3] = {vb.x, vb.y, vb.z};
+            for (int o = 0; o < 3; ++o)
+                if (bs[o] >= 0 && ATOMIC_INC(&acc[bs[o]]) == hot_votes - 1) {
+                    const int k = ATOMIC_INC(&n_hot);
+                    if (k < MAX_HOT) hot[k] = bs[o];
+                }
+#endif
         }
         barrier(CLK_GLOBAL_MEM_FENCE | CLK_LOCAL_MEM_FENCE);
 #if SERIAL_HISTOGRAM
@@ -218,19 +224,43 @@ void vote_candidates(__global const float4 *pts, int n_pts,
         for (int k = lid; k < nh; k += WG) {
             const int j = hot[k];
             const int b = j / n_rho, r = j % n_rho;
-            const int v = box_sum(acc, b, r, n_beta, n_rho);
-            if (v < min_votes) continue;
+            int v;
             bool is_max = true;
-            for (int db = -1; db <= 1 && is_max; ++db)
-                for (int dr = -1; dr <= 1; ++dr) {
-                    if (db == 0 && dr == 0) continue;
-                    const int nj = hough_neighbour(b, r, db, dr, n_beta, n_rho);
-                    if (nj < 0) continue;
-                    const int u = box_sum(acc, nj / n_rho, nj % n_rho, n_beta, n_rho);
-                    if (u > v || (u == v && nj < j)) { is_max = false; break; }
+            if (b >= 2 && b < n_beta - 2 && r >= 2 && r < n_rho - 2) {
+                /* two bins or more from every edge: the 5x5 block around the
+                 * bin gives its box sum and its neighbours' (each row's sums
+                 * of three taken once; nothing wraps, so a neighbour's index
+                 * is below j exactly where it lies before the bin) */
+                int h[5][3];
+                for (int i = 0; i < 5; ++i) {
+                    __global const int *row = acc + j + (i - 2) * n_rho - 2;
+                    const int a0 = row[0], a1 = row[1], a2 = row[2], a3 = row[3], a4 = row[4];
+                    h[i][0] = a0 + a1 + a2;
+                    h[i][1] = a1 + a2 + a3;
+                    h[i][2] = a2 + a3 + a4;
                 }
+                v = h[1][1] + h[2][1] + h[3][1];
+                if (v < min_votes) continue;
+                for (int db = -1; db <= 1; ++db)
+                    for (int dr = -1; dr <= 1; ++dr) {
+                        const int u = h[db + 1][dr + 1] + h[db + 2][dr + 1] + h[db + 3][dr + 1];
+                        const bool before = db < 0 || (db == 0 && dr < 0);
+                        if (u > v || (u == v && before)) is_max = false;
+                    }
+            } else {
+                v = box_sum(acc, b, r, n_beta, n_rho);
+                if (v < min_votes) continue;
+                for (int db = -1; db <= 1 && is_max; ++db)
+                    for (int dr = -1; dr <= 1; ++dr) {
+                        if (db == 0 && dr == 0) continue;
+                        const int nj = hough_neighbour(b, r, db, dr, n_beta, n_rho);
+                        if (nj < 0) continue;
+                        const int u = box_sum(acc, nj / n_rho, nj % n_rho, n_beta, n_rho);
+                        if (u > v || (u == v && nj < j)) { is_max = false; break; }
+                    }
+            }
             if (is_max) {
-                const int p = atomic_inc(&n_peaks);
+                const int p = ATOMIC_INC(&n_peaks);
                 if (p < MAX_PEAKS) { peak_bin[p] = j; peak_val[p] = v; }
             }
         }

@@ -68,8 +68,8 @@ def group_points(edges: Edges, model: DivisionModel, config: SearchConfig, min_p
     member = line_membership(bins, peaks, config, frame)
     votes = line_votes(x, y, beta, member, lines, config, scale)
     groups = np.where(votes > 0, member, -1)
-    d = edges.points - model.centre
-    r2 = np.sum(d * d, axis=1)
+    dx, dy = edges.points[:, 0] - model.xc, edges.points[:, 1] - model.yc
+    r2 = dx * dx + dy * dy
     stretch = np.maximum(1 / model.denominator(r2), model.radial_stretch(r2))
     # A Hough line can gather separate segments that only look collinear
     # under a wrong model; split each group at gaps along the line so that a
@@ -136,11 +136,13 @@ def merge_collinear(u, groups):
     if n < 2:
         return groups
     sel = groups >= 0
-    mom = np.zeros((n, 6))
-    np.add.at(mom, groups[sel], np.column_stack([np.ones(sel.sum()), u[sel, 0], u[sel, 1], u[sel, 0] ** 2,
-                                                  u[sel, 0] * u[sel, 1], u[sel, 1] ** 2]))
+    g, ux, uy = groups[sel], u[sel, 0], u[sel, 1]
+    mom = np.column_stack([np.bincount(g, v, n) for v in (np.ones(len(g)), ux, uy, ux * ux, ux * uy, uy * uy)])
     acc = mom.tolist()   # Python floats: line_fit runs in the loops below
     angle = np.array([line_fit(m)[1] for m in acc])
+    # the groups within MERGE_ANGLE_DEG of each (directions wrap at pi)
+    diff = np.abs(angle[:, None] - angle[None, :])
+    near = [np.flatnonzero(row).tolist() for row in np.minimum(diff, math.pi - diff) < math.radians(MERGE_ANGLE_DEG)]
     parent = list(range(n))
 
     def root(q):
@@ -149,10 +151,8 @@ def merge_collinear(u, groups):
             q = parent[q]
         return q
 
-    tol = math.radians(MERGE_ANGLE_DEG)
-    for a in np.argsort(-mom[:, 0]):   # longest groups first
-        diff = np.abs(angle - angle[a])
-        for b in np.flatnonzero(np.minimum(diff, math.pi - diff) < tol):
+    for a in np.argsort(-mom[:, 0]).tolist():   # longest groups first
+        for b in near[a]:
             ra, rb = root(a), root(b)
             if ra == rb:
                 continue
@@ -299,6 +299,10 @@ def robust_cost(edges: Edges, groups, model: DivisionModel, huber=1.0):
     return float(np.sum(np.where(a <= huber, r * r, 2 * huber * a - huber * huber))), int(sel.sum())
 
 
+#: The fit stops where a step would lower the (weighted) cost by under this fraction of it.
+CONVERGED = 1e-10
+
+
 def refine(edges: Edges, start: DivisionModel, config: SearchConfig = DEFAULT_CONFIG, fit_centre=True,
            rounds=3, iterations=30, huber=1.0, max_k1_fraction=0.98, centre_window=0.2, fit_k2=False,
            groups=None, max_fit_points=8000, first_groups=None):
@@ -398,6 +402,10 @@ def refine(edges: Edges, start: DivisionModel, config: SearchConfig = DEFAULT_CO
                 except np.linalg.LinAlgError:
                     lam *= 10
                     continue
+                # converged: the linearised cost says even the damped step gains next to nothing
+                # (trying it, and nine more ever shorter, would cost evaluations for rounding noise)
+                if -(2 * g @ delta + delta @ A @ delta) <= CONVERGED * cost:
+                    break
                 cand = theta + delta
                 if allowed(model_of(cand)):
                     rc = residuals(cand)

@@ -184,20 +184,27 @@ def estimate_joint(images, centre="auto", config: SearchConfig = DEFAULT_CONFIG,
     use = [o for o in obs if o.lines >= 1]
     per_image = [{"source": o.name, "method": o.method, "lines": o.lines, "residual_px": None,
                   "disagrees": False, **({"reasons": o.reasons} if o.reasons else {})} for o in obs]
-    if sum(o.lines for o in use) < 2:
+
+    def refused():
         reasons = sorted({r for o in obs for r in o.reasons}) or ["fewer than 2 straight lines"]
         return Estimate(0.0, (w - 1) / 2, (h - 1) / 2, sum(o.lines for o in obs), 0, sum(o.edge_points for o in obs),
                         math.inf, math.inf, False, reasons, seconds=time.perf_counter() - t0, width=w, height=h,
                         method=_method(obs), images=len(obs), per_image=per_image,
                         reduced_by=obs[0].scale)
+
+    if sum(o.lines for o in use) < 2:
+        return refused()
     start = DivisionModel(float(np.median([o.start.k1 for o in use])),
                           *np.median([[o.start.xc, o.start.yc] for o in use], axis=0))
     fit = fit_lines(*concatenate(use), (h, w), start, centre, config)
     # the edge points regrouped under the fitted model (it follows the lines out to the corners of
-    # the frame, where the first grouping's model may not), and the fit repeated
+    # the frame, where the first grouping's model may not), and the fit repeated; under a model
+    # fitted to a few wrong lines (texture), no line may be left
     for o in use:
         o.regroup(fit.refinement.model)
     use = [o for o in use if o.lines >= 1]
+    if sum(o.lines for o in use) < 2:
+        return refused()
     fit = fit_lines(*concatenate(use), (h, w), fit.refinement.model, centre, config)
     if len(use) > 1:
         rms = np.array([np.sqrt(np.mean(r * r)) / o.scale for r, o in zip(residuals(use, fit.refinement.model), use)])

@@ -133,6 +133,17 @@ def test_aerial_is_refused_or_right():
     assert (not est.confident) or checkpoint_rmse(true, est.model, 640, 480) <= 2.0
 
 
+def test_lines_lost_when_regrouped_are_a_refusal_not_an_error():
+    # texture of an aerial photo grouped into two lines that the fitted model no longer holds
+    # (the search benchmark's syn2c case at centre offset (-8, 5) once raised a ValueError)
+    from zoomcorr.demo import sample_path
+    from zoomcorr.host.imageio import read_image
+    from zoomcorr.perf.search_bench import aerial_frame
+    img = aerial_frame(DivisionModel(-1e-6, 319.5 - 8, 239.5 + 5), read_image(sample_path("aero1.jpg")))
+    est = estimate(img, pattern="none")
+    assert not est.confident and est.reasons
+
+
 def test_checkpoint_rmse_eq13():
     a = DivisionModel(0.0, 10, 10)
     b = DivisionModel(0.0, 10, 10)

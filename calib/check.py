@@ -231,7 +231,6 @@ class FlightCheck:
     warnings: list = field(default_factory=list)
     lines_found: list = field(default_factory=list, repr=False)
     size: tuple = None
-    model_at: object = field(default=None, repr=False)    # law variable -> the frames' model
 
     @property
     def verdict(self):
@@ -322,7 +321,7 @@ def check_lines(found, calibration, size, name="flight", bands=6, centre="auto",
             out.append(band)
     return FlightCheck(name, calibration.zoom_key, out, sampled=len(found),
                        with_lines=sum(f.lines >= MIN_FRAME_LINES for f in found), lines_found=found,
-                       size=tuple(size), model_at=model_at)
+                       size=tuple(size))
 
 
 def check_frames(frames, calibration, size, bands=6, centre="auto", drift_px=DRIFT_PX, workers=None,
@@ -337,7 +336,10 @@ def check_frames(frames, calibration, size, bands=6, centre="auto", drift_px=DRI
 
 def check_video(video, calibration, focal, bands=6, every=None, max_frames=240, centre="auto",
                 drift_px=DRIFT_PX, workers=None, progress=True, log=sys.stderr):
-    """:class:`FlightCheck` of one video: frames sampled, lines found and pooled per band of zoom."""
+    """:class:`FlightCheck` of one video: frames sampled, lines found and pooled per band of zoom.
+
+    ``progress``: a bar on ``log`` (True), none (False), or a callable given the count of frames
+    done so far."""
     from pathlib import Path
 
     from ..host.stream.av import VideoSource
@@ -347,13 +349,15 @@ def check_video(video, calibration, focal, bands=6, every=None, max_frames=240, 
     name = Path(str(video)).name
     counts = {}
     src = VideoSource(video)
-    bar = Progress(max_frames if every is None else 0, enabled=progress, desc=f"checking {name}", file=log)
+    bar = progress if callable(progress) else \
+        Progress(max_frames if every is None else 0, enabled=progress, desc=f"checking {name}", file=log)
     try:
         size = (src.width, src.height)
         found = lines_of_frames(sample_frames(src, calibration, focal, every, max_frames, counts), calibration,
                                 size, workers, bar)
     finally:
-        bar.close()
+        if bar is not progress:
+            bar.close()
         src.close()
     if not found:
         raise InputError(f"{video}: no frames decoded")

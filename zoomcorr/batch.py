@@ -526,3 +526,102 @@ def _frames_hint(path):
         return src.frames_hint
     finally:
         src.close()
+
+
+class _Checker:
+    """A Ray actor checking flights (:func:`~zoomcorr.calib.check.check_video`), its threads pinned."""
+
+    def __init__(self, threads):
+        os.environ["POCL_MAX_PTHREAD_COUNT"] = str(threads)
+        os.environ["OMP_NUM_THREADS"] = str(threads)
+        import cv2
+
+        cv2.setNumThreads(threads)
+        self.threads = threads
+
+    def pid(self):
+        return os.getpid()
+
+    def run(self, video, calibration, focal, options, progress):
+        import io
+
+        from .calib.check import check_video
+        from .host.focal import focal_source
+
+        sent = [0]
+
+        def on_frames(n):
+            if n - sent[0] >= 10:
+                progress.add.remote(n - sent[0])
+                sent[0] = n
+        try:
+            check = check_video(video, calibration, focal_source(**focal), workers=self.threads, progress=on_frames,
+                                log=io.StringIO(), **options)
+        except Exception as exc:  # noqa: BLE001 - any failure is this video's, reported by name
+            kind = "" if isinstance(exc, InputError) else f"{type(exc).__name__}: "
+            return {"status": "failed", "reason": kind + (str(exc).splitlines()[0] if str(exc) else "")}
+        progress.add.remote(check.sampled - sent[0])
+        return {"status": "done", "check": check}
+
+
+def check_many(videos, calibration, focals, *, address=None, workers=None, threads=1, progress=True,
+               log=sys.stderr, **options):
+    """Check many flights against one calibration in parallel on Ray, a video per task.
+
+    Parameters
+    ----------
+    videos : sequence of paths
+        Reachable by that path from every worker (on a cluster: a shared folder).
+    calibration : Calibration
+    focals : sequence of dict
+        Per video, the keyword arguments of :func:`~zoomcorr.host.focal.focal_source`.
+    address : str, optional
+        ``HOST:PORT`` of a running Ray cluster; by default a local Ray on this machine's cores,
+        listening on loopback only.
+    workers, threads : int
+        Worker processes (default: the cluster's CPUs / ``threads``) and the threads of each.
+    options :
+        :func:`~zoomcorr.calib.check.check_video` options (bands, every, max_frames, drift_px, centre).
+
+    Returns
+    -------
+    (list of FlightCheck, dict)
+        The checks of the videos checked, in the input order, and ``{video: reason}`` of those that failed.
+    """
+    import tempfile
+
+    from .host.stream.runner import Progress
+
+    ray = _start_ray(address, None if address else os.cpu_count(), tempfile.gettempdir())
+    cpus = int(ray.cluster_resources().get("CPU", 1))
+    n_workers = max(1, min(workers or cpus // max(threads, 1), len(videos)))
+    Checker = ray.remote(num_cpus=threads)(_Checker)
+    counter = ray.remote(num_cpus=0)(_Progress).remote()
+    pool = [Checker.remote(threads) for _ in range(n_workers)]
+    ray.get([w.pid.remote() for w in pool])
+    every, most = options.get("every"), options.get("max_frames", 240)
+    total = sum((_frames_hint(v) // every) if every else most for v in videos)
+    bar = Progress(total, enabled=progress, desc=f"checking {len(videos)} flights on {n_workers} workers", file=log)
+    queue, running, idle, results = list(enumerate(videos)), {}, list(range(n_workers)), {}
+    try:
+        while queue or running:
+            while queue and idle:
+                w, (i, video) = idle.pop(), queue.pop(0)
+                running[pool[w].run.remote(str(video), calibration, focals[i], options, counter)] = (w, i)
+            ready, _ = ray.wait(list(running), num_returns=1, timeout=0.5)
+            for ref in ready:
+                w, i = running.pop(ref)
+                idle.append(w)
+                try:
+                    results[i] = ray.get(ref)
+                except ray.exceptions.RayError as exc:
+                    results[i] = {"status": "failed", "reason": f"worker lost: {str(exc).splitlines()[0]}"}
+            bar(ray.get(counter.get.remote()))
+    finally:
+        bar.close()
+        for w in pool:
+            ray.kill(w)
+        ray.kill(counter)
+    checks = [results[i]["check"] for i in range(len(videos)) if results[i]["status"] == "done"]
+    failed = {str(videos[i]): results[i]["reason"] for i in range(len(videos)) if results[i]["status"] != "done"}
+    return checks, failed

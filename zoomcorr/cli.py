@@ -409,13 +409,14 @@ def cmd_bench(args):
 
 #: ``zoomcorr check``'s exit status per verdict: the check ran, and this is what it found.
 CHECK_EXIT = {"ok": 0, "drift": 4, "unknown": 5}
+#: ... and where some of its flights could not be checked (the others were: see their tables).
+CHECK_FAILED = 3
 
 
 def _check_focal(args, video):
-    """The focal source of one video for ``check``: --focal, --focal-log (one video), --focal-logs DIR,
-    --focal-source, or by default a log beside the video."""
+    """The focal source of one video for ``check`` (the keyword arguments of ``focal_source``): --focal,
+    --focal-log (one video), --focal-logs DIR, --focal-source, or by default a log beside the video."""
     from .batch import focal_log_for, log_places
-    from .host.focal import focal_source
 
     if args.focal_log is not None and len(args.videos) > 1:
         raise InputError("--focal-log is one video's log; for several use --focal-logs DIR (logs named after "
@@ -428,8 +429,9 @@ def _check_focal(args, video):
         if log is None:
             raise InputError(f"{video} has no focal log ({log_places(video, args.focal_logs)}); give --focal, "
                              f"--focal-log, --focal-logs or --focal-source")
-        return focal_source(focal_log=log, strict=args.strict)
-    return focal_source(args.focal, args.focal_log, strict=args.strict, source=args.focal_source, video=video)
+        return {"focal_log": log, "strict": args.strict}
+    return {"focal": args.focal, "focal_log": args.focal_log, "strict": args.strict, "source": args.focal_source,
+            "video": video}
 
 
 def cmd_check(args):
@@ -445,17 +447,32 @@ def cmd_check(args):
     out = _check_json_output(args.output) if args.output else None
     if out is not None and not args.refine:
         raise InputError("-o is the refined calibration: give --refine too")
-    checks, size = [], None
-    for video in args.videos:
-        focal = _check_focal(args, video)
-        c = check_video(video, cal, focal, bands=args.bands, every=args.every, max_frames=args.max_frames,
-                        drift_px=args.drift, progress=not args.quiet)
+    focals = [_check_focal(args, video) for video in args.videos]
+    options = {"bands": args.bands, "every": args.every, "max_frames": args.max_frames, "drift_px": args.drift}
+    failed = {}
+    for name, v in (("--workers", args.workers), ("--every", args.every)):
+        if v is not None and v < 1:
+            raise InputError(f"{name} must be at least 1, got {v}")
+    if args.address or args.workers:
+        from .batch import check_many
+
+        checks, failed = check_many(args.videos, cal, focals, address=args.address, workers=args.workers,
+                                    progress=not args.quiet, **options)
+    else:
+        from .host.focal import focal_source
+
+        checks = [check_video(video, cal, focal_source(**focal), progress=not args.quiet, **options)
+                  for video, focal in zip(args.videos, focals)]
+    for video, why in failed.items():
+        print(f"zoomcorr: {video}: not checked: {why}", file=sys.stderr)
+    if not checks:
+        raise InputError(f"no flight could be checked ({len(failed)} failed, see above)")
+    for c in checks:
         for line in table(c):
             print(line)
         for line in c.warnings:
-            print(f"zoomcorr: warning: {line}", file=sys.stderr)
-        size = size or c.size
-        checks.append(c)
+            print(f"zoomcorr: warning: {c.name}: {line}", file=sys.stderr)
+    size = checks[0].size
     whole = checks[0]
     if len(checks) > 1:
         pooled = [fl for c in checks for fl in c.lines_found]
@@ -470,6 +487,8 @@ def cmd_check(args):
     summary = whole.to_dict()
     if len(checks) > 1:
         summary["videos"] = [c.to_dict() for c in checks]
+    if failed:
+        summary["failed"] = failed
     if args.refine:
         new = refined(cal, checks, size)
         new.provenance["refined_from"] = str(args.calib)
@@ -480,7 +499,7 @@ def cmd_check(args):
         summary["refined"] = str(out)
     if args.json:
         print(json.dumps(summary))
-    return CHECK_EXIT[whole.verdict]
+    return CHECK_FAILED if failed else CHECK_EXIT[whole.verdict]
 
 
 def cmd_batch(args):
@@ -740,6 +759,11 @@ def build_parser():
     p.add_argument("--plot", metavar="PNG", help="residual against zoom (default zoomcorr-check.png)")
     p.add_argument("--strict", action="store_true", help="refuse frames the focal log does not cover")
     p.add_argument("--json", action="store_true", help="one JSON object on the last line")
+    p.add_argument("--address", metavar="HOST:PORT",
+                   help="check the flights in parallel on this Ray cluster (the videos at the same paths there)")
+    p.add_argument("--workers", type=int, metavar="N",
+                   help="check the flights in parallel on N Ray workers (a local Ray, loopback only, without "
+                        "--address)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_check)
 

@@ -107,7 +107,8 @@ def moments(p):
     """[n, sum x, sum y, sum xx, sum xy, sum yy] of points ``p``, as Python floats (:func:`line_fit`
     runs on them in loops, where NumPy scalars cost more than the arithmetic)."""
     x, y = p[:, 0], p[:, 1]
-    return [float(len(p)), float(x.sum()), float(y.sum()), float((x * x).sum()), float((x * y).sum()), float((y * y).sum())]
+    return [float(len(p)), float(x.sum()), float(y.sum()),
+            float((x * x).sum()), float((x * y).sum()), float((y * y).sum())]
 
 
 def line_fit(mom):
@@ -218,8 +219,8 @@ class Straightness:
     def of(self, coefficients):
         """The residuals (M, N) under M models, rows of (k1, k2, xc, yc).
 
-        One model at a time: arrays of one row stay small enough for the
-        allocator's free lists, where stacked rows cost page faults."""
+        One model at a time: evaluated as stacked (M, N) arrays, the rows
+        took longer here than one after another (larger temporaries)."""
         return np.array([self._one(*c) for c in np.asarray(coefficients, dtype=np.float64)])
 
     def _one(self, k1, k2, xc, yc):
@@ -299,8 +300,9 @@ def robust_cost(edges: Edges, groups, model: DivisionModel, huber=1.0):
     return float(np.sum(np.where(a <= huber, r * r, 2 * huber * a - huber * huber))), int(sel.sum())
 
 
-#: The fit stops where a step would lower the (weighted) cost by under this fraction of it.
-CONVERGED = 1e-10
+#: The fit stops where the Gauss-Newton step would lower the (weighted) cost by under this fraction of
+#: it: converged to the rounding of the cost (larger fractions stopped early enough to change answers).
+CONVERGED = 1e-15
 
 
 def refine(edges: Edges, start: DivisionModel, config: SearchConfig = DEFAULT_CONFIG, fit_centre=True,
@@ -393,19 +395,23 @@ def refine(edges: Edges, start: DivisionModel, config: SearchConfig = DEFAULT_CO
             J = jacobian(theta, r)
             A = J.T @ (wgt[:, None] * J)
             g = J.T @ (wgt * r)
+            # Marquardt damping, floored: a parameter the residuals do not see yet (the centre at
+            # k1 = 0) gets no wild step from its finite-difference noise
+            damping = np.diag(np.maximum(np.diag(A), 1e-9 * np.diag(A).max() + 1e-300))
+            # converged: even the Gauss-Newton step would lower the linearised cost by next to
+            # nothing (g' A^-1 g; trying steps, ever shorter, would spend evaluations on rounding noise)
+            try:
+                if 0 <= g @ np.linalg.solve(A + 1e-9 * damping, g) <= CONVERGED * cost:
+                    break
+            except np.linalg.LinAlgError:
+                pass
             improved = False
             for _ in range(10):
                 try:
-                    # Marquardt damping, floored: a parameter the residuals do not see yet (the
-                    # centre at k1 = 0) gets no wild step from its finite-difference noise
-                    delta = -np.linalg.solve(A + lam * np.diag(np.maximum(np.diag(A), 1e-9 * np.diag(A).max() + 1e-300)), g)
+                    delta = -np.linalg.solve(A + lam * damping, g)
                 except np.linalg.LinAlgError:
                     lam *= 10
                     continue
-                # converged: the linearised cost says even the damped step gains next to nothing
-                # (trying it, and nine more ever shorter, would cost evaluations for rounding noise)
-                if -(2 * g @ delta + delta @ A @ delta) <= CONVERGED * cost:
-                    break
                 cand = theta + delta
                 if allowed(model_of(cand)):
                     rc = residuals(cand)

@@ -182,8 +182,8 @@ def _split_by_polarity(seg, polarity, u, min_points):
     up = polarity > 0
     if up.sum() >= 3 and (~up).sum() >= 3:
         both = line_fit(moments(u))[0]
-        sides = max(line_fit(moments(u[up]))[0], line_fit(moments(u[~up]))[0])
-        if both > POLARITY_SPLIT_PX and both > 2 * sides:
+        # (a segment straight to POLARITY_SPLIT_PX, most of them, needs its sides' fits no more)
+        if both > POLARITY_SPLIT_PX and both > 2 * max(line_fit(moments(u[up]))[0], line_fit(moments(u[~up]))[0]):
             return [part for part in (seg[up], seg[~up]) if len(part) >= min_points]
     return [seg] if len(seg) >= min_points else []
 

@@ -152,15 +152,17 @@ def test_an_archive_checked_on_ray_is_the_check_in_one_process(flight, tmp_path)
     for name in ("flight", "second", "broken"):
         shutil.copy(flight / "flight.csv", logs / f"{name}.csv")
     (tmp_path / "broken.mp4").write_bytes(b"\x00\x00\x00\x18ftypmp42" + bytes(200))
-    common = ["--calib", flight / "wrong.json", "--focal-logs", logs, "--bands", "3", "--json", "-q"]
-    one = run("check", flight / "flight.mp4", flight / "second.mp4", *common, "--plot", tmp_path / "a.png")
+    shutil.copy(flight / "flight.mp4", tmp_path / "flight.mp4")
+    common = ["--calib", flight / "wrong.json", "--focal-logs", "logs", "--bands", "3", "--json", "-q"]
+    one = run("check", "flight.mp4", flight / "second.mp4", *common, "--plot", "a.png", cwd=tmp_path)
     assert one.returncode == 4, one.stdout + one.stderr
-    par = run("check", flight / "flight.mp4", tmp_path / "broken.mp4", flight / "second.mp4", *common,
-              "--workers", "2", "--plot", tmp_path / "b.png")
+    # paths relative to this folder, which Ray's workers do not run in
+    par = run("check", "flight.mp4", "broken.mp4", flight / "second.mp4", *common, "--workers", "2",
+              "--plot", "b.png", cwd=tmp_path)
     assert par.returncode == 3, par.stdout + par.stderr
     assert "broken.mp4: not checked:" in par.stderr, par.stderr
     a, b = (json.loads(r.stdout.strip().splitlines()[-1]) for r in (one, par))
-    assert list(b["failed"]) == [str(tmp_path / "broken.mp4")]
+    assert list(b["failed"]) == ["broken.mp4"]
     assert a["bands"] == b["bands"]                      # the same frames, lines and fits
     assert [v["bands"] for v in a["videos"]] == [v["bands"] for v in b["videos"]]
     assert [v["name"] for v in b["videos"]] == ["flight.mp4", "second.mp4"]

@@ -234,24 +234,52 @@ def _remove_stale_parts(jobs):
                 out.unlink(missing_ok=True)
 
 
-class _Worker:
-    """A Ray actor: one process, its threads pinned, its OpenCL context and programs kept."""
+class _Actor:
+    """A Ray actor: one process, its threads pinned (before OpenCL and OpenCV start in it)."""
 
     def __init__(self, threads):
-        # before OpenCL and OpenCV start in this process
         os.environ["POCL_MAX_PTHREAD_COUNT"] = str(threads)
         os.environ["OMP_NUM_THREADS"] = str(threads)
         import cv2
+
+        cv2.setNumThreads(threads)
+        self.threads = threads
+
+    def pid(self):
+        return os.getpid()
+
+
+class _Reporter:
+    """Frames done, sent to the _Progress actor ``progress`` in steps of at least ``step``."""
+
+    def __init__(self, progress, step):
+        self.progress, self.step, self.sent = progress, step, 0
+
+    def __call__(self, n):
+        if n - self.sent >= self.step:
+            self.progress.add.remote(n - self.sent)
+            self.sent = n
+
+    def finish(self, n):
+        self.progress.add.remote(n - self.sent)
+
+
+def _failure(exc):
+    """One line for a failed input: the message (with its type where it is not bad input)."""
+    kind = "" if isinstance(exc, InputError) else f"{type(exc).__name__}: "
+    return kind + str(exc).splitlines()[0] if str(exc) else kind
+
+
+class _Worker(_Actor):
+    """A batch worker: its OpenCL context and programs kept."""
+
+    def __init__(self, threads):
+        super().__init__(threads)
         import numpy as np
 
         from .host.corrector import Corrector
 
-        cv2.setNumThreads(threads)
-        self.threads = threads
         Corrector((16, 16), np.uint8)       # the context and the program, built once per worker
-
-    def pid(self):
-        return os.getpid()
 
     def run(self, job, progress):
         import io
@@ -261,22 +289,15 @@ class _Worker:
 
         t0 = time.perf_counter()
         log = io.StringIO()
-        sent = [0]
-
-        def on_frame(n):
-            if n - sent[0] >= 25:
-                progress.add.remote(n - sent[0])
-                sent[0] = n
+        report = _Reporter(progress, 25)
         try:
             stats = correct_video(job.input, job.output, Calibration.load(job.calib), focal=job.focal,
                                   focal_log=job.focal_log, progress=False, threads=self.threads,
-                                  on_frame=on_frame, segment=job.segment, log=log, **job.options)
+                                  on_frame=report, segment=job.segment, log=log, **job.options)
         except Exception as exc:  # noqa: BLE001 - any failure is this input's, reported by name
-            progress.add.remote(-sent[0])
-            kind = "" if isinstance(exc, InputError) else f"{type(exc).__name__}: "
-            return {"status": "failed", "reason": kind + str(exc).splitlines()[0] if str(exc) else kind,
-                    "seconds": time.perf_counter() - t0}
-        progress.add.remote(stats["frames"] - sent[0])
+            report.finish(0)
+            return {"status": "failed", "reason": _failure(exc), "seconds": time.perf_counter() - t0}
+        report.finish(stats["frames"])
         return {"status": "done", "frames": stats["frames"], "seconds": time.perf_counter() - t0,
                 "codec": stats["codec"], "warnings": [line for line in log.getvalue().splitlines() if line],
                 "worker_pid": os.getpid()}
@@ -528,19 +549,8 @@ def _frames_hint(path):
         src.close()
 
 
-class _Checker:
-    """A Ray actor checking flights (:func:`~zoomcorr.calib.check.check_video`), its threads pinned."""
-
-    def __init__(self, threads):
-        os.environ["POCL_MAX_PTHREAD_COUNT"] = str(threads)
-        os.environ["OMP_NUM_THREADS"] = str(threads)
-        import cv2
-
-        cv2.setNumThreads(threads)
-        self.threads = threads
-
-    def pid(self):
-        return os.getpid()
+class _Checker(_Actor):
+    """A Ray actor checking flights (:func:`~zoomcorr.calib.check.check_video`)."""
 
     def run(self, video, calibration, focal, options, progress):
         import io
@@ -548,19 +558,13 @@ class _Checker:
         from .calib.check import check_video
         from .host.focal import focal_source
 
-        sent = [0]
-
-        def on_frames(n):
-            if n - sent[0] >= 10:
-                progress.add.remote(n - sent[0])
-                sent[0] = n
+        report = _Reporter(progress, 10)
         try:
-            check = check_video(video, calibration, focal_source(**focal), workers=self.threads, progress=on_frames,
+            check = check_video(video, calibration, focal_source(**focal), workers=self.threads, progress=report,
                                 log=io.StringIO(), **options)
         except Exception as exc:  # noqa: BLE001 - any failure is this video's, reported by name
-            kind = "" if isinstance(exc, InputError) else f"{type(exc).__name__}: "
-            return {"status": "failed", "reason": kind + (str(exc).splitlines()[0] if str(exc) else "")}
-        progress.add.remote(check.sampled - sent[0])
+            return {"status": "failed", "reason": _failure(exc)}
+        report.finish(check.sampled)
         return {"status": "done", "check": check}
 
 
@@ -592,6 +596,11 @@ def check_many(videos, calibration, focals, *, address=None, workers=None, threa
 
     from .host.stream.runner import Progress
 
+    # the workers do not run in this folder: paths made absolute (on a cluster, the same there)
+    given = [str(v) for v in videos]
+    videos = [os.path.abspath(v) for v in given]
+    focals = [{k: (os.path.abspath(v) if k in ("focal_log", "video") and isinstance(v, (str, os.PathLike)) else v)
+               for k, v in f.items()} for f in focals]
     ray = _start_ray(address, None if address else os.cpu_count(), tempfile.gettempdir())
     cpus = int(ray.cluster_resources().get("CPU", 1))
     n_workers = max(1, min(workers or cpus // max(threads, 1), len(videos)))
@@ -623,5 +632,5 @@ def check_many(videos, calibration, focals, *, address=None, workers=None, threa
             ray.kill(w)
         ray.kill(counter)
     checks = [results[i]["check"] for i in range(len(videos)) if results[i]["status"] == "done"]
-    failed = {str(videos[i]): results[i]["reason"] for i in range(len(videos)) if results[i]["status"] != "done"}
+    failed = {given[i]: results[i]["reason"] for i in range(len(videos)) if results[i]["status"] != "done"}
     return checks, failed

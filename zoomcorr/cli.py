@@ -741,7 +741,8 @@ def build_parser():
                                    "distortion left after the calibration's correction, from the scene's lines "
                                    "pooled over the band's frames. A table per video (and one for all), a plot of "
                                    "the residual against zoom, --json: one JSON object on the last line. Exit 0: "
-                                   "ok; 4: drift in some band; 5: no band had enough lines; 2: bad input.")
+                                   "ok; 4: drift in some band; 5: no band had enough lines; 3: some video could not be "
+                                   "checked (the others were); 2: bad input.")
     p.add_argument("videos", nargs="+", metavar="VIDEO", help="flight videos")
     p.add_argument("--calib", required=True, metavar="LENS.json", help="the calibration to check")
     p.add_argument("--focal", metavar="MM|hfov=DEG|zoom=POS", help="one focal length for every frame")

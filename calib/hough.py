@@ -125,10 +125,12 @@ def hough_bins(x, y, beta, valid, config, frame):
     beta_step = np.pi / nb
     own = np.minimum((np.nan_to_num(beta) / beta_step).astype(int), nb - 1)
     bins = np.full((len(x), 3), -1)
+    # each beta bin's centre angle (as the kernel's float table) and its cosine and sine, once
+    centre = ((np.arange(nb) + 0.5) * beta_step).astype(np.float32).astype(np.float64)
+    cos_b, sin_b = np.cos(centre), np.sin(centre)
     for k, o in enumerate((0, -1, 1)):
         b = (own + o) % nb
-        bc = ((b + 0.5) * beta_step).astype(np.float32).astype(np.float64)
-        rho = x * np.cos(bc) + y * np.sin(bc)
+        rho = x * cos_b[b] + y * sin_b[b]
         br = np.floor((np.nan_to_num(rho, nan=-1e9) + frame.rho_max) / config.rho_step).astype(int)
         ok = valid & (br >= 0) & (br < nr)
         bins[:, k] = np.where(ok, b * nr + br, -1)
@@ -217,10 +219,11 @@ def line_votes(x, y, beta, member, lines, config, scale):
     has = member >= 0
     if not has.any():
         return votes
-    bq, rq = lines[member[has], 0], lines[member[has], 1]
+    q = member[has]
+    bq, rq = lines[q, 0], lines[q, 1]
     da = np.abs(beta[has] - bq)
     da = np.minimum(da, np.pi - da)
-    d = np.abs(x[has] * np.cos(bq) + y[has] * np.sin(bq) - rq) * scale[has]
+    d = np.abs(x[has] * np.cos(lines[:, 0])[q] + y[has] * np.sin(lines[:, 0])[q] - rq) * scale[has]
     ok = (da < math.radians(config.delta_a_deg)) & (d < config.delta_d)
     votes[has] = np.where(ok, 1.0 / (1.0 + d), 0.0)
     return votes

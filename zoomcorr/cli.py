@@ -453,25 +453,31 @@ def cmd_check(args):
     for name, v in (("--workers", args.workers), ("--every", args.every)):
         if v is not None and v < 1:
             raise InputError(f"{name} must be at least 1, got {v}")
+
+    def report(c):
+        for line in table(c):
+            print(line, flush=True)
+        for line in c.warnings:
+            print(f"zoomcorr: warning: {c.name}: {line}", file=sys.stderr)
+
     if args.address or args.workers:
         from .batch import check_many
 
         checks, failed = check_many(args.videos, cal, focals, address=args.address, workers=args.workers,
                                     progress=not args.quiet, **options)
+        for video, why in failed.items():
+            print(f"zoomcorr: {video}: not checked: {why}", file=sys.stderr)
+        if not checks:
+            raise InputError(f"no flight could be checked ({len(failed)} failed, see above)")
+        for c in checks:
+            report(c)
     else:
         from .host.focal import focal_source
 
-        checks = [check_video(video, cal, focal_source(**focal), progress=not args.quiet, **options)
-                  for video, focal in zip(args.videos, focals)]
-    for video, why in failed.items():
-        print(f"zoomcorr: {video}: not checked: {why}", file=sys.stderr)
-    if not checks:
-        raise InputError(f"no flight could be checked ({len(failed)} failed, see above)")
-    for c in checks:
-        for line in table(c):
-            print(line)
-        for line in c.warnings:
-            print(f"zoomcorr: warning: {c.name}: {line}", file=sys.stderr)
+        checks = []
+        for video, focal in zip(args.videos, focals):     # each table as soon as its video is done
+            checks.append(check_video(video, cal, focal_source(**focal), progress=not args.quiet, **options))
+            report(checks[-1])
     size = checks[0].size
     whole = checks[0]
     if len(checks) > 1:

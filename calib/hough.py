@@ -81,9 +81,10 @@ def undistorted_edges(pts, model, frame):
     den = model.denominator(r2)
     valid = den > 0
     with np.errstate(divide="ignore", invalid="ignore"):
-        g = np.where(valid, 1.0 / den, np.nan)
-        x = model.xc + dx / np.where(valid, den, np.nan) - frame.ox
-        y = model.yc + dy / np.where(valid, den, np.nan) - frame.oy
+        den_v = np.where(valid, den, np.nan)       # NaN beyond the pole carries through to every output
+        g = 1.0 / den_v
+        x = model.xc + dx / den_v - frame.ox
+        y = model.yc + dy / den_v - frame.oy
         h = -2.0 * (model.k1 + 2.0 * model.k2 * r2) * g * g
         f = h * (dx * qx + dy * qy) / (g + h * r2)
         mx, my = qx - f * dx, qy - f * dy

@@ -214,16 +214,17 @@ class Straightness:
 
     def __call__(self, model: DivisionModel):
         """The residuals (N,) under ``model``."""
-        return self._one(model.k1, model.k2, model.xc, model.yc)
+        return self.at(model.k1, model.k2, model.xc, model.yc)
 
     def of(self, coefficients):
         """The residuals (M, N) under M models, rows of (k1, k2, xc, yc).
 
         One model at a time: evaluated as stacked (M, N) arrays, the rows
         took longer here than one after another (larger temporaries)."""
-        return np.array([self._one(*c) for c in np.asarray(coefficients, dtype=np.float64)])
+        return np.array([self.at(*c) for c in np.asarray(coefficients, dtype=np.float64)])
 
-    def _one(self, k1, k2, xc, yc):
+    def at(self, k1, k2, xc, yc):
+        """The residuals (N,) under the model of these coefficients (no DivisionModel to validate)."""
         g_, n = self.groups, self.n_groups
         dx0, dy0 = self.x - xc, self.y - yc
         r2 = dx0 * dx0 + dy0 * dy0
@@ -380,7 +381,7 @@ def refine(edges: Edges, start: DivisionModel, config: SearchConfig = DEFAULT_CO
         plan = Straightness(pts, grp, n_groups)
 
         def residuals(t):
-            return plan.of(coefficients(t))[0]
+            return plan.at(*coefficients(t)[0])
 
         def jacobian(t, base):
             # every parameter's forward difference in one evaluation of the plan

@@ -131,7 +131,6 @@ class Spline:
         return x, y, h, m
 
     def __call__(self, f):
-        x, y, h, m = self._pieces
         if np.ndim(f) == 0:       # one focal length (a frame's): plain floats, no array overhead
             x, y, h, m = self._scalar_pieces
             t = min(max(1.0 / float(f) if self.variable == "1/f" else float(f), x[0]), x[-1])
@@ -139,6 +138,7 @@ class Spline:
                 return y[0]
             i = min(max(bisect.bisect_right(x, t) - 1, 0), len(x) - 2)
         else:
+            x, y, h, m = self._pieces
             f = np.asarray(f, dtype=np.float64)
             if h is None:
                 return np.full(f.shape, y[0])

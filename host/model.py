@@ -149,13 +149,20 @@ class DivisionModel:
     # -- the domain -------------------------------------------------------
     def r_max(self, width, height):
         """Largest distance (px) from the centre to a pixel centre of the frame."""
-        dx = max(abs(self.xc), abs(width - 1 - self.xc))
-        dy = max(abs(self.yc), abs(height - 1 - self.yc))
-        return math.hypot(dx, dy)
+        return math.hypot(*self._farthest(width, height))
+
+    def _farthest(self, width, height):
+        """(dx, dy) from the centre to the frame's farthest pixel centre."""
+        return (max(abs(self.xc), abs(width - 1 - self.xc)), max(abs(self.yc), abs(height - 1 - self.yc)))
 
     def k1_limit(self, width, height):
-        """``K_max = 1 / r_max^2``: with k2 = 0 the model is valid for ``|k1| < K_max`` (eq. 9 and the pole)."""
-        return float(self.k1_limits(self.xc, self.yc, width, height))
+        """``K_max = 1 / r_max^2``: with k2 = 0 the model is valid for ``|k1| < K_max`` (eq. 9 and the pole).
+
+        The scalar case of :meth:`k1_limits`, in the same operations (it is checked on every frame).
+        """
+        dx, dy = self._farthest(width, height)
+        r2 = dx * dx + dy * dy
+        return math.inf if r2 == 0 else 1.0 / r2
 
     @staticmethod
     def k1_limits(xc, yc, width, height):

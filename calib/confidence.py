@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from .observe import concatenate
-from .refine import line_fit, moments
+
 
 #: Confidence rules (see :class:`Estimate` and README "Confidence").
 MIN_LINES = 4
@@ -23,8 +23,15 @@ LONG_LINE_FRACTION = 0.25  # of the shorter image side
 
 
 def _line_directions(u, groups):
+    """Direction (radians, 0..pi) of the total-least-squares line of every group of at least 2 points: the
+    :func:`~zoomcorr.calib.refine.line_fit` direction, for all groups at once (a check pools hundreds)."""
     n = int(groups.max()) + 1
-    return np.array([line_fit(moments(u[groups == q]))[1] for q in range(n) if np.sum(groups == q) >= 2])
+    count = np.bincount(groups, minlength=n).astype(np.float64)
+    seen = np.maximum(count, 1)
+    dx = u[:, 0] - (np.bincount(groups, u[:, 0], n) / seen)[groups]
+    dy = u[:, 1] - (np.bincount(groups, u[:, 1], n) / seen)[groups]
+    cxx, cxy, cyy = (np.bincount(groups, a * b, n) / seen for a, b in ((dx, dx), (dx, dy), (dy, dy)))
+    return ((0.5 * np.arctan2(2 * cxy, cxx - cyy)) % np.pi)[count >= 2]
 
 
 def _orientation_spread_deg(u, groups):

@@ -277,6 +277,17 @@ def _parameterisation(start: DivisionModel, fit_centre, fit_k2, R):
     return np.array(theta), coefficients, model_of
 
 
+def _thinned_per_group(idx, grp, n_groups, thin):
+    """``idx`` thinned within each group: ranks 0, thin, 2 thin, ... of the group's points, and its middle
+    and last (so that a group of at least 3 keeps 3, and every group its extent)."""
+    order = np.argsort(grp, kind="stable")
+    g = grp[order]
+    count = np.bincount(g, minlength=n_groups)
+    rank = np.arange(len(g)) - (np.cumsum(count) - count)[g]
+    keep = (rank % thin == 0) | (rank == count[g] - 1) | (rank == count[g] // 2)
+    return np.sort(idx[order[keep]])
+
+
 def _steps(theta):
     """The forward-difference steps of each parameter."""
     return 1e-7 * np.maximum(1.0, np.abs(theta))
@@ -336,8 +347,9 @@ def refine(edges: Edges, start: DivisionModel, config: SearchConfig = DEFAULT_CO
         Keep these point groups (one round, no regrouping): to compare two
         models on the same points.
     max_fit_points : int
-        The fit uses at most this many inliers (every k-th); the covariance
-        is scaled to all of them.
+        The fit uses about this many inliers (every k-th, of each line
+        where that would leave a line under 3 points); the covariance is
+        scaled to all of them.
     first_groups : ndarray of int, optional
         The point groups under ``start`` where the caller has them (the
         ``groups`` of an earlier refinement that ended at ``start``): the
@@ -373,10 +385,13 @@ def refine(edges: Edges, start: DivisionModel, config: SearchConfig = DEFAULT_CO
         # at most max_fit_points, every k-th point of the inliers (each group keeps its extent)
         idx = np.flatnonzero(sel)
         thin = max(1, -(-len(idx) // max_fit_points))
-        idx = idx[::thin]
-        pts, grp = edges.points[idx], groups[idx]
-        if np.bincount(grp, minlength=n_groups).min() < 3:
-            pts, grp, thin = edges.points[sel], groups[sel], 1
+        kept = idx[::thin]
+        if np.bincount(groups[kept], minlength=n_groups).min() < 3:
+            # a short line left with under 3 points (many lines, as a check's pooled frames): every
+            # k-th point of each line, and its middle and last
+            kept = _thinned_per_group(idx, groups[idx], n_groups, thin)
+            thin = len(idx) / len(kept)
+        pts, grp = edges.points[kept], groups[kept]
 
         plan = Straightness(pts, grp, n_groups)
 

@@ -1,10 +1,13 @@
 """The calibration check on rendered flights: real zoom lenses (lensfun) over real photos and a line scene.
 
 Each flight sweeps a lensfun zoom lens's range and back (``FRAMES`` frames,
-360x288 unless ``--size``), panning over a scene, every frame rendered through
+720x576 unless ``--size``: the size the targets are stated at), panning over a scene, every frame rendered through
 the lens's own division model at its focal length (``perf/flight.py``). Scenes:
-the IPOL building photos (``../shared/data/ipol-lens-distortion``), each first
-straightened with zoomcorr's own estimate of it, over the part of the range
+IPOL photos (``../shared/data/ipol-lens-distortion``, ``PHOTOS``), each first
+straightened with zoomcorr's own estimates of it until the estimate of the result
+finds it straight to ``perf.flight.STRAIGHT_PX`` (a photo whose estimates do not get
+there has lines too far from straight to judge a check by: it is left out and
+named), over the part of the range
 where the photo is magnified at most ``MAX_MAGNIFICATION`` times; and a scene
 of straight segments drawn at twice the photo's resolution, over the whole
 range. Each flight is checked (``zoomcorr.calib.check``, 6 bands) against:
@@ -43,15 +46,19 @@ from ..host.calibration import Calibration
 from ..host.errors import InputError
 from ..host.imageio import read_image
 from .common import add_output, environment, finish_figure, write_json
-from .flight import line_scene, render_flight, scene_from_photo, sweep, wide_scale
+from .flight import STRAIGHT_PX, line_scene, render_flight, straightened_scene, sweep, wide_scale
 
 FRAMES = 120
+#: The IPOL photos tried as scenes (those that straighten are used).
+PHOTOS = ("building_1_1.png", "building_2_1.png", "building_2_5.png", "building_3_5.png", "door.png")
 MAX_MAGNIFICATION = 2.0
 BANDS = 6
 TARGET_SIZE = (720, 576)
 
 
-def photo_scenes(shared, names):
+def photo_scenes(shared, names, log=print):
+    """(name, scene) of the IPOL photos that straighten (``perf.flight.straightened_scene``); the others are
+    named on ``log`` with what their estimates found."""
     from ..calib.estimate import estimate
 
     out = []
@@ -60,10 +67,12 @@ def photo_scenes(shared, names):
         path = folder / name
         if not path.exists():
             continue
-        photo = read_image(path)
-        est = estimate(photo)
-        if est.confident:
-            out.append((name, scene_from_photo(photo, est.model)))
+        scene, history = straightened_scene(read_image(path), estimate)
+        if scene is None:
+            log(f"scene {name} left out: " + (f"not found straight to {STRAIGHT_PX} px (its estimates found "
+                + ", ".join(f"{v:.2f}" for v in history) + " px)" if history else "its estimate is not confident"))
+        else:
+            out.append((name, scene))
     return out
 
 
@@ -117,7 +126,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="2 lenses, 1 photo, 72 frames")
     ap.add_argument("--lenses", type=int, default=5, help="lensfun lenses (default 5)")
-    ap.add_argument("--size", default="360x288", help="flight frame size (default 360x288)")
+    ap.add_argument("--size", default="720x576", help="flight frame size (default 720x576)")
     ap.add_argument("--shared", default="../shared",
                     help="folder holding data/ipol-lens-distortion (default: ../shared)")
     add_output(ap, "check.json")
@@ -129,8 +138,7 @@ def main(argv=None):
     except InputError as exc:
         print(f"skipped: {exc}")
         return 0
-    photos = photo_scenes(args.shared, ["building_1_1.png"] if args.quick else
-                          ["building_1_1.png", "building_2_1.png", "building_3_5.png"])
+    photos = photo_scenes(args.shared, ["building_2_1.png"] if args.quick else PHOTOS)
     scenes = [("segments", line_scene(), False)] + [(n, s, True) for n, s in photos]
     rng = np.random.default_rng(7)
     cases, checked_frames, check_seconds = [], 0, 0.0
@@ -186,7 +194,7 @@ def main(argv=None):
                  "seconds": time.perf_counter() - t0, "environment": environment(), "cases": cases,
                  "command": "python -m zoomcorr.perf.check_bench" + (" --quick" if args.quick else "")
                  + (f" --lenses {args.lenses}" if args.lenses != 5 else "")
-                 + (f" --size {args.size}" if args.size != "360x288" else "")})
+                 + (f" --size {args.size}" if args.size != "720x576" else "")})
     write_json(args.output, data)
     plot(cases, Path(args.output).with_suffix(".png"))
     print(json.dumps({k: v for k, v in data.items() if k not in ("cases", "environment")}, indent=1))

@@ -1,7 +1,7 @@
 """Rendered flights: a real photo with lines, corrected, seen through a zoom lens as the zoom and the view move.
 
 For the calibration check's tests and benchmark (``perf/check_bench.py``): the
-scene is a real photo undistorted with its own estimate; each frame shows a
+scene is a real photo straightened with its own estimates; each frame shows a
 part of it, magnified in proportion to the focal length and panned a little,
 through the lens's division model at that focal length. The frames are
 rendered at the lens's true model, so any calibration can be checked against
@@ -17,13 +17,44 @@ import numpy as np
 from ..host.geometry import point_map, remap_maps
 
 
-def scene_from_photo(photo, model):
-    """The photo undistorted by its own estimate ``model`` (a DivisionModel), as the flight's scene."""
+#: A straightened scene is accepted where the estimate of it differs from no distortion by at most this (px
+#: at the photo's size) ...
+STRAIGHT_PX = 0.2
+#: ... after at most this many estimates of the scene so far (each composed into one map of the photo).
+STRAIGHTEN_ROUNDS = 4
+
+
+def straightened_scene(photo, estimate):
+    """The photo straightened by its own estimates until the estimate of the result finds it straight.
+
+    ``estimate(image)``: zoomcorr's estimate (an Estimate). One estimate of a strongly distorted photo
+    leaves a pixel or two of distortion; the scene is estimated again and the correction composed, up to
+    STRAIGHTEN_ROUNDS times, each from the photo itself (one resampling). Returns ``(scene, history)``:
+    the scene, or None where the estimate is not confident or the scene is not found straight to
+    STRAIGHT_PX (its lines are then not straight enough to judge a check by); ``history`` the
+    distortion (px) each estimate found.
+    """
     import cv2
 
+    from ..calib.metrics import model_difference
+    from ..host.model import DivisionModel
+
     h, w = photo.shape[:2]
-    mapx, mapy = remap_maps(point_map(model, w, h, to="distorted"))
-    return cv2.remap(photo, mapx, mapy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT_101)
+    none = DivisionModel(0.0, (w - 1) / 2, (h - 1) / 2)
+    maps, image, history = None, photo, []
+    for _ in range(STRAIGHTEN_ROUNDS + 1):
+        est = estimate(image)
+        if not est.confident:
+            return None, history
+        history.append(model_difference(est.model, none, w, h))
+        if maps is not None and history[-1] <= STRAIGHT_PX:
+            return image, history
+        step = np.stack(remap_maps(point_map(est.model, w, h, to="distorted")), axis=-1)
+        maps = step if maps is None else np.stack(
+            [cv2.remap(maps[..., j], step[..., 0], step[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+             for j in range(2)], axis=-1)
+        image = cv2.remap(photo, maps[..., 0], maps[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT_101)
+    return None, history
 
 
 def sweep(lo, hi, n):

@@ -38,7 +38,7 @@ from ..host.zoomkey import describe_range, from_law, spread
 from .confidence import _orientation_spread_deg
 from .edges import detect_edges
 from .linefit import fit_lines
-from .metrics import after_difference
+from .metrics import after_difference, model_difference
 from .observe import _reduced
 from .refine import group_points
 from .search import DEFAULT_CONFIG
@@ -116,6 +116,7 @@ class Band:
     residual: DivisionModel = None
     x_median: float = math.nan
     reasons: list = field(default_factory=list)
+    used: list = field(default_factory=list, repr=False)    # the FrameLines measured
 
     def to_dict(self):
         lo, hi = sorted(from_law(self.key, v) for v in self.x_range)
@@ -134,6 +135,7 @@ def measure_band(band, frames, shape, model_at, centre="auto", drift_px=DRIFT_PX
     """
     h, w = shape
     used = [f for f in frames if f.lines >= MIN_FRAME_LINES]
+    band.used = used
     band.frames = len(used)
     pts, grp = pooled(used)
     band.lines = int(grp.max()) + 1 if len(grp) else 0
@@ -174,9 +176,14 @@ LINE_OUTLIER_FACTOR = 3.0
 
 def residual_fit(pts, grp, shape, c0, centre="auto"):
     """The pooled residual fit, refitted without the lines the first fit leaves bent."""
+    return _fit_straight_lines(pts, grp, shape, c0, centre=centre, k2=RESIDUAL_K2)
+
+
+def _fit_straight_lines(pts, grp, shape, start, **kw):
+    """:func:`fit_lines` (``kw``), then again without the lines its fit leaves bent."""
     from .refine import straightness_residuals
 
-    fit = fit_lines(pts, grp, shape, c0, centre=centre, k2=RESIDUAL_K2)
+    fit = fit_lines(pts, grp, shape, start, **kw)
     n = int(grp.max()) + 1 if len(grp) else 0
     r = straightness_residuals(pts, grp, fit.refinement.model, n)
     rms = np.sqrt(np.bincount(grp, r * r, minlength=n) / np.maximum(np.bincount(grp, minlength=n), 1))
@@ -185,7 +192,22 @@ def residual_fit(pts, grp, shape, c0, centre="auto"):
         return fit
     keep = ~bad[grp]
     g = np.unique(grp[keep], return_inverse=True)[1].ravel()
-    return fit_lines(pts[keep], g, shape, fit.refinement.model, centre=centre, k2=RESIDUAL_K2)
+    return fit_lines(pts[keep], g, shape, fit.refinement.model, **kw)
+
+
+def band_model(band, base, shape):
+    """The lens's model at the band's median zoom, fitted to the band's own lines: (k1, then k2 where it
+    pays) from ``base`` (the calibration there), its centre kept.
+
+    The frames' points, undistorted by the calibration at each frame's zoom, are distorted again by
+    ``base``: the band's lines as the frame at its median zoom would show them. The centre stays the
+    calibration's: freed, it also takes up what bends in the scene itself (on the benchmark's photos
+    more than it gains where the centre moved)."""
+    pts, grp = pooled(band.used)
+    pts = base.distort_points(pts, invalid="nan")
+    ok = np.all(np.isfinite(pts), axis=1)
+    grp = np.unique(grp[ok], return_inverse=True)[1].ravel()
+    return _fit_straight_lines(pts[ok], grp, shape, base, centre="fixed", k2=True, from_start=True).refinement.model
 
 
 def _jackknife_std(frames, shape, c0, base, full, groups=JACKKNIFE_GROUPS):
@@ -415,38 +437,20 @@ def plot(checks, calibration, path, drift_px=DRIFT_PX):
     plt.close(fig)
 
 
-def _composite(model, residual, width, height):
-    """The division model closest to ``residual`` applied after ``model`` (at ``model``'s centre)."""
-    from .importers import fit_division, frame_radii
-
-    rd = frame_radii(width, height, centre=model.centre)
-    c = np.array(model.centre)
-    ru = []
-    for ang in np.linspace(0, 2 * np.pi, 8, endpoint=False):
-        d = np.column_stack([rd * np.cos(ang), rd * np.sin(ang)]) + c
-        u = residual.undistort_points(model.undistort_points(d))
-        ru.append(np.hypot(*(u - residual.undistort_points(model.undistort_points(c[None]))).T))
-    k1, k2 = fit_division(rd, np.mean(ru, axis=0), "k1k2" if model.k2 or residual.k2 else "k1")[:2]
-    shift = np.array(residual.centre) - [(width - 1) / 2, (height - 1) / 2]
-    return DivisionModel(k1, model.xc + shift[0], model.yc + shift[1], k2)
-
-
 def refined(calibration, checks, size, kind="auto"):
-    """A new calibration: the calibration's correction followed by the flights' residual, as a new law.
+    """A new calibration: the law refitted through what the flights' confident bands measured.
 
-    Each confident band gives the residual model at its median zoom. Across the
-    bands the residual's coefficient and centre shift are interpolated
-    in the law's variable (k1 by a polynomial of degree up to 2 in 1/x through
-    them), and beyond the outermost confident bands the calibration stands. The new law is fitted to the calibration's models so
-    corrected, at the ground samples' zooms and at each band's ends and median; the
-    ground samples stay in the file, marked as corrected by the flight. A band whose residual
-    disagrees with both its confident neighbours (differs from each by more
-    than DRIFT_PX and three standard deviations) is left out and named.
+    A band that drifted gives the lens's model at its median zoom fitted to its own lines
+    (:func:`band_model`); a band found ``ok`` gives the calibration's own model there. Beyond the
+    outermost confident bands the ground samples stand; those within are kept in the file, marked as
+    corrected by the flight. A band whose residual disagrees with both its confident neighbours
+    (differs from each by more than DRIFT_PX and three standard deviations) is left out and named.
     """
+    from ..host.calibration import Calibration
     from .calibrate import law_of_samples
 
     key, law = calibration.zoom_key, calibration.law
-    scale = size[0] / calibration.frame_size[0]          # frames' px per calibrated px
+    view = calibration.frames(size)
     used, left_out = [], []
     for c in checks:
         conf = [b for b in c.bands if b.confident]
@@ -462,47 +466,27 @@ def refined(calibration, checks, size, kind="auto"):
         raise InputError("no confident band to refine with: " + ("; ".join(left_out) or "every band has too "
                                                                  "few lines"))
     used.sort(key=lambda nb: nb[1].x_median)
-    w0, h0 = calibration.frame_size
-    c0 = np.array([(size[0] - 1) / 2, (size[1] - 1) / 2])
-    xm = np.array([b.x_median for _, b in used])
-    k1s = np.array([b.residual.k1 for _, b in used])
-    shifts = np.array([np.array(b.residual.centre) - c0 for _, b in used])
-
     span = (min(b.x_range[0] for _, b in used), max(b.x_range[1] for _, b in used))
-    inverse = key != "zoom" and xm.min() > 0
-    t = 1.0 / xm if inverse else xm
-    trend = np.polyfit(t, k1s, min(2, len(xm) - 1)) if len(xm) > 1 else np.array([k1s[0]])
-
-    def residual_at(x):
-        """The residual at law variable ``x``, at the calibrated frame's size: over the confident bands
-        the residual's k1 follows a polynomial in 1/x through the bands' (its centre shift interpolated);
-        beyond them nothing was seen and the calibration stands."""
-        if not span[0] <= x <= span[1]:
-            return DivisionModel(0.0, (w0 - 1) / 2, (h0 - 1) / 2)
-        k = float(np.polyval(trend, 1.0 / x if inverse else x))
-        dx, dy = (float(np.interp(x, xm, shifts[:, j])) for j in range(2))
-        return DivisionModel(k * scale ** 2, (w0 - 1) / 2 + dx / scale, (h0 - 1) / 2 + dy / scale)
-
-    xs = {b.x_range[0] for _, b in used} | {b.x_range[1] for _, b in used} | set(xm.tolist())
-    samples = []
+    samples, kept = [], []
     for s in calibration.samples:
         s = dict(s)
         if key in s and s.get("confident"):
-            xs.add(law.snap(calibration.variable(s[key], key)))
-            s["confident"], s["reasons"] = False, ["corrected by the flight: see the refined samples"]
+            if span[0] <= law.snap(calibration.variable(s[key], key)) <= span[1]:
+                s["confident"], s["reasons"] = False, ["corrected by the flight: see the refined samples"]
+            else:
+                kept.append(s)
         samples.append(s)
-    lo, hi = law.focal_range_mm
     refined_samples = []
-    for x in sorted(v for v in xs if lo <= v <= hi):
-        m = _composite(law.at(x), residual_at(x), w0, h0)
-        refined_samples.append({key: float(from_law(key, x)), "k1": m.k1, "k2": m.k2, "xc": m.xc, "yc": m.yc,
-                                "confident": True, "source": "calibration corrected by the flight",
-                                "method": "flight lines", "centre_std_px": None,
-                                "residual_px": float(after_difference(residual_at(x).scaled(scale),
-                                                                      calibration.frames(size)(law.at(x)),
-                                                                      *size))})
-    new_law = law_of_samples(refined_samples, key, law.focal_range_mm, kind, (w0, h0))
-    from ..host.calibration import Calibration
+    for _, b in used:
+        base = view(law.at(b.x_median))
+        m = band_model(b, base, (size[1], size[0])) if b.verdict == "drift" else base
+        cal_m = view.back(m)
+        refined_samples.append({key: float(from_law(key, b.x_median)), "k1": cal_m.k1, "k2": cal_m.k2,
+                                "xc": cal_m.xc, "yc": cal_m.yc, "confident": True,
+                                "source": "calibration corrected by the flight", "method": "flight lines",
+                                "centre_std_px": None, "frames": b.frames, "lines": b.lines,
+                                "residual_px": float(model_difference(m, base, *size))})
+    new_law = law_of_samples(kept + refined_samples, key, law.focal_range_mm, kind, calibration.frame_size)
     prov = dict(calibration.provenance, refined_from_flights=[c.name for c in checks],
                 refined_with_bands=[f"{n} {describe_range(key, *b.x_range)}" for n, b in used],
                 bands_left_out=left_out)

@@ -43,7 +43,8 @@ class LineFit:
     free_std: tuple
 
 
-def fit_lines(points, groups, shape, start, centre="auto", config: SearchConfig = DEFAULT_CONFIG, k2=True):
+def fit_lines(points, groups, shape, start, centre="auto", config: SearchConfig = DEFAULT_CONFIG, k2=True,
+              from_start=False):
     """Plumb-line fit of the division model to points of known lines.
 
     The one-parameter model with the centre fixed at the image centre first;
@@ -62,6 +63,9 @@ def fit_lines(points, groups, shape, start, centre="auto", config: SearchConfig 
     centre : {"auto", "fit", "fixed"}
     k2 : bool
         Try the second coefficient (False: the one-parameter model only).
+    from_start : bool
+        The first fit refits k1 alone from ``start``, its centre and k2 kept (a calibration checked
+        against new lines), instead of the one-parameter model at the image centre.
 
     Returns
     -------
@@ -72,8 +76,8 @@ def fit_lines(points, groups, shape, start, centre="auto", config: SearchConfig 
     h, w = shape
     e = Edges.of_points(points, shape)
     c0 = ((w - 1) / 2, (h - 1) / 2)
-    best = refine(e, DivisionModel(start.k1, *c0), config, fit_centre=False, groups=groups,
-                  centre_window=CENTRE_WINDOW)
+    best = refine(e, start if from_start else DivisionModel(start.k1, *c0), config, fit_centre=False,
+                  groups=groups, centre_window=CENTRE_WINDOW)
     mode, free_std = "fixed", (math.inf, math.inf)
     if centre != "fixed":
         sx, sy = (start.xc, start.yc) if not at_edge(start, w, h) else c0

@@ -107,6 +107,13 @@ class FrameView:
         x, y, cw, ch = self.crop
         return model.cropped(x, y).scaled(self.size[0] / cw, self.size[1] / ch)
 
+    def back(self, model):
+        """The model of the calibrated frame whose view is ``model`` (the inverse of calling the view)."""
+        if self.identity:
+            return model
+        x, y, cw, ch = self.crop
+        return model.scaled(cw / self.size[0], ch / self.size[1]).cropped(-x, -y)
+
 
 @dataclass
 class Calibration:

@@ -121,3 +121,27 @@ def test_the_stage_takes_a_backend_and_a_new_model():
     assert stage.corrector is corr and corr.build_info()["backend"] == "numpy"
     with pytest.raises(InputError, match="backend must be one of"):
         FrameCorrection(m1, frame_size=(44, 30), backend="metal")
+
+
+def test_auto_asks_vulkan_for_a_gpu_only_where_one_can_exist(monkeypatch):
+    """Where Linux has no GPU device node the "auto" choice starts no Vulkan probe (a child process: the
+    cold start's 0.7 s); where one exists, a Vulkan GPU is chosen over OpenCL on the CPU."""
+    import pyopencl as cl
+    from zoomcorr.host.backends import vulkan
+    from zoomcorr.host.device import choose_device
+
+    if choose_device().type & cl.device_type.GPU:
+        pytest.skip("OpenCL has a GPU here: auto takes it without asking Vulkan")
+    monkeypatch.delenv("ZOOMCORR_BACKEND", raising=False)
+
+    def no_probe():
+        raise AssertionError("probed")
+
+    monkeypatch.setattr(vulkan, "no_gpu_nodes", lambda: True)
+    monkeypatch.setattr(vulkan, "probe_adapters", no_probe)
+    assert choose_backend("auto") == "opencl"
+    monkeypatch.setattr(vulkan, "no_gpu_nodes", lambda: False)
+    monkeypatch.setattr(vulkan, "probe_adapters", lambda: [{"type": "DiscreteGPU", "name": "a GPU"}])
+    assert choose_backend("auto") == "vulkan"
+    monkeypatch.setattr(vulkan, "probe_adapters", lambda: [{"type": "Cpu", "name": "llvmpipe"}])
+    assert choose_backend("auto") == "opencl"

@@ -76,7 +76,8 @@ def choose_backend(backend=None, context=None):
     """The backend a Corrector runs on: ``backend``, else ``ZOOMCORR_BACKEND``, else "auto".
 
     "auto": OpenCL when a context is given or its chosen device is a GPU;
-    else Vulkan when wgpu sees a GPU adapter; else OpenCL on the CPU.
+    else Vulkan when wgpu sees a GPU adapter (not asked where Linux has no GPU device node); else
+    OpenCL on the CPU.
     """
     backend = backend or os.environ.get("ZOOMCORR_BACKEND") or "auto"
     if backend not in BACKENDS:
@@ -96,9 +97,9 @@ def choose_backend(backend=None, context=None):
             return "opencl"
     except Exception:  # noqa: BLE001, S110 - no OpenCL at all: see whether Vulkan has a GPU
         pass
-    from .vulkan import probe_adapters
+    from .vulkan import no_gpu_nodes, probe_adapters
 
-    if any(a["type"] in ("DiscreteGPU", "IntegratedGPU") for a in probe_adapters()):
+    if not no_gpu_nodes() and any(a["type"] in ("DiscreteGPU", "IntegratedGPU") for a in probe_adapters()):
         return "vulkan"
     return "opencl"
 

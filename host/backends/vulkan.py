@@ -111,6 +111,17 @@ def probe_adapters(timeout=60):
 #: The probe's answer is kept (a child process costs about 0.7 s) until the drivers change.
 PROBE_CACHE = "vulkan-adapters.json"
 _ICD_DIRS = ("/usr/share/vulkan/icd.d", "/etc/vulkan/icd.d", "/usr/local/share/vulkan/icd.d")
+#: Device nodes a GPU's Vulkan driver opens on Linux: Mesa's and NVIDIA's, and WSL's GPU.
+_GPU_NODES = ("/dev/dri/*", "/dev/nvidia*", "/dev/dxg")
+
+
+def no_gpu_nodes():
+    """True on Linux where no GPU device node exists: no Vulkan driver can offer a GPU there (only
+    lavapipe on the CPU), so the "auto" backend needs no probe."""
+    import glob
+    import sys
+
+    return sys.platform.startswith("linux") and not any(glob.glob(p) for p in _GPU_NODES)
 
 
 def _driver_fingerprint():
@@ -125,7 +136,7 @@ def _driver_fingerprint():
     files = [f for d in _ICD_DIRS for f in sorted(glob.glob(os.path.join(d, "*.json")))]
     for var in ("VK_ICD_FILENAMES", "VK_DRIVER_FILES"):
         files += [f for f in os.environ.get(var, "").split(os.pathsep) if f]
-    files += sorted(glob.glob("/dev/dri/*")) + sorted(glob.glob("/dev/nvidia*"))
+    files += [f for p in _GPU_NODES for f in sorted(glob.glob(p))]
     stamps = []
     for f in files:
         try:

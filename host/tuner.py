@@ -3,7 +3,8 @@
 As FFTW keeps its wisdom and CLBlast its tuning database, zoomcorr times a
 few shapes of ``kernels/undistort.cl`` (:meth:`KernelConfig.candidates`:
 runs per work-item, gathers or lane loads, run width) on a frame of real size
-with the parameters changing every call, and keeps the fastest per
+with the parameters changing every call, all of them in interleaved rounds
+(a shared machine's drift then favours none), and keeps the fastest per
 (device, driver, kernel compiler target, kernel source, pixel type,
 channels) in ``tuning.json`` in the user's cache folder
 (``ZOOMCORR_CACHE_DIR`` overrides; :func:`zoomcorr.host.cache.cache_dir`). Later processes
@@ -41,7 +42,7 @@ CACHE_NAME = "tuning.json"
 #: The frame the tuner times on when none is given: 1080p, the common case.
 TUNE_SHAPE = (1080, 1920)
 #: Seconds of tuning at a long job's first use (candidates after the first
-#: two are timed while the budget lasts).
+#: two are built while half the budget lasts; then all built are timed).
 FIRST_USE_BUDGET_S = 2.0
 
 _lock = threading.Lock()
@@ -158,23 +159,30 @@ def _sweep(w, h, n=8):
     return [DivisionModel(f * kmax, c[0] + 2 * np.sin(i), c[1]) for i, f in enumerate(np.linspace(-0.5, 0.3, n))]
 
 
-def time_config(config, shape, dtype, context, queue, calls=15):
-    """Build ``config`` and time it: (build seconds, median ms per frame) over a zoom sweep."""
+def _planned(config, shape, dtype, context, queue, frames, models, out):
+    """A Corrector of ``config``, built and launched twice (PoCL compiles at the first launch), and the
+    seconds that took."""
     from .corrector import Corrector
 
     t0 = time.perf_counter()
     corr = Corrector(shape, dtype, context=context, queue=queue, config=config, backend="opencl")
-    frames, models = _test_frames(shape, dtype), _sweep(shape[1], shape[0])
-    out = np.empty(shape, dtype)
-    corr(frames[0], models[0], out=out)            # PoCL compiles the kernel at its first launch
+    corr(frames[0], models[0], out=out)
     build_s = time.perf_counter() - t0
     corr(frames[1], models[1], out=out)
-    times = []
+    return corr, build_s
+
+
+def interleaved_ms(correctors, frames, models, out, calls=15):
+    """Median ms per frame of each Corrector over a zoom sweep, timed in interleaved rounds (each round
+    calls each once), so that a shared machine's drift hits every candidate alike."""
+    times = [[] for _ in correctors]
     for i in range(calls):
-        a = time.perf_counter()
-        corr(frames[i % len(frames)], models[i % len(models)], out=out)
-        times.append(time.perf_counter() - a)
-    return build_s, float(np.median(times)) * 1e3
+        f, m = frames[i % len(frames)], models[i % len(models)]
+        for t, corr in zip(times, correctors):
+            a = time.perf_counter()
+            corr(f, m, out=out)
+            t.append(time.perf_counter() - a)
+    return [float(np.median(t)) * 1e3 for t in times]
 
 
 def tune(dtype=np.uint8, channels=3, shape=None, context=None, queue=None, budget_s=None, save=True,
@@ -188,8 +196,9 @@ def tune(dtype=np.uint8, channels=3, shape=None, context=None, queue=None, budge
     shape : (H, W), optional
         The frame size timed; 1080p by default.
     budget_s : float, optional
-        Stop timing new candidates once this many seconds have passed (the
-        first two are always timed); None: every candidate.
+        Build no new candidate once half of this many seconds have passed
+        (the first two are always built); None: every candidate. The built
+        ones are then timed in interleaved rounds.
     save : bool
         Keep the result in the cache.
     progress : callable, optional
@@ -212,11 +221,15 @@ def tune(dtype=np.uint8, channels=3, shape=None, context=None, queue=None, budge
     frame_shape = (h, w) if channels == 1 else (h, w, channels)
     frame_layout(frame_shape, dtype)
     start = time.perf_counter()
-    rows = []
+    frames, models = _test_frames(frame_shape, dtype), _sweep(w, h)
+    out = np.empty(frame_shape, dtype)
+    built = []
     for i, cfg in enumerate(KernelConfig.candidates(device, dtype)):
-        if budget_s is not None and i >= 2 and time.perf_counter() - start > budget_s:
+        if budget_s is not None and i >= 2 and time.perf_counter() - start > budget_s / 2:
             break
-        build_s, ms = time_config(cfg, frame_shape, dtype, context, queue)
+        built.append((cfg, *_planned(cfg, frame_shape, dtype, context, queue, frames, models, out)))
+    rows = []
+    for (cfg, _, build_s), ms in zip(built, interleaved_ms([c for _, c, _ in built], frames, models, out)):
         row = {"config": cfg.to_dict(), "short": cfg.short(), "build_s": round(build_s, 3), "ms": round(ms, 3)}
         rows.append(row)
         if progress is not None:

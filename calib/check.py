@@ -299,6 +299,13 @@ def sample_frames(src, calibration, focal, every=None, max_frames=240, counts=No
             return
 
 
+def _held(law, x):
+    """The law's model at ``x``, its nearest end beyond its range (a flight may zoom beyond the calibrated
+    range: the check measures there what the calibration would apply, without a warning per frame)."""
+    lo, hi = law.focal_range_mm
+    return law.at(min(max(x, lo), hi))
+
+
 def lines_of_frames(frames, calibration, size, workers=None, progress=None):
     """:class:`FrameLines` of ``frames`` ((image, law variable, index), any iterable), found in parallel."""
     view = calibration.frames(size)
@@ -314,7 +321,7 @@ def lines_of_frames(frames, calibration, size, workers=None, progress=None):
     with ThreadPoolExecutor(max_workers=n) as pool:
         pending = []
         for image, x, index in frames:
-            pending.append(pool.submit(frame_lines, image, view(law.at(x)), index, x))
+            pending.append(pool.submit(frame_lines, image, view(_held(law, x)), index, x))
             while len(pending) > 2 * n:                # bounded: frames are not all held at once
                 collect(pending.pop(0))
         for fut in pending:
@@ -329,7 +336,7 @@ def check_lines(found, calibration, size, name="flight", bands=6, centre="auto",
     view = calibration.frames(size)
 
     def model_at(x):
-        return view(law.at(x))
+        return view(_held(law, x))
 
     out = []
     xs = [f.x for f in found]
@@ -341,9 +348,17 @@ def check_lines(found, calibration, size, name="flight", bands=6, centre="auto",
             measure_band(band, [f for f, i in zip(found, idx) if i == b], (size[1], size[0]), model_at, centre,
                          drift_px)
             out.append(band)
-    return FlightCheck(name, calibration.zoom_key, out, sampled=len(found),
-                       with_lines=sum(f.lines >= MIN_FRAME_LINES for f in found), lines_found=found,
-                       size=tuple(size))
+    check = FlightCheck(name, calibration.zoom_key, out, sampled=len(found),
+                        with_lines=sum(f.lines >= MIN_FRAME_LINES for f in found), lines_found=found,
+                        size=tuple(size))
+    lo, hi = law.focal_range_mm
+    outside = [x for x in xs if not lo <= x <= hi]
+    if outside:
+        key = calibration.zoom_key
+        check.warnings.append(f"{len(outside)} frames at {describe_range(key, min(outside), max(outside))} lie "
+                              f"beyond the calibrated range {describe_range(key, lo, hi)}: the calibration's "
+                              "nearest end was checked there (--refine extends the law to the confident bands)")
+    return check
 
 
 def check_frames(frames, calibration, size, bands=6, centre="auto", drift_px=DRIFT_PX, workers=None,
@@ -478,7 +493,7 @@ def refined(calibration, checks, size, kind="auto"):
         samples.append(s)
     refined_samples = []
     for _, b in used:
-        base = view(law.at(b.x_median))
+        base = view(_held(law, b.x_median))
         m = band_model(b, base, (size[1], size[0])) if b.verdict == "drift" else base
         cal_m = view.back(m)
         refined_samples.append({key: float(from_law(key, b.x_median)), "k1": cal_m.k1, "k2": cal_m.k2,
@@ -486,7 +501,10 @@ def refined(calibration, checks, size, kind="auto"):
                                 "source": "calibration corrected by the flight", "method": "flight lines",
                                 "centre_std_px": None, "frames": b.frames, "lines": b.lines,
                                 "residual_px": float(model_difference(m, base, *size))})
-    new_law = law_of_samples(kept + refined_samples, key, law.focal_range_mm, kind, calibration.frame_size)
+    # a flight that zoomed beyond the calibrated range extends it where its bands were confident
+    lo, hi = law.focal_range_mm
+    new_law = law_of_samples(kept + refined_samples, key, (min(lo, span[0]), max(hi, span[1])), kind,
+                             calibration.frame_size)
     prov = dict(calibration.provenance, refined_from_flights=[c.name for c in checks],
                 refined_with_bands=[f"{n} {describe_range(key, *b.x_range)}" for n, b in used],
                 bands_left_out=left_out)

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from zoomcorr.calib.check import check_frames, table
+from zoomcorr.calib.check import check_frames, refined, table
 from zoomcorr.calib.metrics import model_difference
 from zoomcorr.calib.zoomfit import fit_zoom_law
 from zoomcorr.host.calibration import Calibration
@@ -141,6 +141,17 @@ def test_check_frames_in_the_api():
     for b in wrong.bands:
         truth = model_difference(view(scaled_law(true, 0.7).at(b.x_median)), view(true.at(b.x_median)), W, H)
         assert b.verdict == "drift" and abs(b.residual_px - truth) < 0.25 * truth, (b, truth)
+    # a calibration of the wide end only, refined from the flight: the law reaches its confident bands
+    short = Calibration(true.frame_size, fit_zoom_law(
+        [4.1, 5.0, 6.0], [true.at(f).k1 for f in (4.1, 5.0, 6.0)], [true.at(f).xc for f in (4.1, 5.0, 6.0)],
+        [true.at(f).yc for f in (4.1, 5.0, 6.0)], frame_size=true.frame_size),
+        [{"focal_mm": f, "k1": true.at(f).k1, "k2": 0.0, "xc": true.at(f).xc, "yc": true.at(f).yc,
+          "confident": True, "centre_std_px": None} for f in (4.1, 5.0, 6.0)])
+    beyond = check_frames(items, short, (W, H), bands=2)
+    assert any("beyond the calibrated range 4.1-6 mm" in w for w in beyond.warnings), beyond.warnings
+    new = refined(short, [beyond], (W, H))
+    top = max(b.x_range[1] for b in beyond.bands if b.confident)
+    assert top > 6.0 and new.law.focal_range_mm[1] == pytest.approx(top), (table(beyond), new.law.focal_range_mm)
 
 
 

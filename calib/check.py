@@ -299,13 +299,6 @@ def sample_frames(src, calibration, focal, every=None, max_frames=240, counts=No
             return
 
 
-def _held(law, x):
-    """The law's model at ``x``, its nearest end beyond its range (a flight may zoom beyond the calibrated
-    range: the check measures there what the calibration would apply, without a warning per frame)."""
-    lo, hi = law.focal_range_mm
-    return law.at(min(max(x, lo), hi))
-
-
 def lines_of_frames(frames, calibration, size, workers=None, progress=None):
     """:class:`FrameLines` of ``frames`` ((image, law variable, index), any iterable), found in parallel."""
     view = calibration.frames(size)
@@ -321,7 +314,7 @@ def lines_of_frames(frames, calibration, size, workers=None, progress=None):
     with ThreadPoolExecutor(max_workers=n) as pool:
         pending = []
         for image, x, index in frames:
-            pending.append(pool.submit(frame_lines, image, view(_held(law, x)), index, x))
+            pending.append(pool.submit(frame_lines, image, view(law.held(x)), index, x))
             while len(pending) > 2 * n:                # bounded: frames are not all held at once
                 collect(pending.pop(0))
         for fut in pending:
@@ -336,7 +329,7 @@ def check_lines(found, calibration, size, name="flight", bands=6, centre="auto",
     view = calibration.frames(size)
 
     def model_at(x):
-        return view(_held(law, x))
+        return view(law.held(x))
 
     out = []
     xs = [f.x for f in found]
@@ -493,7 +486,7 @@ def refined(calibration, checks, size, kind="auto"):
         samples.append(s)
     refined_samples = []
     for _, b in used:
-        base = view(_held(law, b.x_median))
+        base = view(law.held(b.x_median))
         m = band_model(b, base, (size[1], size[0])) if b.verdict == "drift" else base
         cal_m = view.back(m)
         refined_samples.append({key: float(from_law(key, b.x_median)), "k1": cal_m.k1, "k2": cal_m.k2,

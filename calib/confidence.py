@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from .observe import concatenate
+from .refine import group_scatter
 
 
 #: Confidence rules (see :class:`Estimate` and README "Confidence").
@@ -27,11 +28,8 @@ def _line_directions(u, groups):
     :func:`~zoomcorr.calib.refine.line_fit` direction, for all groups at once (a check pools hundreds)."""
     n = int(groups.max()) + 1
     count = np.bincount(groups, minlength=n).astype(np.float64)
-    seen = np.maximum(count, 1)
-    dx = u[:, 0] - (np.bincount(groups, u[:, 0], n) / seen)[groups]
-    dy = u[:, 1] - (np.bincount(groups, u[:, 1], n) / seen)[groups]
-    cxx, cxy, cyy = (np.bincount(groups, a * b, n) / seen for a, b in ((dx, dx), (dx, dy), (dy, dy)))
-    return ((0.5 * np.arctan2(2 * cxy, cxx - cyy)) % np.pi)[count >= 2]
+    _, _, sxx, sxy, syy = group_scatter(u[:, 0], u[:, 1], groups, n, np.maximum(count, 1))
+    return ((0.5 * np.arctan2(2 * sxy, sxx - syy)) % np.pi)[count >= 2]
 
 
 def _orientation_spread_deg(u, groups):

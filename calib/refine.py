@@ -188,6 +188,16 @@ def _split_by_polarity(seg, polarity, u, min_points):
     return [seg] if len(seg) >= min_points else []
 
 
+def group_scatter(x, y, groups, n_groups, count):
+    """Each point's offset from its group's mean, and each group's scatter (sums of dx dx, dx dy, dy dy).
+
+    ``count``: the groups' point counts (at least 1 where a group may be empty)."""
+    dx = x - (np.bincount(groups, x, n_groups) / count)[groups]
+    dy = y - (np.bincount(groups, y, n_groups) / count)[groups]
+    return (dx, dy, np.bincount(groups, dx * dx, n_groups), np.bincount(groups, dx * dy, n_groups),
+            np.bincount(groups, dy * dy, n_groups))
+
+
 class Straightness:
     """Straightness residuals of fixed points on known lines, for one model or several.
 
@@ -232,10 +242,7 @@ class Straightness:
         if not (denom > 0).all():
             DivisionModel(k1, xc, yc, k2).undistort_points(self.points)   # raises its DomainError
         g = 1.0 / denom
-        ux, uy = dx0 * g, dy0 * g
-        dx = ux - (np.bincount(g_, ux, n) / self.count)[g_]
-        dy = uy - (np.bincount(g_, uy, n) / self.count)[g_]
-        sxx, syy, sxy = np.bincount(g_, dx * dx, n), np.bincount(g_, dy * dy, n), np.bincount(g_, dx * dy, n)
+        dx, dy, sxx, sxy, syy = group_scatter(dx0 * g, dy0 * g, g_, n, self.count)
         # normal of the TLS line: eigenvector of the smaller eigenvalue of the scatter
         theta = 0.5 * np.arctan2(2 * sxy, sxx - syy) + np.pi / 2
         nx, ny = np.cos(theta)[g_], np.sin(theta)[g_]

@@ -248,7 +248,7 @@ class Uncertainty:
         if law is not None:
             mean = self.mean.reshape(len(RADII), GRID).T * self.scale
             for i, xg in enumerate(self.grid_x):
-                m = law.at(min(max(xg, law.focal_range_mm[0]), law.focal_range_mm[1]))
+                m = law.held(xg)
                 k1m, k2m = coefficients(mean[i], frame_size)
                 self.disagreement_px[i] = law_error(m.k1, m.k2, k1m, k2m, frame_size)
 

@@ -394,6 +394,12 @@ class ZoomLaw:
             f = min(max(f, lo), hi)
         return DivisionModel(float(self.k1(f)), float(self.xc(f)), float(self.yc(f)), float(self.k2(f)))
 
+    def held(self, x):
+        """:meth:`at` ``x``, the nearest end beyond the range without a warning (a caller that evaluates
+        many points there, knowingly: a flight zoomed past the calibration, a band's grid)."""
+        lo, hi = self.focal_range_mm
+        return self.at(min(max(x, lo), hi))
+
     def snap(self, x):
         """``x``, or the range's end it is within rounding of (a reading converted from another key)."""
         for end in self.focal_range_mm:

@@ -62,7 +62,7 @@ def judge(cal):
     errs, bands = [], []
     for f in fs:
         with np.errstate(all="ignore"):
-            m = cal.law.at(min(max(f, cal.law.focal_range_mm[0]), cal.law.focal_range_mm[1]))
+            m = cal.law.held(f)
         t = PAPER_LAW.at(f)
         errs.append(law_error(m.k1, m.k2, t.k1, t.k2, PAPER_FRAME_SIZE))
         bands.append(cal.band_at(f) if cal.band is not None else np.nan)

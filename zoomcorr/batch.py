@@ -458,34 +458,27 @@ def correct_many(inputs, outdir, *, calib=None, calib_map=None, focal=None, foca
 def _run(todo, outcome, manifest, outdir, address, workers, threads, retries, progress, log):
     from .host.stream.runner import Progress
 
-    ray = _start_ray(address, None if address else os.cpu_count(), outdir)
-    cpus = int(ray.cluster_resources().get("CPU", 1))
-    n_workers = max(1, min(workers or cpus // max(threads, 1), len(todo)))
-    Worker = ray.remote(num_cpus=threads, max_restarts=retries, max_task_retries=retries)(_Worker)
-    counter = ray.remote(num_cpus=0)(_Progress).remote()
-    pool = [Worker.remote(threads) for _ in range(n_workers)]
-    ray.get([w.pid.remote() for w in pool])           # every worker up, its OpenCL built
-    t_run = time.perf_counter()
-    total = sum(_frames_hint(job.input) for job in todo)
-    bar = Progress(total, enabled=progress, desc=f"{len(todo)} videos on {n_workers} workers", file=log)
-    queue = [(job, unit) for job in todo for unit in job.units()]
-    running, idle = {}, list(range(n_workers))       # running: ref -> (worker, video job, unit)
-    results = {id(job): [] for job in todo}
-    last_line = time.perf_counter()
-    try:
-        while queue or running:
-            while queue and idle:
-                w, (job, unit) = idle.pop(), queue.pop(0)
-                running[pool[w].run.remote(unit, counter)] = (w, job, unit)
-            ready, _ = ray.wait(list(running), num_returns=1, timeout=0.5)
-            for ref in ready:
-                w, job, unit = running.pop(ref)
-                idle.append(w)
-                try:
-                    res = ray.get(ref)
-                except ray.exceptions.RayError as exc:
-                    res = {"status": "failed", "reason": f"worker lost after {retries} retries: "
-                                                         f"{str(exc).splitlines()[0]}"}
+    units = [(job, unit) for job in todo for unit in job.units()]
+    with _actors(_Worker, address, outdir, workers, threads, len(todo), max_restarts=retries,
+                 max_task_retries=retries) as (ray, pool, counter):
+        t_run = time.perf_counter()                   # every worker up, its OpenCL built
+        total = sum(_frames_hint(job.input) for job in todo)
+        bar = Progress(total, enabled=progress, desc=f"{len(todo)} videos on {len(pool)} workers", file=log)
+        results = {id(job): [] for job in todo}
+        last_line = [time.perf_counter()]
+
+        def tick(more):
+            done = ray.get(counter.get.remote())
+            bar(done)
+            quiet_bar = not progress or not getattr(log, "isatty", lambda: False)()
+            if quiet_bar and (time.perf_counter() - last_line[0] > 10 or not more):
+                print(f"zoomcorr batch: {done}/{total or '?'} frames, "
+                      f"{sum(o['status'] == 'done' for o in outcome.values())} videos done", file=log)
+                last_line[0] = time.perf_counter()
+
+        try:
+            for (job, _), res in _dispatch(ray, pool, units, lambda w, ju: w.run.remote(ju[1], counter),
+                                           f"worker lost after {retries} retries", tick):
                 results[id(job)].append(res)
                 if len(results[id(job)]) < len(job.units()):
                     continue                              # more parts of this video to come
@@ -498,19 +491,50 @@ def _run(todo, outcome, manifest, outdir, address, workers, threads, retries, pr
                     _write_json(outdir / MANIFEST, {"schema": "zoomcorr.batch-manifest", "outputs": manifest})
                 else:
                     print(f"zoomcorr: {job.input}: failed: {res['reason']}", file=log)
-            done = ray.get(counter.get.remote())
-            bar(done)
-            quiet_bar = not progress or not getattr(log, "isatty", lambda: False)()
-            if quiet_bar and (time.perf_counter() - last_line > 10 or not (queue or running)):
-                print(f"zoomcorr batch: {done}/{total or '?'} frames, "
-                      f"{sum(o['status'] == 'done' for o in outcome.values())} videos done", file=log)
-                last_line = time.perf_counter()
+        finally:
+            bar.close()
+        return {"workers": len(pool), "threads": threads, "run_seconds": time.perf_counter() - t_run}
+
+
+@contextlib.contextmanager
+def _actors(cls, address, workdir, workers, threads, tasks, **options):
+    """Ray (started or joined), a pool of ``cls`` actors of ``threads`` threads each (``workers``, default
+    the cluster's CPUs / ``threads``, at most ``tasks``), every one up, and a _Progress counter; all
+    killed on leaving."""
+    ray = _start_ray(address, None if address else os.cpu_count(), workdir)
+    cpus = int(ray.cluster_resources().get("CPU", 1))
+    n = max(1, min(workers or cpus // max(threads, 1), tasks))
+    actor = ray.remote(num_cpus=threads, **options)(cls)
+    counter = ray.remote(num_cpus=0)(_Progress).remote()
+    pool = [actor.remote(threads) for _ in range(n)]
+    try:
+        ray.get([w.pid.remote() for w in pool])
+        yield ray, pool, counter
     finally:
-        bar.close()
         for w in pool:
             ray.kill(w)
         ray.kill(counter)
-    return {"workers": n_workers, "threads": threads, "run_seconds": time.perf_counter() - t_run}
+
+
+def _dispatch(ray, pool, tasks, submit, lost, tick):
+    """Each of ``tasks`` on an idle actor of ``pool`` (``submit(actor, task)``: its ref); yields (task,
+    result) as they finish. A task whose worker was lost gets ``{"status": "failed", "reason":
+    f"{lost}: why"}``. ``tick(more)`` after each wait (about every half second; ``more``: tasks left)."""
+    queue, running, idle = list(tasks), {}, list(pool)
+    while queue or running:
+        while queue and idle:
+            w, task = idle.pop(), queue.pop(0)
+            running[submit(w, task)] = (w, task)
+        ready, _ = ray.wait(list(running), num_returns=1, timeout=0.5)
+        for ref in ready:
+            w, task = running.pop(ref)
+            idle.append(w)
+            try:
+                res = ray.get(ref)
+            except ray.exceptions.RayError as exc:
+                res = {"status": "failed", "reason": f"{lost}: {str(exc).splitlines()[0]}"}
+            yield task, res
+        tick(bool(queue or running))
 
 
 def _finish(job, results):
@@ -601,36 +625,19 @@ def check_many(videos, calibration, focals, *, address=None, workers=None, threa
     videos = [os.path.abspath(v) for v in given]
     focals = [{k: (os.path.abspath(v) if k in ("focal_log", "video") and isinstance(v, (str, os.PathLike)) else v)
                for k, v in f.items()} for f in focals]
-    ray = _start_ray(address, None if address else os.cpu_count(), tempfile.gettempdir())
-    cpus = int(ray.cluster_resources().get("CPU", 1))
-    n_workers = max(1, min(workers or cpus // max(threads, 1), len(videos)))
-    Checker = ray.remote(num_cpus=threads)(_Checker)
-    counter = ray.remote(num_cpus=0)(_Progress).remote()
-    pool = [Checker.remote(threads) for _ in range(n_workers)]
-    ray.get([w.pid.remote() for w in pool])
-    every, most = options.get("every"), options.get("max_frames", 240)
-    total = sum((_frames_hint(v) // every) if every else most for v in videos)
-    bar = Progress(total, enabled=progress, desc=f"checking {len(videos)} flights on {n_workers} workers", file=log)
-    queue, running, idle, results = list(enumerate(videos)), {}, list(range(n_workers)), {}
-    try:
-        while queue or running:
-            while queue and idle:
-                w, (i, video) = idle.pop(), queue.pop(0)
-                running[pool[w].run.remote(str(video), calibration, focals[i], options, counter)] = (w, i)
-            ready, _ = ray.wait(list(running), num_returns=1, timeout=0.5)
-            for ref in ready:
-                w, i = running.pop(ref)
-                idle.append(w)
-                try:
-                    results[i] = ray.get(ref)
-                except ray.exceptions.RayError as exc:
-                    results[i] = {"status": "failed", "reason": f"worker lost: {str(exc).splitlines()[0]}"}
-            bar(ray.get(counter.get.remote()))
-    finally:
-        bar.close()
-        for w in pool:
-            ray.kill(w)
-        ray.kill(counter)
+    results = {}
+    with _actors(_Checker, address, tempfile.gettempdir(), workers, threads, len(videos)) as (ray, pool, counter):
+        every, most = options.get("every"), options.get("max_frames", 240)
+        total = sum((_frames_hint(v) // every) if every else most for v in videos)
+        bar = Progress(total, enabled=progress, desc=f"checking {len(videos)} flights on {len(pool)} workers",
+                       file=log)
+        try:
+            for i, res in _dispatch(ray, pool, range(len(videos)),
+                                    lambda w, i: w.run.remote(videos[i], calibration, focals[i], options, counter),
+                                    "worker lost", lambda more: bar(ray.get(counter.get.remote()))):
+                results[i] = res
+        finally:
+            bar.close()
     checks = [results[i]["check"] for i in range(len(videos)) if results[i]["status"] == "done"]
     failed = {given[i]: results[i]["reason"] for i in range(len(videos)) if results[i]["status"] != "done"}
     return checks, failed

@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..host.errors import InputError
+from ..host.errors import DomainError, InputError
 from ..host.model import DivisionModel
 from ..host.zoomkey import describe_range, from_law, spread
 from .confidence import _orientation_spread_deg
@@ -195,19 +195,93 @@ def _fit_straight_lines(pts, grp, shape, start, **kw):
     return fit_lines(pts[keep], g, shape, fit.refinement.model, **kw)
 
 
-def band_model(band, base, shape):
-    """The lens's model at the band's median zoom, fitted to the band's own lines: (k1, then k2 where it
-    pays) from ``base`` (the calibration there), its centre kept.
+#: The flight's correction of the calibration is a factor on its k1 and one on its k2 at each band's
+#: median zoom (linear between them, held beyond), each near 1 (a prior's standard deviation
+#: FACTOR_STD) and close to its neighbour's (FACTOR_STEP_STD): a band where k1 is near zero, and so
+#: says little of its factor, follows its neighbours.
+FACTOR_STD, FACTOR_STEP_STD = 1.0, 0.01
+#: The joint fit of the factors uses about this many of the bands' points (each line thinned alike).
+FACTOR_FIT_POINTS = 30000
 
-    The frames' points, undistorted by the calibration at each frame's zoom, are distorted again by
-    ``base``: the band's lines as the frame at its median zoom would show them. The centre stays the
-    calibration's: freed, it also takes up what bends in the scene itself (on the benchmark's photos
-    more than it gains where the centre moved)."""
-    pts, grp = pooled(band.used)
-    pts = base.distort_points(pts, invalid="nan")
-    ok = np.all(np.isfinite(pts), axis=1)
-    grp = np.unique(grp[ok], return_inverse=True)[1].ravel()
-    return _fit_straight_lines(pts[ok], grp, shape, base, centre="fixed", k2=True, from_start=True).refinement.model
+
+def flight_factors(bands, model_at, shape, iterations=20, huber=3.0):
+    """The factors by which the calibration's k1 and k2 are off at each band's median zoom, fitted to
+    the lines of all the bands' frames at once: (medians, k1 factors, k2 factors).
+
+    Each frame's points are put back as the frame showed them (distorted again by ``model_at`` its
+    zoom); the fitted law is the calibration's, its k1 and k2 multiplied by factors interpolated
+    linearly in the zoom between the bands' medians, its centre kept. A lens copy, a refocus or a
+    changed optic keeps the calibration's shape along the zoom where a few band samples could not:
+    between the medians the factors, not the coefficients, are interpolated. (Freed, the centre also
+    takes up whatever bends in the scene itself: on the benchmark's photos that cost more than it gained
+    where the centre had moved.)"""
+    from .refine import Straightness, _steps, _thinned_per_group
+
+    nodes = np.array([b.x_median for b in bands])
+    frames = [f for b in bands for f in b.used]
+    pts, grp, k1, k2, xc, yc, wts, off = [], [], [], [], [], [], [], 0
+    eye = np.eye(len(nodes))
+    for f in frames:
+        m = model_at(f.x)
+        p = m.distort_points(f.points, invalid="nan")
+        ok = np.all(np.isfinite(p), axis=1)
+        pts.append(p[ok])
+        grp.append(f.groups[ok] + off)
+        off += f.lines
+        n = int(ok.sum())
+        for arr, v in ((k1, m.k1), (k2, m.k2), (xc, m.xc), (yc, m.yc)):
+            arr.append(np.full(n, v))
+        wts.append(np.tile([np.interp(f.x, nodes, e) for e in eye], (n, 1)))
+    pts, k1, k2, xc, yc, wts = (np.concatenate(a) for a in (pts, k1, k2, xc, yc, wts))
+    grp = np.unique(np.concatenate(grp), return_inverse=True)[1].ravel()
+    n_groups = int(grp.max()) + 1
+    thin = max(1, -(-len(grp) // FACTOR_FIT_POINTS))
+    keep = _thinned_per_group(np.arange(len(grp)), grp, n_groups, thin)
+    grp = np.unique(grp[keep], return_inverse=True)[1].ravel()
+    pts, k1, k2, xc, yc, wts = (a[keep] for a in (pts, k1, k2, xc, yc, wts))
+    plan = Straightness(pts, grp, int(grp.max()) + 1)
+    nb, with_k2 = len(nodes), bool(np.any(k2 != 0))
+    npar = 2 * nb if with_k2 else nb
+
+    def data(t):
+        b = wts @ t[nb:] if with_k2 else 0.0
+        return plan.at(k1 * (1 + wts @ t[:nb]), k2 * (1 + b), xc, yc)
+
+    def prior(t):
+        parts = [t[i:i + nb] for i in range(0, npar, nb)]
+        return np.concatenate([np.diff(q) / FACTOR_STEP_STD for q in parts] + [t / FACTOR_STD])
+
+    theta = np.zeros(npar)
+    r = data(theta)
+    sigma = max(1.4826 * float(np.median(np.abs(r))), 1e-3)
+    lam = 1e-3
+    for _ in range(iterations):
+        wgt = np.where(np.abs(r) <= huber * sigma, 1.0, huber * sigma / np.maximum(np.abs(r), 1e-12)) / sigma ** 2
+        pr = prior(theta)
+        cost = float(np.sum(wgt * r * r) + pr @ pr)
+        steps = _steps(theta)
+        J = np.column_stack([(data(theta + s * e) - r) / s for s, e in zip(steps, np.eye(npar))])
+        P = np.column_stack([(prior(theta + s * e) - pr) / s for s, e in zip(steps, np.eye(npar))])
+        A, g = J.T @ (wgt[:, None] * J) + P.T @ P, J.T @ (wgt * r) + P.T @ pr
+        while lam < 1e12:
+            t_new = theta - np.linalg.solve(A + lam * np.diag(np.diag(A) + 1e-12), g)
+            try:
+                r_new = data(t_new)
+            except DomainError:                # beyond a model's pole: a shorter step
+                lam *= 10
+                continue
+            pn = prior(t_new)
+            c_new = float(np.sum(wgt * r_new * r_new) + pn @ pn)
+            if c_new < cost:
+                break
+            lam *= 10
+        else:
+            break
+        done = cost - c_new < 1e-10 * cost
+        theta, r, lam = t_new, r_new, max(lam / 10, 1e-9)
+        if done:
+            break
+    return nodes, 1 + theta[:nb], 1 + theta[nb:] if with_k2 else np.ones(nb)
 
 
 def _jackknife_std(frames, shape, c0, base, full, groups=JACKKNIFE_GROUPS):
@@ -445,61 +519,111 @@ def plot(checks, calibration, path, drift_px=DRIFT_PX):
     plt.close(fig)
 
 
-def refined(calibration, checks, size, kind="auto"):
-    """A new calibration: the law refitted through what the flights' confident bands measured.
+#: ``--refine`` checks the flight again under the refined calibration and refines that, at most this
+#: many rounds in all (lines found under a far-off calibration miss the most bent parts, and so
+#: understate what is off), until no factor moves by more than REFINE_SETTLED.
+REFINE_ROUNDS, REFINE_SETTLED = 2, 0.005
 
-    A band that drifted gives the lens's model at its median zoom fitted to its own lines
-    (:func:`band_model`); a band found ``ok`` gives the calibration's own model there. Beyond the
-    outermost confident bands the ground samples stand; those within are kept in the file, marked as
-    corrected by the flight. A band whose residual disagrees with both its confident neighbours
-    (differs from each by more than DRIFT_PX and three standard deviations) is left out and named.
+
+def refined(calibration, check, size, kind="auto", recheck=None, rounds=None, flights=None):
+    """A new calibration: the law refitted to what the flight's confident bands measured.
+
+    ``check``: the :class:`FlightCheck` of the flights (several pooled as :func:`check_lines` does);
+    ``recheck(calibration)``: the same flights checked again under another calibration, for further
+    rounds (none without it); ``flights``: their names for the provenance (``check.name``'s).
+
+    The factors by which the calibration's k1 and k2 are off (:func:`flight_factors`, one pair per
+    band, fitted to all the bands' lines together) correct every ground sample: at its zoom, linear
+    between the bands' medians and held beyond them (where nothing was seen, the nearest band's
+    correction is the best guess: a lens copy or a refocus changes the whole range). A band beyond
+    the calibrated range adds a sample at its median, so that the law reaches it. The ground samples
+    stay in the file, marked as corrected by the flight. A band whose own factors would move the
+    correction at its zoom from both its confident neighbours' by more than DRIFT_PX and three standard
+    deviations is left out and named.
     """
+    view = calibration.frames(size)
+    shape = (size[1], size[0])
+    factors, new = [], calibration
+    for rnd in range((rounds or REFINE_ROUNDS) if recheck is not None else 1):
+        if rnd:
+            check = recheck(new)
+        try:
+            bands, left_out = _agreeing_bands(check, lambda x, law=new.law: view(law.held(x)), shape)
+        except InputError:
+            if not rnd:
+                raise
+            break                              # checked again, no band was confident: the last round stands
+        nodes, f1, f2 = flight_factors(bands, lambda x, law=new.law: view(law.held(x)), shape)
+        factors.append((nodes, f1, f2))
+        new = _corrected(calibration, factors, bands, left_out, flights or [check.name], kind)
+        if max(np.max(np.abs(f1 - 1)), np.max(np.abs(f2 - 1))) < REFINE_SETTLED:
+            break
+    new.provenance["refine_rounds"] = len(factors)
+    return new
+
+
+def _agreeing_bands(check, model_at, shape):
+    """The check's confident bands but those whose own factors disagree with both neighbours', and
+    a line naming each band left out."""
+    conf = [b for b in check.bands if b.confident]
+    if not conf:
+        raise InputError("no confident band to refine with: every band has too few lines")
+    h, w = shape
+    own = [flight_factors([b], model_at, shape) for b in conf]
+
+    def scaled(m, f):
+        return DivisionModel(m.k1 * f[1][0], m.xc, m.yc, m.k2 * f[2][0])
+    used, left_out = [], []
+    for i, b in enumerate(conf):
+        m = model_at(b.x_median)
+        nb = [j for j in (i - 1, i + 1) if 0 <= j < len(conf)]
+        apart = [model_difference(scaled(m, own[i]), scaled(m, own[j]), w, h) for j in nb]
+        if len(nb) == 2 and all(d > max(DRIFT_PX, 3 * math.hypot(b.residual_std_px, conf[j].residual_std_px))
+                                for d, j in zip(apart, nb)):
+            left_out.append(f"{check.name} {describe_range(check.key, *b.x_range)}: its correction differs from "
+                            f"its neighbours' by {min(apart):.2f} px or more")
+        else:
+            used.append(b)
+    if not used:
+        raise InputError("no confident band to refine with: " + "; ".join(left_out))
+    return used, left_out
+
+
+def _corrected(calibration, factors, bands, left_out, flights, kind):
+    """``calibration`` with every ground sample's k1 and k2 multiplied by the flights' ``factors`` (rounds
+    of (band medians, k1 factors, k2 factors), multiplied), and a sample at each of ``bands`` beyond its
+    range."""
     from ..host.calibration import Calibration
     from .calibrate import law_of_samples
 
     key, law = calibration.zoom_key, calibration.law
-    view = calibration.frames(size)
-    used, left_out = [], []
-    for c in checks:
-        conf = [b for b in c.bands if b.confident]
-        for i, b in enumerate(conf):
-            nb = [conf[j] for j in (i - 1, i + 1) if 0 <= j < len(conf)]
-            if len(nb) == 2 and all(abs(b.residual_px - n.residual_px) > max(DRIFT_PX, 3 * math.hypot(
-                    b.residual_std_px, n.residual_std_px)) for n in nb):
-                left_out.append(f"{c.name} {describe_range(key, *b.x_range)}: residual {b.residual_px:.2f} px "
-                                f"disagrees with its neighbours'")
-                continue
-            used.append((c.name, b))
-    if not used:
-        raise InputError("no confident band to refine with: " + ("; ".join(left_out) or "every band has too "
-                                                                 "few lines"))
-    used.sort(key=lambda nb: nb[1].x_median)
-    span = (min(b.x_range[0] for _, b in used), max(b.x_range[1] for _, b in used))
-    samples, kept = [], []
+
+    def corrected(s, x, model=None):
+        a = float(np.prod([np.interp(x, n, f1) for n, f1, _ in factors]))
+        b = float(np.prod([np.interp(x, n, f2) for n, _, f2 in factors]))
+        k1, k2 = (model.k1, model.k2) if model is not None else (s["k1"], s.get("k2", 0.0))
+        return dict(s, k1=k1 * a, k2=k2 * b, confident=True, source="calibration corrected by the flight",
+                    method="flight lines", flight_factors=[round(a, 6), round(b, 6)])
+
+    samples, new = [], []
     for s in calibration.samples:
         s = dict(s)
         if key in s and s.get("confident"):
-            if span[0] <= law.snap(calibration.variable(s[key], key)) <= span[1]:
-                s["confident"], s["reasons"] = False, ["corrected by the flight: see the refined samples"]
-            else:
-                kept.append(s)
+            new.append(corrected(s, law.snap(calibration.variable(s[key], key))))
+            s["confident"], s["reasons"] = False, ["corrected by the flight: see the refined samples"]
         samples.append(s)
-    refined_samples = []
-    for _, b in used:
-        base = view(law.held(b.x_median))
-        m = band_model(b, base, (size[1], size[0])) if b.verdict == "drift" else base
-        cal_m = view.back(m)
-        refined_samples.append({key: float(from_law(key, b.x_median)), "k1": cal_m.k1, "k2": cal_m.k2,
-                                "xc": cal_m.xc, "yc": cal_m.yc, "confident": True,
-                                "source": "calibration corrected by the flight", "method": "flight lines",
-                                "centre_std_px": None, "frames": b.frames, "lines": b.lines,
-                                "residual_px": float(model_difference(m, base, *size))})
-    # a flight that zoomed beyond the calibrated range extends it where its bands were confident
     lo, hi = law.focal_range_mm
-    new_law = law_of_samples(kept + refined_samples, key, (min(lo, span[0]), max(hi, span[1])), kind,
-                             calibration.frame_size)
-    prov = dict(calibration.provenance, refined_from_flights=[c.name for c in checks],
-                refined_with_bands=[f"{n} {describe_range(key, *b.x_range)}" for n, b in used],
-                bands_left_out=left_out)
-    return Calibration(calibration.frame_size, new_law, samples + refined_samples, prov,
-                       calibration.sensor_width_mm)
+    for b in bands:
+        if not lo <= b.x_median <= hi:         # a flight that zoomed beyond the calibrated range
+            m = law.held(b.x_median)
+            new.append(corrected({key: float(from_law(key, b.x_median)), "xc": m.xc, "yc": m.yc,
+                                  "centre_std_px": None, "frames": b.frames, "lines": b.lines}, b.x_median, m))
+    span = (min(lo, min(b.x_range[0] for b in bands)), max(hi, max(b.x_range[1] for b in bands)))
+    new_law = law_of_samples(new, key, span, kind, calibration.frame_size)
+    nodes = factors[-1][0]
+    prov = dict(calibration.provenance, refined_from_flights=list(flights),
+                refined_with_bands=[f"{describe_range(key, *b.x_range)}" for b in bands], bands_left_out=left_out,
+                flight_factors={"at": [float(from_law(key, x)) for x in nodes],
+                                "k1": [float(np.prod([np.interp(x, n, f) for n, f, _ in factors])) for x in nodes],
+                                "k2": [float(np.prod([np.interp(x, n, f) for n, _, f in factors])) for x in nodes]})
+    return Calibration(calibration.frame_size, new_law, samples + new, prov, calibration.sensor_width_mm)

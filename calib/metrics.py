@@ -48,6 +48,20 @@ def points_difference(ua, ub):
     return float(np.max(np.hypot(*(da - s * db).T)))
 
 
+def projective_difference(a: DivisionModel, b: DivisionModel, width, height, step=32):
+    """Largest difference (px) between two corrections over the frame, up to a homography: the part of
+    :func:`model_difference` that bends lines. A homography keeps every line straight, so no plumb-line
+    measurement can see what it accounts for (to first order, most of what a moved centre changes)."""
+    import cv2
+
+    p = _grid(width, height, step)
+    ua, ub = a.undistort_points(p), b.undistort_points(p)
+    c, s = ub.mean(axis=0), max(float(ub.std()), 1e-12)     # conditioned: the fit in units of the spread
+    H, _ = cv2.findHomography((ub - c) / s, (ua - c) / s, 0)
+    q = cv2.perspectiveTransform(((ub - c) / s)[None], H)[0] * s + c
+    return float(np.max(np.hypot(*(q - ua).T)))
+
+
 def radius_difference(corrected, truth):
     """Largest ``|s corrected - truth|`` over corresponding radii (px) at the least-squares uniform scale s:
     the radial counterpart of :func:`points_difference`."""

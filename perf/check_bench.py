@@ -18,8 +18,11 @@ range. Each flight is checked (``zoomcorr.calib.check``, 6 bands) against:
 
 Per band the truth is the largest correction difference between the
 calibration and the lens at the band's median zoom (px at the flight's size,
-and at 720x576 for the README's targets). Reported: detection of drift over
-0.5 px (at 720x576) in bands with at least 20 frames with lines, false alarms
+and at 720x576 for the README's targets), and the part of it that bends lines
+(up to a homography: ``projective_difference``), which is all a plumb-line check
+can see. Reported: detection of drift over
+0.5 px (at 720x576) in bands with at least 20 frames with lines (of all of
+them, and of those whose visible part exceeds 0.5 px), false alarms
 on the right calibration, the refined law's largest error in its confident
 bands (``--refine``), frames per second of the check.
 
@@ -40,7 +43,7 @@ import numpy as np
 
 from ..calib.check import DRIFT_PX, check_frames, refined
 from ..calib.importers import lensfun_lenses
-from ..calib.metrics import model_difference
+from ..calib.metrics import model_difference, projective_difference
 from ..calib.zoomfit import fit_zoom_law
 from ..host.calibration import Calibration
 from ..host.errors import InputError
@@ -117,9 +120,9 @@ def perturbed(cal, kind, rng):
     return Calibration((w, h), law, samples), what
 
 
-def truth_px(cal, true, x, size):
+def truth_px(cal, true, x, size, metric=model_difference):
     view = true.frames(size)
-    return model_difference(view(cal.at(x)), view(true.at(x)), *size)
+    return metric(view(cal.at(x)), view(true.at(x)), *size)
 
 
 def main(argv=None):
@@ -163,7 +166,7 @@ def main(argv=None):
                 refined_err = None
                 if kind != "right" and any(b.confident for b in c.bands):
                     try:
-                        new = refined(cal, [c], size)
+                        new = refined(cal, c, size, recheck=lambda k: check_frames(items, k, size, bands=BANDS))
                         errs = [truth_px(new, true, x, size) for b in c.bands if b.confident
                                 for x in np.linspace(b.x_range[0], b.x_range[1], 5)]
                         before = [truth_px(cal, true, x, size) for b in c.bands if b.confident
@@ -179,7 +182,8 @@ def main(argv=None):
                                   "confident": b.confident, "residual_px": b.residual_px,
                                   "residual_std_px": b.residual_std_px,
                                   "truth_px": truth_px(cal, true, x, size),
-                                  "truth_px_720x576": truth_px(cal, true, x, TARGET_SIZE)})
+                                  "truth_px_720x576": truth_px(cal, true, x, TARGET_SIZE),
+                                  "visible_px_720x576": truth_px(cal, true, x, TARGET_SIZE, projective_difference)})
                 if refined_err:
                     cases[-1]["refined"] = refined_err
                     cases[-1]["refined_case"] = True
@@ -216,7 +220,13 @@ def summarise(cases):
         by_scene[scene] = {"detected": rate(d, lambda c: c["verdict"] == "drift"), "drift_bands": len(d),
                            "false_alarms": rate(r, lambda c: c["verdict"] == "drift"), "right_bands": len(r),
                            "confident_right": rate(r, lambda c: c["confident"])}
+    # the part of the drift that bends lines (up to a homography): what any plumb-line check can see
+    visible = [c for c in drifted if c["visible_px_720x576"] > 0.5]
     return {"detection_rate": rate(drifted, lambda c: c["verdict"] == "drift"), "drift_bands": len(drifted),
+            "detection_rate_visible": rate(visible, lambda c: c["verdict"] == "drift"),
+            "visible_drift_bands": len(visible),
+            "detection_by_kind": {k: rate([c for c in drifted if c["calibration"] == k],
+                                          lambda c: c["verdict"] == "drift") for k in ("copy", "centre")},
             "false_alarm_rate": rate(right, lambda c: c["verdict"] == "drift"), "right_bands": len(right),
             "not_enough_lines_drifted": rate(drifted, lambda c: c["verdict"] == "not enough lines"),
             "refined_after_px_median": float(np.median([r["after_px"] for r in refined_cases]))

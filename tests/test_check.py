@@ -149,7 +149,7 @@ def test_check_frames_in_the_api():
           "confident": True, "centre_std_px": None} for f in (4.1, 5.0, 6.0)])
     beyond = check_frames(items, short, (W, H), bands=2)
     assert any("beyond the calibrated range 4.1-6 mm" in w for w in beyond.warnings), beyond.warnings
-    new = refined(short, [beyond], (W, H))
+    new = refined(short, beyond, (W, H))
     top = max(b.x_range[1] for b in beyond.bands if b.confident)
     assert top > 6.0 and new.law.focal_range_mm[1] == pytest.approx(top), (table(beyond), new.law.focal_range_mm)
 
@@ -178,3 +178,18 @@ def test_an_archive_checked_on_ray_is_the_check_in_one_process(flight, tmp_path)
     assert [v["bands"] for v in a["videos"]] == [v["bands"] for v in b["videos"]]
     assert [v["name"] for v in b["videos"]] == ["flight.mp4", "second.mp4"]
     assert b["verdict"] == "drift"
+
+
+def test_a_moved_centre_is_mostly_a_homography():
+    """What lines can see of a drift: the correction difference up to a homography. A moved centre is
+    mostly projective (first order), a changed k1 is not."""
+    from zoomcorr.calib.metrics import projective_difference
+    from zoomcorr.host.model import DivisionModel
+
+    m = DivisionModel(-4e-7, 359.5, 287.5)
+    assert projective_difference(m, m, 720, 576) < 1e-9
+    moved = DivisionModel(-4e-7, 359.5 + 14, 287.5 - 6)
+    full, seen = model_difference(moved, m, 720, 576), projective_difference(moved, m, 720, 576)
+    assert full > 1.0 and 0.05 * full < seen < 0.6 * full, (full, seen)
+    k1 = DivisionModel(-3e-7, 359.5, 287.5)
+    assert projective_difference(k1, m, 720, 576) > 0.7 * model_difference(k1, m, 720, 576)

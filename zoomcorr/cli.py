@@ -449,7 +449,6 @@ def cmd_check(args):
         raise InputError("-o is the refined calibration: give --refine too")
     focals = [_check_focal(args, video) for video in args.videos]
     options = {"bands": args.bands, "every": args.every, "max_frames": args.max_frames, "drift_px": args.drift}
-    failed = {}
     for name, v in (("--workers", args.workers), ("--every", args.every)):
         if v is not None and v < 1:
             raise InputError(f"{name} must be at least 1, got {v}")
@@ -460,31 +459,40 @@ def cmd_check(args):
         for line in c.warnings:
             print(f"zoomcorr: warning: {c.name}: {line}", file=sys.stderr)
 
-    if args.address or args.workers:
-        from .batch import check_many
+    def check_all(calibration, show=True):
+        """Every video checked under ``calibration``: the checks, the failed ones, the pooled check."""
+        if args.address or args.workers:
+            from .batch import check_many
 
-        checks, failed = check_many(args.videos, cal, focals, address=args.address, workers=args.workers,
-                                    progress=not args.quiet, **options)
-        for video, why in failed.items():
-            print(f"zoomcorr: {video}: not checked: {why}", file=sys.stderr)
-        if not checks:
-            raise InputError(f"no flight could be checked ({len(failed)} failed, see above)")
-        for c in checks:
-            report(c)
-    else:
-        from .host.focal import focal_source
+            checks, failed = check_many(args.videos, calibration, focals, address=args.address,
+                                        workers=args.workers, progress=not args.quiet, **options)
+            for video, why in failed.items() if show else ():
+                print(f"zoomcorr: {video}: not checked: {why}", file=sys.stderr)
+            if not checks:
+                raise InputError(f"no flight could be checked ({len(failed)} failed, see above)")
+            for c in checks if show else ():
+                report(c)
+        else:
+            from .host.focal import focal_source
 
-        checks = []
-        for video, focal in zip(args.videos, focals):     # each table as soon as its video is done
-            checks.append(check_video(video, cal, focal_source(**focal), progress=not args.quiet, **options))
-            report(checks[-1])
+            checks, failed = [], {}
+            for video, focal in zip(args.videos, focals):     # each table as soon as its video is done
+                checks.append(check_video(video, calibration, focal_source(**focal), progress=not args.quiet,
+                                          **options))
+                if show:
+                    report(checks[-1])
+        whole = checks[0]
+        if len(checks) > 1:
+            pooled = [fl for c in checks for fl in c.lines_found]
+            whole = check_lines(pooled, calibration, checks[0].size, f"all {len(checks)} flights", args.bands,
+                                drift_px=args.drift)
+            whole.duplicates = sum(c.duplicates for c in checks)
+            whole.seconds = sum(c.seconds for c in checks)
+        return checks, failed, whole
+
+    checks, failed, whole = check_all(cal)
     size = checks[0].size
-    whole = checks[0]
     if len(checks) > 1:
-        pooled = [fl for c in checks for fl in c.lines_found]
-        whole = check_lines(pooled, cal, size, f"all {len(checks)} flights", args.bands, drift_px=args.drift)
-        whole.duplicates = sum(c.duplicates for c in checks)
-        whole.seconds = sum(c.seconds for c in checks)
         for line in table(whole):
             print(line)
     plot_path = Path(args.plot or "zoomcorr-check.png")
@@ -496,11 +504,13 @@ def cmd_check(args):
     if failed:
         summary["failed"] = failed
     if args.refine:
-        new = refined(cal, checks, size)
+        new = refined(cal, whole, size, recheck=lambda c: check_all(c, show=False)[2],
+                      flights=[c.name for c in checks])
         new.provenance["refined_from"] = str(args.calib)
         new.save(out)
         left = new.provenance.get("bands_left_out") or []
-        print(f"{out}: refined with {len(new.provenance['refined_with_bands'])} band(s) of the flight"
+        print(f"{out}: refined with {len(new.provenance['refined_with_bands'])} band(s) of the flight in "
+              f"{new.provenance['refine_rounds']} round(s)"
               + (f"; left out: {'; '.join(left)}" if left else ""))
         summary["refined"] = str(out)
     if args.json:

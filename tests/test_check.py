@@ -88,6 +88,10 @@ def test_the_right_calibration_is_ok_and_a_wrong_one_drifts(flight, tmp_path):
         after = model_difference(view(new.at(f)), view(true.at(f)), W, H)
         assert after < 0.5 * before, (f, before, after)
     assert new.provenance["refined_from_flights"] == ["flight.mp4"] and new.provenance["refined_with_bands"]
+    # the wrong copy's k1 is 1.3 times the lens's at every focal length: the flight's factors say so
+    factors = new.provenance["flight_factors"]["k1"]
+    assert all(abs(f * 1.3 - 1) < 0.04 for f in factors), factors
+    assert new.provenance["refine_rounds"] == 2
     assert any(s.get("source") == "calibration corrected by the flight" for s in new.samples)
 
 

@@ -33,7 +33,7 @@ import json
 import math
 import re
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -123,15 +123,21 @@ def lens_curve(f, k1, k2, frame_size):
 
 @dataclass
 class Prior:
-    """Mean and covariance (``factor @ factor.T``) of the normalised curves, and the band's calibration."""
+    """Mean and covariance (``factor @ factor.T``) of the normalised curves, and the band's calibration:
+    ``bands``, per case of :data:`CASES` (how many samples a law has), the band's constants (alpha,
+    beta, floor relative to the half-diagonal)."""
 
     mean: np.ndarray
     factor: np.ndarray
-    alpha: float = 1.0
-    beta: float = 0.0
-    floor: float = 0.0     # relative to the half-diagonal
+    bands: dict = field(default_factory=lambda: {c: (1.0, 0.0, 0.0) for c in CASES})
     lenses: int = 0
     source: str = ""
+
+    def constants(self, count):
+        """(alpha, beta, floor) of the band of a law from ``count`` samples: those of its case (fewer
+        than the sparse cases: the fewest's; more: "all but one", the cross-validation's dense case)."""
+        case = str(min(max(int(count), SPARSE_COUNTS[0]), SPARSE_COUNTS[-1] + 1))
+        return self.bands[case if case in self.bands else "all but one"]
 
     @classmethod
     def learn(cls, curves, **kw):
@@ -149,8 +155,7 @@ class Prior:
 
     def to_dict(self):
         return {"schema": "zoomcorr-zoom-prior", "radii": list(RADII), "grid": GRID, "lenses": self.lenses,
-                "source": self.source, "alpha": self.alpha, "beta": self.beta,
-                "floor": self.floor,
+                "source": self.source, "bands": {c: [float(v) for v in b] for c, b in self.bands.items()},
                 "mean": [round(float(v), 6) for v in self.mean],
                 "factor": [[round(float(v), 6) for v in row] for row in self.factor]}
 
@@ -163,8 +168,11 @@ class Prior:
             if mean.shape != (len(RADII) * GRID,) or factor.ndim != 2 or factor.shape[0] != len(mean) \
                     or not (np.all(np.isfinite(mean)) and np.all(np.isfinite(factor))):
                 raise ValueError("mean or factor of the wrong shape or not finite")
-            return cls(mean, factor, float(d["alpha"]), float(d["beta"]), float(d["floor"]), int(d["lenses"]),
-                       str(d["source"]))
+            bands = {str(c): tuple(float(v) for v in b) for c, b in d["bands"].items()}
+            if set(bands) != set(CASES) or not all(len(b) == 3 and all(map(math.isfinite, b)) and min(b) >= 0
+                                                   for b in bands.values()):
+                raise ValueError(f"band constants for the cases {list(CASES)} (three finite, >= 0, each) expected")
+            return cls(mean, factor, bands, int(d["lenses"]), str(d["source"]))
         except (AttributeError, KeyError, TypeError, ValueError) as exc:
             raise InputError(f"{where} is not a zoomcorr zoom prior ({exc})") from None
 
@@ -208,7 +216,8 @@ class Uncertainty:
     The band at a focal length is ``alpha`` posterior standard deviations of
     the corner's correction, plus ``beta`` times the law's distance there from
     the posterior mean (where the data and the prior disagree, the law is less
-    sure), plus ``floor``: the prior's three constants.
+    sure), plus ``floor``: three constants of the prior for the law's count of samples
+    (:meth:`Prior.constants`).
 
     Parameters
     ----------
@@ -258,11 +267,14 @@ class Uncertainty:
 
     def band_px(self, cov=None):
         """The band on the grid (px); with ``cov``, after the samples that leave that covariance (the
-        disagreement shrinks as the standard deviation does)."""
-        p = self.prior
+        disagreement shrinks as the standard deviation does). The constants are those of the
+        calibration's own count of samples, also after more: so that a sample never widens the band
+        (the next count's constants would weigh the terms otherwise, and a second suggested shot
+        could then seem to undo the first)."""
+        alpha, beta, floor = self.prior.constants(len(self.x))
         sd = self.sd_px if cov is None else self.sd(cov)
         shrink = sd / np.maximum(self.sd_px, 1e-12)
-        return p.alpha * sd + p.beta * self.disagreement_px * shrink + p.floor * self.R
+        return alpha * sd + beta * self.disagreement_px * shrink + floor * self.R
 
     def _on_grid(self, px):
         return ErrorBand(self.grid_x, px, self.frame_size, "1/f" if self.inverse else "f")
@@ -442,36 +454,35 @@ COVERAGE = 0.9
 
 
 def calibrate_band(rows):
-    """(alpha, beta, floor px) of the band from :func:`cross_validate`'s rows: at least COVERAGE of
-    every case covered, and the band as tight as that allows (the largest, over the cases, of its
-    median ratio to the true error)."""
-    cases = sorted({r[0] for r in rows})
-    data = {c: np.array([r[1:] for r in rows if r[0] == c]) for c in cases}
-    best = None
-    for floor in np.arange(0.0, 0.51, 0.025):
-        for beta in np.concatenate([[0.0], np.geomspace(0.1, 10, 25)]):
-            for alpha in np.geomspace(0.05, 20, 121):
-                ok, worst = True, 0.0
-                for e, sd, dis in (d.T for d in data.values()):
+    """Per case, (alpha, beta, floor px) of the band from :func:`cross_validate`'s rows: at least
+    COVERAGE of the case's held-out focal lengths covered, and the band as tight as that allows (its
+    smallest median ratio to the true error). A law knows how many samples it has, so each count has
+    its own constants: one set for all of them left the band 4x the error where 3x does. A row whose
+    band terms are not finite (a degenerate held-out law) is left out."""
+    out = {}
+    for case in sorted({r[0] for r in rows}):
+        e, sd, dis = np.array([r[1:] for r in rows if r[0] == case and np.isfinite(r[2:]).all()]).T
+        best = None
+        for floor in np.arange(0.0, 0.51, 0.025):
+            for beta in np.concatenate([[0.0], np.geomspace(0.1, 10, 25)]):
+                for alpha in np.geomspace(0.05, 20, 121):
                     band = alpha * sd + beta * dis + floor
-                    if np.mean(e <= band) < COVERAGE:
-                        ok = False
+                    if np.mean(e <= band) >= COVERAGE:   # the smallest alpha that covers: larger ones widen
+                        ratio = float(np.median(band / np.maximum(e, 1e-3)))
+                        if best is None or ratio < best[0]:
+                            best = (ratio, float(alpha), float(beta), float(floor))
                         break
-                    worst = max(worst, float(np.median(band / np.maximum(e, 1e-3))))
-                if ok:   # the smallest alpha that covers: larger ones only widen the band
-                    if best is None or worst < best[0]:
-                        best = (worst, float(alpha), float(beta), float(floor))
-                    break
-    if best is None:
-        raise InputError("no band calibration reaches the coverage")
-    return best[1:]
+        if best is None:
+            raise InputError(f"no band calibration reaches the coverage for case {case}")
+        out[case] = best[1:]
+    return out
 
 
 def band_summary(rows):
     """Per case: the band's coverage and its median ratio to the true error."""
     out = {}
     for case in CASES:
-        pairs = [(e, b) for c, e, b in rows if c == case]
+        pairs = [(e, b) for c, e, b in rows if c == case and np.isfinite(b)]
         if pairs:
             e, b = np.array(pairs).T
             out[case] = {"coverage": float(np.mean(e <= b)), "median_band_over_error":
@@ -511,18 +522,19 @@ def main(argv=None):
         return priors[i]
 
     rows = cross_validate(lenses, prior_of)
-    alpha, beta, floor_px = calibrate_band(rows)
+    constants = calibrate_band(rows)
     R = half_diagonal(REFERENCE_FRAME)
-    scaled = [(c, e, alpha * sd + beta * dis + floor_px) for c, e, sd, dis in rows]
+    scaled = [(c, e, constants[c][0] * sd + constants[c][1] * dis + constants[c][2]) for c, e, sd, dis in rows]
     import importlib.metadata
-    prior = learn_prior(lenses, alpha=alpha, beta=beta, floor=floor_px / R)
+    prior = learn_prior(lenses, bands={c: (a, b, fl / R) for c, (a, b, fl) in constants.items()})
     prior.source = (f"lensfun database (CC BY-SA 3.0): {prior.lenses} rectilinear zoom lenses with >= "
                     f"{MIN_PRIOR_SAMPLES} focal lengths shape it, of {len(lenses)} with >= 3 read; built by "
                     f"python -m zoomcorr.calib.zoomprior, zoomcorr {importlib.metadata.version('zoomcorr')}")
     d = prior.to_dict()
     d["validation"] = {"protocol": "10 folds by (maker, model); the default law (fit_zoom_law, kind auto); "
                                    "error and band px at 720x576",
-                       "alpha": alpha, "beta": beta, "floor_px": floor_px, "cases": band_summary(scaled)}
+                       "constants": {c: {"alpha": a, "beta": b, "floor_px": fl} for c, (a, b, fl) in constants.items()},
+                       "cases": band_summary(scaled)}
     with output_file(args.output, suffixes=(".json",)) as tmp:
         Path(tmp).write_text(json.dumps(d, separators=(",", ":")) + "\n")
     print(json.dumps(d["validation"], indent=1))

@@ -90,7 +90,9 @@ def prior():
 def test_the_shipped_prior_loads_and_says_where_it_came_from(prior):
     assert prior.lenses >= 200 and "lensfun" in prior.source and "CC BY-SA" in prior.source
     assert prior.mean.shape == (len(zp.RADII) * zp.GRID,) and prior.factor.shape[0] == len(prior.mean)
-    assert prior.alpha > 0 and prior.beta >= 0 and prior.floor >= 0
+    assert set(prior.bands) == set(zp.CASES) and all(b[0] > 0 and min(b) >= 0 for b in prior.bands.values())
+    assert prior.constants(3) == prior.bands["3"] and prior.constants(1) == prior.bands["2"]
+    assert prior.constants(17) == prior.bands["all but one"]
     d = json.loads((Path(zp.__file__).parent.parent / "data" / zp.PRIOR_NAME).read_text())
     cases = d["validation"]["cases"]
     assert all(c["coverage"] >= zp.COVERAGE for c in cases.values())   # as built, by cross-validation
@@ -145,8 +147,10 @@ def test_cross_validation_and_the_band_calibration_on_a_few_lenses(prior):
         lenses.append(((f"maker{i}", "zoom"), f, k1, np.zeros(len(f)), None))
     rows = zp.cross_validate(lenses, lambda g: prior, cases=("3", "all but one"))
     assert {r[0] for r in rows} == {"3", "all but one"} and all(np.isfinite(r[1]) for r in rows)
-    alpha, beta, floor = zp.calibrate_band(rows)
-    summary = zp.band_summary([(c, e, alpha * s + beta * d + floor) for c, e, s, d in rows])
+    constants = zp.calibrate_band(rows)
+    assert set(constants) == {"3", "all but one"}
+    summary = zp.band_summary([(c, e, constants[c][0] * s + constants[c][1] * d + constants[c][2])
+                               for c, e, s, d in rows])
     assert all(v["coverage"] >= zp.COVERAGE for v in summary.values())
     parts = zp.folds(lenses, 4)
     assert sum(len(p) for p in parts) == 12 and not set.intersection(*parts)
@@ -199,3 +203,16 @@ def test_cli_calibrate_from_three_templates_prints_the_band_and_the_next_shots(t
     r = subprocess.run([EXE, "calibrate", *args, "-o", str(tmp_path / "x.json"), "--suggest", "two"],
                        capture_output=True, text=True)
     assert r.returncode == 2 and "expected a count of 0 or more, got 'two'" in r.stderr
+
+
+def test_a_prior_without_band_constants_per_case_is_refused(tmp_path, prior):
+    d = prior.to_dict()
+    del d["bands"]
+    d.update(alpha=1.0, beta=0.0, floor=0.0)        # one set for every case, as an older prior had
+    (tmp_path / "p.json").write_text(json.dumps(d))
+    with pytest.raises(InputError, match="not a zoomcorr zoom prior"):
+        zp.Prior.load(tmp_path / "p.json")
+    d["bands"] = {c: [1.0, 0.0, -0.1] for c in zp.CASES}
+    (tmp_path / "p.json").write_text(json.dumps(d))
+    with pytest.raises(InputError, match="three finite, >= 0"):
+        zp.Prior.load(tmp_path / "p.json")

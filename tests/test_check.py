@@ -197,3 +197,32 @@ def test_a_moved_centre_is_mostly_a_homography():
     assert full > 1.0 and 0.05 * full < seen < 0.6 * full, (full, seen)
     k1 = DivisionModel(-3e-7, 359.5, 287.5)
     assert projective_difference(k1, m, 720, 576) > 0.7 * model_difference(k1, m, 720, 576)
+
+
+def test_refine_leaves_out_a_band_whose_factors_disagree_with_both_neighbours():
+    """A band whose lines say another lens than both its neighbours' is named and not used."""
+    from zoomcorr.calib.check import check_lines
+    from zoomcorr.host.model import DivisionModel
+
+    scene = line_scene(seed=2)
+    true = Calibration.paper_camera()
+    view = true.frames((W, H))
+    focals = sweep(4.1, 14.0, 60)
+    frames = render_flight(scene, [view(true.at(f)) for f in focals], focals, (W, H))
+    wrong = scaled_law(true, 0.8)
+    found = check_frames([(im, float(f), i) for i, (im, f) in enumerate(zip(frames, focals))], wrong, (W, H),
+                         bands=3).lines_found
+    # the middle band's lines bent the other way, as a scene with curves there would
+    odd = DivisionModel(1.2e-6, (W - 1) / 2, (H - 1) / 2)
+    middle = check_lines(found, wrong, (W, H), bands=3).bands[1]
+    ids = {id(f) for f in middle.used}
+    bent = [dataclasses.replace(f, points=odd.undistort_points(f.points)) if id(f) in ids else f for f in found]
+    check = check_lines(bent, wrong, (W, H), bands=3)
+    assert all(b.confident for b in check.bands), "\n".join(table(check))
+    new = refined(wrong, check, (W, H))
+    assert len(new.provenance["bands_left_out"]) == 1, new.provenance
+    assert "differs from its neighbours'" in new.provenance["bands_left_out"][0]
+    assert len(new.provenance["refined_with_bands"]) == 2
+    for f in (4.5, 12.0):                      # the law from the other two bands: near the lens again
+        assert model_difference(view(new.at(f)), view(true.at(f)), W, H) < \
+            0.5 * model_difference(view(wrong.at(f)), view(true.at(f)), W, H)

@@ -126,8 +126,8 @@ def test_demo(tmp_path):
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     for name in summary["outputs"]:
         assert (tmp_path / "out" / name).stat().st_size > 100, name
-    assert summary["samples_used"] == 9
-    assert summary["law_max_difference_px"] < 1.0
+    assert summary["samples_used"] == 7                  # fewer templates than the paper's nine,
+    assert summary["law_max_difference_px"] < 0.3        # the law within 0.3 px of the built-in one
     assert summary["flight_mean_abs_error_grey"]["corrected"] < summary["flight_mean_abs_error_grey"]["uncorrected"] / 3
     assert summary["video"]["frames"] == summary["flight_frames"]
 

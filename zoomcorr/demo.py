@@ -1,7 +1,9 @@
 """The main job on the built-in default: ``zoomcorr demo`` / ``make demo``.
 
-1. Render chessboard templates at the paper's nine focal lengths, distorted
-   by the built-in law (the paper's camera, 720x576, eqs. 15-17).
+1. Render chessboard templates at TEMPLATE_FOCALS_MM (seven focal lengths,
+   even in log f over the flight's range: two fewer than the paper's nine, the
+   law closer), distorted by the built-in law (the paper's camera, 720x576,
+   eqs. 15-17).
 2. Calibrate from them: each chessboard's corners fitted, then the zoom law.
 3. Compare the recovered law with the built-in one over 3.6-50 mm (largest
    difference in corrected position over the frame).
@@ -27,12 +29,16 @@ from .host.calibration import Calibration
 from .host.corrector import Corrector
 from .host.imageio import output_file, read_image, write_image
 from .host.model import DivisionModel
-from .host.zoomlaw import PAPER_LAW, PAPER_TEMPLATE_FOCALS_MM
+from .host.zoomlaw import PAPER_LAW
 
 #: The IPOL 2014 method's estimate for the sample photo (zoomcorr/data/README.md).
 SAMPLE_K1 = -1.851e-06
 FLIGHT_FRAMES = 96
 FLIGHT_FOCALS_MM = (3.6, 50.0)
+#: The templates: seven focal lengths even in log f over the flight's range (distortion changes fastest
+#: at the wide end, and the ends are calibrated rather than reached by the law). The paper's nine
+#: (``PAPER_TEMPLATE_FOCALS_MM``, 4.1-50 mm) left the law 0.28 px off over 3.6-50 mm; these, 0.09 px.
+TEMPLATE_FOCALS_MM = tuple(round(float(f), 2) for f in np.geomspace(*FLIGHT_FOCALS_MM, 7))
 
 
 def sample_path(name="building_1_1.jpg"):
@@ -137,7 +143,7 @@ def run_demo(out_dir="demo-out", log=sys.stderr):
     w, h = size
 
     # 1-2. templates and ground calibration
-    templates = render_templates(size, PAPER_TEMPLATE_FOCALS_MM, log)
+    templates = render_templates(size, TEMPLATE_FOCALS_MM, log)
     for name, img, _ in templates[::4]:
         write_image(out / f"{name}.png", img)
     t0 = time.perf_counter()
@@ -201,7 +207,7 @@ def run_demo(out_dir="demo-out", log=sys.stderr):
     write_image(out / "before_after.jpg", np.concatenate(rows, axis=0))
     summary = {
         "frame_size": list(size),
-        "templates_mm": list(PAPER_TEMPLATE_FOCALS_MM),
+        "templates_mm": list(TEMPLATE_FOCALS_MM),
         "samples_used": cal.provenance["used"],
         "law_choices": cal.law.choices,
         "calibration_seconds": round(t_cal, 2),

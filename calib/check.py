@@ -212,9 +212,10 @@ def flight_factors(bands, model_at, shape, iterations=20, huber=3.0):
     zoom); the fitted law is the calibration's, its k1 and k2 multiplied by factors interpolated
     linearly in the zoom between the bands' medians, its centre kept. A lens copy, a refocus or a
     changed optic keeps the calibration's shape along the zoom where a few band samples could not:
-    between the medians the factors, not the coefficients, are interpolated. (Freed, the centre also
-    takes up whatever bends in the scene itself: on the benchmark's photos that cost more than it gained
-    where the centre had moved.)"""
+    between the medians the factors, not the coefficients, are interpolated. The lines that fit leaves
+    bent (LINE_OUTLIER_FACTOR, as the check's own fit) are left out of a second. (Freed, the centre
+    also takes up whatever bends in the scene itself: on the benchmark's photos that cost more than it
+    gained where the centre had moved.)"""
     from .refine import Straightness, _steps, _thinned_per_group
 
     nodes = np.array([b.x_median for b in bands])
@@ -239,48 +240,63 @@ def flight_factors(bands, model_at, shape, iterations=20, huber=3.0):
     keep = _thinned_per_group(np.arange(len(grp)), grp, n_groups, thin)
     grp = np.unique(grp[keep], return_inverse=True)[1].ravel()
     pts, k1, k2, xc, yc, wts = (a[keep] for a in (pts, k1, k2, xc, yc, wts))
-    plan = Straightness(pts, grp, int(grp.max()) + 1)
     nb, with_k2 = len(nodes), bool(np.any(k2 != 0))
     npar = 2 * nb if with_k2 else nb
-
-    def data(t):
-        b = wts @ t[nb:] if with_k2 else 0.0
-        return plan.at(k1 * (1 + wts @ t[:nb]), k2 * (1 + b), xc, yc)
 
     def prior(t):
         parts = [t[i:i + nb] for i in range(0, npar, nb)]
         return np.concatenate([np.diff(q) / FACTOR_STEP_STD for q in parts] + [t / FACTOR_STD])
 
-    theta = np.zeros(npar)
-    r = data(theta)
-    sigma = max(1.4826 * float(np.median(np.abs(r))), 1e-3)
-    lam = 1e-3
-    for _ in range(iterations):
-        wgt = np.where(np.abs(r) <= huber * sigma, 1.0, huber * sigma / np.maximum(np.abs(r), 1e-12)) / sigma ** 2
-        pr = prior(theta)
-        cost = float(np.sum(wgt * r * r) + pr @ pr)
-        steps = _steps(theta)
-        J = np.column_stack([(data(theta + s * e) - r) / s for s, e in zip(steps, np.eye(npar))])
-        P = np.column_stack([(prior(theta + s * e) - pr) / s for s, e in zip(steps, np.eye(npar))])
-        A, g = J.T @ (wgt[:, None] * J) + P.T @ P, J.T @ (wgt * r) + P.T @ pr
-        while lam < 1e12:
-            t_new = theta - np.linalg.solve(A + lam * np.diag(np.diag(A) + 1e-12), g)
-            try:
-                r_new = data(t_new)
-            except DomainError:                # beyond a model's pole: a shorter step
+    def solve(sel, theta):
+        """The factors fitted to the points ``sel`` from ``theta``; and their residuals (px)."""
+        g = np.unique(grp[sel], return_inverse=True)[1].ravel()
+        plan = Straightness(pts[sel], g, int(g.max()) + 1)
+        p1, p2, cx, cy, wt = k1[sel], k2[sel], xc[sel], yc[sel], wts[sel]
+
+        def data(t):
+            b = wt @ t[nb:] if with_k2 else 0.0
+            return plan.at(p1 * (1 + wt @ t[:nb]), p2 * (1 + b), cx, cy)
+
+        r = data(theta)
+        sigma = max(1.4826 * float(np.median(np.abs(r))), 1e-3)
+        lam = 1e-3
+        for _ in range(iterations):
+            wgt = np.where(np.abs(r) <= huber * sigma, 1.0, huber * sigma / np.maximum(np.abs(r), 1e-12)) / sigma ** 2
+            pr = prior(theta)
+            cost = float(np.sum(wgt * r * r) + pr @ pr)
+            steps = _steps(theta)
+            J = np.column_stack([(data(theta + s * e) - r) / s for s, e in zip(steps, np.eye(npar))])
+            P = np.column_stack([(prior(theta + s * e) - pr) / s for s, e in zip(steps, np.eye(npar))])
+            A, gr = J.T @ (wgt[:, None] * J) + P.T @ P, J.T @ (wgt * r) + P.T @ pr
+            while lam < 1e12:
+                t_new = theta - np.linalg.solve(A + lam * np.diag(np.diag(A) + 1e-12), gr)
+                try:
+                    r_new = data(t_new)
+                except DomainError:            # beyond a model's pole: a shorter step
+                    lam *= 10
+                    continue
+                pn = prior(t_new)
+                c_new = float(np.sum(wgt * r_new * r_new) + pn @ pn)
+                if c_new < cost:
+                    break
                 lam *= 10
-                continue
-            pn = prior(t_new)
-            c_new = float(np.sum(wgt * r_new * r_new) + pn @ pn)
-            if c_new < cost:
+            else:
                 break
-            lam *= 10
-        else:
-            break
-        done = cost - c_new < 1e-10 * cost
-        theta, r, lam = t_new, r_new, max(lam / 10, 1e-9)
-        if done:
-            break
+            done = cost - c_new < 1e-10 * cost
+            theta, r, lam = t_new, r_new, max(lam / 10, 1e-9)
+            if done:
+                break
+        return theta, r
+
+    everything = np.ones(len(grp), bool)
+    theta, r = solve(everything, np.zeros(npar))
+    # then again without the lines that fit leaves bent (as the check's own residual fit)
+    n = int(grp.max()) + 1
+    count = np.maximum(np.bincount(grp, minlength=n), 1)
+    rms = np.sqrt(np.bincount(grp, r * r, minlength=n) / count)
+    bad = rms > max(LINE_OUTLIER_FACTOR * float(np.median(rms)), 0.25)
+    if bad.any() and (~bad).sum() >= MIN_LINES:
+        theta, _ = solve(~bad[grp], theta)
     return nodes, 1 + theta[:nb], 1 + theta[nb:] if with_k2 else np.ones(nb)
 
 

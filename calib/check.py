@@ -539,6 +539,9 @@ def plot(checks, calibration, path, drift_px=DRIFT_PX):
 #: many rounds in all (lines found under a far-off calibration miss the most bent parts, and so
 #: understate what is off), until no factor moves by more than REFINE_SETTLED.
 REFINE_ROUNDS, REFINE_SETTLED = 2, 0.005
+#: A calibration without samples (a law built in or imported) is refined through its law's values at
+#: this many zooms over its range (even in log f).
+LAW_SAMPLES = 9
 
 
 def refined(calibration, check, size, kind="auto", recheck=None, rounds=None, flights=None):
@@ -553,7 +556,9 @@ def refined(calibration, check, size, kind="auto", recheck=None, rounds=None, fl
     between the bands' medians and held beyond them (where nothing was seen, the nearest band's
     correction is the best guess: a lens copy or a refocus changes the whole range). A band beyond
     the calibrated range adds a sample at its median, so that the law reaches it. The ground samples
-    stay in the file, marked as corrected by the flight. A band whose own factors would move the
+    stay in the file, marked as corrected by the flight. A flight that found no drift within the
+    calibrated range leaves the factors at 1 (its residuals, under DRIFT_PX, are not worth folding
+    in). A band whose own factors would move the
     correction at its zoom from both its confident neighbours' by more than DRIFT_PX and three standard
     deviations is left out and named.
     """
@@ -569,7 +574,12 @@ def refined(calibration, check, size, kind="auto", recheck=None, rounds=None, fl
             if not rnd:
                 raise
             break                              # checked again, no band was confident: the last round stands
-        nodes, f1, f2 = flight_factors(bands, lambda x, law=new.law: view(law.held(x)), shape)
+        lo, hi = new.law.focal_range_mm
+        if not rnd and not any(b.verdict == "drift" for b in bands) and all(lo <= b.x_median <= hi for b in bands):
+            # nothing drifted where the calibration reaches: what its bands measured is within the noise
+            nodes, f1, f2 = np.array([b.x_median for b in bands]), np.ones(len(bands)), np.ones(len(bands))
+        else:
+            nodes, f1, f2 = flight_factors(bands, lambda x, law=new.law: view(law.held(x)), shape)
         factors.append((nodes, f1, f2))
         new = _corrected(calibration, factors, bands, left_out, flights or [check.name], kind)
         if max(np.max(np.abs(f1 - 1)), np.max(np.abs(f2 - 1))) < REFINE_SETTLED:
@@ -629,6 +639,11 @@ def _corrected(calibration, factors, bands, left_out, flights, kind):
             s["confident"], s["reasons"] = False, ["corrected by the flight: see the refined samples"]
         samples.append(s)
     lo, hi = law.focal_range_mm
+    if not new:                                # a law without samples (built in, imported): its own values
+        for x in (spread(lo, hi, LAW_SAMPLES) if hi > lo else [lo]):
+            m = law.at(x)
+            new.append(corrected({key: float(from_law(key, x)), "k1": m.k1, "k2": m.k2, "xc": m.xc, "yc": m.yc,
+                                  "centre_std_px": None, "taken_from": "the calibration's law"}, x))
     for b in bands:
         if not lo <= b.x_median <= hi:         # a flight that zoomed beyond the calibrated range
             m = law.held(b.x_median)

@@ -141,6 +141,13 @@ def test_check_frames_in_the_api():
     right = check_frames(items, true, (W, H), bands=2)
     assert [b.verdict for b in right.bands] == ["ok", "ok"], "\n".join(table(right))
     assert max(b.residual_px for b in right.bands) < 0.2
+    # nothing drifted: refining keeps the calibration (factors 1), it does not chase the noise; the
+    # built-in law has no samples, so it is refined through its own values
+    same = refined(true, right, (W, H))
+    assert same.provenance["flight_factors"]["k1"] == [1.0, 1.0] and same.provenance["refine_rounds"] == 1
+    assert len(same.samples) == 9 and all(s["taken_from"] == "the calibration's law" for s in same.samples)
+    for f in (4.5, 8.0, 13.0, 40.0):
+        assert model_difference(view(same.at(f)), view(true.at(f)), W, H) < 0.05
     wrong = check_frames(items, dataclasses.replace(true, law=scaled_law(true, 0.7).law), (W, H), bands=2)
     for b in wrong.bands:
         truth = model_difference(view(scaled_law(true, 0.7).at(b.x_median)), view(true.at(b.x_median)), W, H)

@@ -174,25 +174,28 @@ def measure_band(band, frames, shape, model_at, centre="auto", drift_px=DRIFT_PX
 LINE_OUTLIER_FACTOR = 3.0
 
 
-def residual_fit(pts, grp, shape, c0, centre="auto"):
-    """The pooled residual fit, refitted without the lines the first fit leaves bent."""
-    return _fit_straight_lines(pts, grp, shape, c0, centre=centre, k2=RESIDUAL_K2)
-
-
-def _fit_straight_lines(pts, grp, shape, start, **kw):
-    """:func:`fit_lines` (``kw``), then again without the lines its fit leaves bent."""
-    from .refine import straightness_residuals
-
-    fit = fit_lines(pts, grp, shape, start, **kw)
+def bent_lines(r, grp):
+    """Per line, whether the straightness residuals ``r`` of its points leave it bent (RMS over
+    LINE_OUTLIER_FACTOR times the median line's and 0.25 px); None where leaving them out would leave
+    under MIN_LINES lines, or none is bent."""
     n = int(grp.max()) + 1 if len(grp) else 0
-    r = straightness_residuals(pts, grp, fit.refinement.model, n)
     rms = np.sqrt(np.bincount(grp, r * r, minlength=n) / np.maximum(np.bincount(grp, minlength=n), 1))
     bad = rms > max(LINE_OUTLIER_FACTOR * float(np.median(rms)), 0.25)
-    if not bad.any() or (~bad).sum() < MIN_LINES:
+    return bad if bad.any() and (~bad).sum() >= MIN_LINES else None
+
+
+def residual_fit(pts, grp, shape, c0, centre="auto"):
+    """The pooled residual fit, refitted without the lines the first fit leaves bent."""
+    from .refine import straightness_residuals
+
+    fit = fit_lines(pts, grp, shape, c0, centre=centre, k2=RESIDUAL_K2)
+    n = int(grp.max()) + 1 if len(grp) else 0
+    bad = bent_lines(straightness_residuals(pts, grp, fit.refinement.model, n), grp)
+    if bad is None:
         return fit
     keep = ~bad[grp]
     g = np.unique(grp[keep], return_inverse=True)[1].ravel()
-    return fit_lines(pts[keep], g, shape, fit.refinement.model, **kw)
+    return fit_lines(pts[keep], g, shape, fit.refinement.model, centre=centre, k2=RESIDUAL_K2)
 
 
 #: The flight's correction of the calibration is a factor on its k1 and one on its k2 at each band's
@@ -243,9 +246,9 @@ def flight_factors(bands, model_at, shape, iterations=20, huber=3.0):
     nb, with_k2 = len(nodes), bool(np.any(k2 != 0))
     npar = 2 * nb if with_k2 else nb
 
-    def prior(t):
-        parts = [t[i:i + nb] for i in range(0, npar, nb)]
-        return np.concatenate([np.diff(q) / FACTOR_STEP_STD for q in parts] + [t / FACTOR_STD])
+    # the prior, linear in the factors: neighbours' differences and each factor's distance from 1
+    step = np.diff(np.eye(nb), axis=0) / FACTOR_STEP_STD
+    P = np.vstack([np.kron(np.eye(npar // nb), step), np.eye(npar) / FACTOR_STD])
 
     def solve(sel, theta):
         """The factors fitted to the points ``sel`` from ``theta``; and their residuals (px)."""
@@ -262,11 +265,10 @@ def flight_factors(bands, model_at, shape, iterations=20, huber=3.0):
         lam = 1e-3
         for _ in range(iterations):
             wgt = np.where(np.abs(r) <= huber * sigma, 1.0, huber * sigma / np.maximum(np.abs(r), 1e-12)) / sigma ** 2
-            pr = prior(theta)
+            pr = P @ theta
             cost = float(np.sum(wgt * r * r) + pr @ pr)
             steps = _steps(theta)
             J = np.column_stack([(data(theta + s * e) - r) / s for s, e in zip(steps, np.eye(npar))])
-            P = np.column_stack([(prior(theta + s * e) - pr) / s for s, e in zip(steps, np.eye(npar))])
             A, gr = J.T @ (wgt[:, None] * J) + P.T @ P, J.T @ (wgt * r) + P.T @ pr
             while lam < 1e12:
                 t_new = theta - np.linalg.solve(A + lam * np.diag(np.diag(A) + 1e-12), gr)
@@ -275,7 +277,7 @@ def flight_factors(bands, model_at, shape, iterations=20, huber=3.0):
                 except DomainError:            # beyond a model's pole: a shorter step
                     lam *= 10
                     continue
-                pn = prior(t_new)
+                pn = P @ t_new
                 c_new = float(np.sum(wgt * r_new * r_new) + pn @ pn)
                 if c_new < cost:
                     break
@@ -288,14 +290,9 @@ def flight_factors(bands, model_at, shape, iterations=20, huber=3.0):
                 break
         return theta, r
 
-    everything = np.ones(len(grp), bool)
-    theta, r = solve(everything, np.zeros(npar))
-    # then again without the lines that fit leaves bent (as the check's own residual fit)
-    n = int(grp.max()) + 1
-    count = np.maximum(np.bincount(grp, minlength=n), 1)
-    rms = np.sqrt(np.bincount(grp, r * r, minlength=n) / count)
-    bad = rms > max(LINE_OUTLIER_FACTOR * float(np.median(rms)), 0.25)
-    if bad.any() and (~bad).sum() >= MIN_LINES:
+    theta, r = solve(np.ones(len(grp), bool), np.zeros(npar))
+    bad = bent_lines(r, grp)                   # then again without them, as the check's own fit
+    if bad is not None:
         theta, _ = solve(~bad[grp], theta)
     return nodes, 1 + theta[:nb], 1 + theta[nb:] if with_k2 else np.ones(nb)
 
@@ -568,8 +565,11 @@ def refined(calibration, check, size, kind="auto", recheck=None, rounds=None, fl
     for rnd in range((rounds or REFINE_ROUNDS) if recheck is not None else 1):
         if rnd:
             check = recheck(new)
+        def model_at(x, law=new.law):
+            return view(law.held(x))
+
         try:
-            bands, left_out = _agreeing_bands(check, lambda x, law=new.law: view(law.held(x)), shape)
+            bands, left_out = _agreeing_bands(check, model_at, shape)
         except InputError:
             if not rnd:
                 raise
@@ -579,7 +579,7 @@ def refined(calibration, check, size, kind="auto", recheck=None, rounds=None, fl
             # nothing drifted where the calibration reaches: what its bands measured is within the noise
             nodes, f1, f2 = np.array([b.x_median for b in bands]), np.ones(len(bands)), np.ones(len(bands))
         else:
-            nodes, f1, f2 = flight_factors(bands, lambda x, law=new.law: view(law.held(x)), shape)
+            nodes, f1, f2 = flight_factors(bands, model_at, shape)
         factors.append((nodes, f1, f2))
         new = _corrected(calibration, factors, bands, left_out, flights or [check.name], kind)
         if max(np.max(np.abs(f1 - 1)), np.max(np.abs(f2 - 1))) < REFINE_SETTLED:
@@ -624,9 +624,12 @@ def _corrected(calibration, factors, bands, left_out, flights, kind):
 
     key, law = calibration.zoom_key, calibration.law
 
+    def factor_at(x):
+        """The rounds' k1 and k2 factors at ``x``, multiplied."""
+        return tuple(float(np.prod([np.interp(x, f[0], f[j]) for f in factors])) for j in (1, 2))
+
     def corrected(s, x, model=None):
-        a = float(np.prod([np.interp(x, n, f1) for n, f1, _ in factors]))
-        b = float(np.prod([np.interp(x, n, f2) for n, _, f2 in factors]))
+        a, b = factor_at(x)
         k1, k2 = (model.k1, model.k2) if model is not None else (s["k1"], s.get("k2", 0.0))
         return dict(s, k1=k1 * a, k2=k2 * b, confident=True, source="calibration corrected by the flight",
                     method="flight lines", flight_factors=[round(a, 6), round(b, 6)])
@@ -655,6 +658,5 @@ def _corrected(calibration, factors, bands, left_out, flights, kind):
     prov = dict(calibration.provenance, refined_from_flights=list(flights),
                 refined_with_bands=[f"{describe_range(key, *b.x_range)}" for b in bands], bands_left_out=left_out,
                 flight_factors={"at": [float(from_law(key, x)) for x in nodes],
-                                "k1": [float(np.prod([np.interp(x, n, f) for n, f, _ in factors])) for x in nodes],
-                                "k2": [float(np.prod([np.interp(x, n, f) for n, _, f in factors])) for x in nodes]})
+                                "k1": [factor_at(x)[0] for x in nodes], "k2": [factor_at(x)[1] for x in nodes]})
     return Calibration(calibration.frame_size, new_law, samples + new, prov, calibration.sensor_width_mm)

@@ -34,7 +34,7 @@ import numpy as np
 
 from ..host.errors import DomainError, InputError
 from ..host.model import DivisionModel
-from ..host.zoomkey import describe_range, from_law, spread
+from ..host.zoomkey import describe_range, from_law, spread, to_law
 from .confidence import _orientation_spread_deg
 from .edges import detect_edges
 from .linefit import fit_lines
@@ -71,21 +71,34 @@ class FrameLines:
     lines: int
 
 
-def frame_lines(image, model, index=0, x=0.0, config=DEFAULT_CONFIG):
-    """The edge points of ``image`` on lines under ``model`` (its calibration at the frame's zoom)."""
-    small, _ = _reduced(np.asarray(image))
+def frame_edges(image):
+    """A frame's edge points (found on the frame reduced as the estimate reduces it) and the factors
+    (sx, sy) from their px to the frame's."""
+    image = np.asarray(image)
+    small, _ = _reduced(image)
     edges = detect_edges(small)
-    h0, w0 = np.asarray(image).shape[:2]
     h, w = edges.shape
-    sx, sy = w0 / w, h0 / h
+    return edges, (image.shape[1] / w, image.shape[0] / h)
+
+
+def edge_lines(edges, scale, model, index=0, x=0.0, config=DEFAULT_CONFIG, raw=False):
+    """:class:`FrameLines` of a frame's ``edges`` (:func:`frame_edges`) grouped into lines under ``model``:
+    undistorted by it, or (``raw``) as the frame shows them."""
+    sx, sy = scale
     if len(edges) < 50:
         return FrameLines(index, x, np.zeros((0, 2)), np.zeros(0, int), 0)
     groups = group_points(edges, model.scaled(1 / sx, 1 / sy), config)
     sel = groups >= 0
     pts = (edges.points[sel] + 0.5) * [sx, sy] - 0.5
     grp = np.unique(groups[sel], return_inverse=True)[1].ravel() if sel.any() else np.zeros(0, int)
-    return FrameLines(index, x, model.undistort_points(pts) if len(pts) else pts, grp,
-                      int(grp.max()) + 1 if len(grp) else 0)
+    if len(pts) and not raw:
+        pts = model.undistort_points(pts)
+    return FrameLines(index, x, pts, grp, int(grp.max()) + 1 if len(grp) else 0)
+
+
+def frame_lines(image, model, index=0, x=0.0, config=DEFAULT_CONFIG):
+    """The edge points of ``image`` on lines under ``model`` (its calibration at the frame's zoom)."""
+    return edge_lines(*frame_edges(image), model, index, x, config)
 
 
 def pooled(frames):
@@ -203,13 +216,19 @@ def residual_fit(pts, grp, shape, c0, centre="auto"):
 #: FACTOR_STD) and close to its neighbour's (FACTOR_STEP_STD): a band where k1 is near zero, and so
 #: says little of its factor, follows its neighbours.
 FACTOR_STD, FACTOR_STEP_STD = 1.0, 0.01
+#: Terms added to k1 and k2 instead (``additive``): each within ADD_STD_PX of none and ADD_STEP_STD_PX of
+#: its neighbour's, in px of the correction at the frame's half-diagonal.
+ADD_STD_PX, ADD_STEP_STD_PX = 20.0, 0.5
 #: The joint fit of the factors uses about this many of the bands' points (each line thinned alike).
 FACTOR_FIT_POINTS = 30000
 
 
-def flight_factors(bands, model_at, shape, iterations=20, huber=3.0):
+def flight_factors(bands, model_at, shape, iterations=20, huber=3.0, nodes=None, additive=False):
     """The factors by which the calibration's k1 and k2 are off at each band's median zoom, fitted to
-    the lines of all the bands' frames at once: (medians, k1 factors, k2 factors).
+    the lines of all the bands' frames at once: (medians, k1 factors, k2 factors). ``nodes``: where
+    the factors are fitted instead of the bands' medians. ``additive``: what is to be added to k1 and
+    k2 there instead of factors (a calibration whose k1 crosses zero, which no factor moves: a law
+    first drawn through the flight's own bands).
 
     Each frame's points are put back as the frame showed them (distorted again by ``model_at`` its
     zoom); the fitted law is the calibration's, its k1 and k2 multiplied by factors interpolated
@@ -221,7 +240,7 @@ def flight_factors(bands, model_at, shape, iterations=20, huber=3.0):
     gained where the centre had moved.)"""
     from .refine import Straightness, _steps, _thinned_per_group
 
-    nodes = np.array([b.x_median for b in bands])
+    nodes = np.array([b.x_median for b in bands]) if nodes is None else np.asarray(nodes, float)
     frames = [f for b in bands for f in b.used]
     pts, grp, k1, k2, xc, yc, wts, off = [], [], [], [], [], [], [], 0
     eye = np.eye(len(nodes))
@@ -246,9 +265,13 @@ def flight_factors(bands, model_at, shape, iterations=20, huber=3.0):
     nb, with_k2 = len(nodes), bool(np.any(k2 != 0))
     npar = 2 * nb if with_k2 else nb
 
-    # the prior, linear in the factors: neighbours' differences and each factor's distance from 1
-    step = np.diff(np.eye(nb), axis=0) / FACTOR_STEP_STD
-    P = np.vstack([np.kron(np.eye(npar // nb), step), np.eye(npar) / FACTOR_STD])
+    # the prior, linear in the parameters: neighbours' differences and each one's distance from none;
+    # added terms are fitted in px at the frame's half-diagonal (k1 r^3, k2 r^5)
+    step_std, std = (ADD_STEP_STD_PX, ADD_STD_PX) if additive else (FACTOR_STEP_STD, FACTOR_STD)
+    step = np.diff(np.eye(nb), axis=0) / step_std
+    P = np.vstack([np.kron(np.eye(npar // nb), step), np.eye(npar) / std])
+    r2 = (shape[0] / 2) ** 2 + (shape[1] / 2) ** 2
+    unit1, unit2 = r2 ** -1.5, r2 ** -2.5
 
     def solve(sel, theta):
         """The factors fitted to the points ``sel`` from ``theta``; and their residuals (px)."""
@@ -257,8 +280,10 @@ def flight_factors(bands, model_at, shape, iterations=20, huber=3.0):
         p1, p2, cx, cy, wt = k1[sel], k2[sel], xc[sel], yc[sel], wts[sel]
 
         def data(t):
-            b = wt @ t[nb:] if with_k2 else 0.0
-            return plan.at(p1 * (1 + wt @ t[:nb]), p2 * (1 + b), cx, cy)
+            a, b = wt @ t[:nb], wt @ t[nb:] if with_k2 else 0.0
+            if additive:
+                return plan.at(p1 + unit1 * a, p2 + unit2 * b, cx, cy)
+            return plan.at(p1 * (1 + a), p2 * (1 + b), cx, cy)
 
         r = data(theta)
         sigma = max(1.4826 * float(np.median(np.abs(r))), 1e-3)
@@ -294,7 +319,8 @@ def flight_factors(bands, model_at, shape, iterations=20, huber=3.0):
     bad = bent_lines(r, grp)                   # then again without them, as the check's own fit
     if bad is not None:
         theta, _ = solve(~bad[grp], theta)
-    return nodes, 1 + theta[:nb], 1 + theta[nb:] if with_k2 else np.ones(nb)
+    t1, t2 = theta[:nb], theta[nb:] if with_k2 else np.zeros(nb)
+    return (nodes, unit1 * t1, unit2 * t2) if additive else (nodes, 1 + t1, 1 + t2)
 
 
 def _jackknife_std(frames, shape, c0, base, full, groups=JACKKNIFE_GROUPS):
@@ -362,7 +388,8 @@ def _thumb(image):
 def sample_frames(src, calibration, focal, every=None, max_frames=240, counts=None):
     """Yield (image, law variable, index) of every ``every``-th frame of the open VideoSource ``src``
     (default: a step giving about ``max_frames`` over the video), near-duplicates of the last kept frame
-    left out and counted in ``counts["duplicates"]``."""
+    left out and counted in ``counts["duplicates"]``. Without a ``calibration``, the law variable of
+    the focal source's own key."""
     from ..host.stream.runner import Frame
 
     if every is not None and int(every) < 1:
@@ -374,7 +401,9 @@ def sample_frames(src, calibration, focal, every=None, max_frames=240, counts=No
     for item in src:
         if not isinstance(item, Frame) or item.index % step:
             continue
-        x = calibration.law.snap(calibration.variable(focal.at(item.index, item.time_s), focal.zoom_key))
+        reading = focal.at(item.index, item.time_s)
+        x = to_law(focal.zoom_key, reading) if calibration is None else \
+            calibration.law.snap(calibration.variable(reading, focal.zoom_key))
         thumb = _thumb(item.image)
         if last is not None and float(np.mean(np.abs(thumb - last))) < DUPLICATE_GREY:
             counts["duplicates"] += 1

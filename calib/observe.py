@@ -122,6 +122,35 @@ def _reduced(image):
     return cv2.resize(image, (w0 // factor, h0 // factor), interpolation=cv2.INTER_AREA), factor
 
 
+def search_edges(edges, centre="auto", config: SearchConfig = DEFAULT_CONFIG, engine=OpenCLVoteEngine,
+                 progress=None):
+    """The voting search over ``edges`` and the refinement of its best start: (search result,
+    :class:`~zoomcorr.calib.refine.Refinement`), both in the edges' px."""
+    h, w = edges.shape
+    sub = subsample(edges, config.max_points)
+    # a line needs min_line_points edge points at full resolution; the subsample holds fewer
+    scfg = replace(config, min_line_points=max(8, round(config.min_line_points * len(sub) / len(edges))))
+    eng = engine(sub, scfg)
+    res = search(eng, centre="fixed" if centre == "fixed" else "search", progress=progress)
+    # Starts for the refinement: the full search's best, the best k1 at the image centre (a
+    # cheap 1-D search: the coarse grid can settle on a wrong centre) and no distortion at the
+    # image centre, fitted with its centre held (lines of a real photo are nearly straight
+    # locally: this start groups them without trusting the votes). Of the refined answers
+    # with a residual within REFINE_RMS_FACTOR of the smallest, the one with the most points
+    # on lines wins: a wrong basin (the votes of texture) straightens few points badly.
+    fit_c = centre != "fixed"
+    starts = [(res.model, fit_c)] + ([(search(eng, centre="fixed").model, fit_c)] if fit_c else []) \
+        + [(DivisionModel(0.0, (w - 1) / 2, (h - 1) / 2), False)]
+    # (each start is judged after one round of the refinement; the winner gets the other two)
+    refs = [(refine(edges, s, config, fit_centre=f, centre_window=CENTRE_WINDOW, rounds=1), f) for s, f in starts]
+    refs = [r for r in refs if not at_edge(r[0].model, w, h)] or refs[-1:]
+    best_rms = min(r.residual_rms for r, _ in refs)
+    ref, f = max((r for r in refs if r[0].residual_rms <= REFINE_RMS_FACTOR * best_rms), key=lambda r: r[0].inliers)
+    ref = refine(edges, ref.model, config, fit_centre=f, centre_window=CENTRE_WINDOW, rounds=2,
+                 first_groups=ref.groups)
+    return res, ref
+
+
 def observe(image, name="", centre="auto", config: SearchConfig = DEFAULT_CONFIG, engine=OpenCLVoteEngine,
             pattern=None, progress=None):
     """An image's straight lines: a chessboard's rows and columns and its edges, or the edges the search finds.
@@ -162,27 +191,7 @@ def observe(image, name="", centre="auto", config: SearchConfig = DEFAULT_CONFIG
     if len(edges) < 50:
         o.reasons = [f"fewer than 50 edge points ({len(edges)})"]
         return o
-    sub = subsample(edges, config.max_points)
-    # a line needs min_line_points edge points at full resolution; the subsample holds fewer
-    scfg = replace(config, min_line_points=max(8, round(config.min_line_points * len(sub) / len(edges))))
-    eng = engine(sub, scfg)
-    res = search(eng, centre="fixed" if centre == "fixed" else "search", progress=progress)
-    # Starts for the refinement: the full search's best, the best k1 at the image centre (a
-    # cheap 1-D search: the coarse grid can settle on a wrong centre) and no distortion at the
-    # image centre, fitted with its centre held (lines of a real photo are nearly straight
-    # locally: this start groups them without trusting the votes). Of the refined answers
-    # with a residual within REFINE_RMS_FACTOR of the smallest, the one with the most points
-    # on lines wins: a wrong basin (the votes of texture) straightens few points badly.
-    fit_c = centre != "fixed"
-    starts = [(res.model, fit_c)] + ([(search(eng, centre="fixed").model, fit_c)] if fit_c else []) \
-        + [(DivisionModel(0.0, (w - 1) / 2, (h - 1) / 2), False)]
-    # (each start is judged after one round of the refinement; the winner gets the other two)
-    refs = [(refine(edges, s, config, fit_centre=f, centre_window=CENTRE_WINDOW, rounds=1), f) for s, f in starts]
-    refs = [r for r in refs if not at_edge(r[0].model, w, h)] or refs[-1:]
-    best_rms = min(r.residual_rms for r, _ in refs)
-    ref, f = max((r for r in refs if r[0].residual_rms <= REFINE_RMS_FACTOR * best_rms), key=lambda r: r[0].inliers)
-    ref = refine(edges, ref.model, config, fit_centre=f, centre_window=CENTRE_WINDOW, rounds=2,
-                 first_groups=ref.groups)
+    res, ref = search_edges(edges, centre, config, engine, progress)
     o.search_model, o.search_votes = res.model.scaled(sx, sy), res.votes
     o.levels, o.candidates = res.levels, res.candidates
     o.set_edge_groups(ref.groups)

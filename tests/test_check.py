@@ -166,6 +166,60 @@ def test_check_frames_in_the_api():
 
 
 
+def test_a_law_from_the_flight_alone(flight, tmp_path):
+    """``calibrate --scene``: no template, no calibration; the law from the flight's lines where its bands
+    saw enough of them, the others named; an open field is refused in one line and writes nothing."""
+    out = tmp_path / "scene.json"
+    # the paper camera's centre moves by 4-5 % of the frame along the zoom: freed, the fit follows part of it
+    r = run("calibrate", "--video", flight / "flight.mp4", "--focal-log", flight / "flight.csv", "--scene",
+            "--center", "fit", "-o", out, "-q", cwd=tmp_path)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "bands seen" in r.stdout and "bands of the flight" in r.stdout, r.stdout
+    true, cal = Calibration.load(flight / "right.json"), Calibration.load(out)
+    view = true.frames((W, H))
+    lo, hi = cal.law.focal_range_mm
+    assert lo < 9.0 and hi == pytest.approx(50.0), (lo, hi)
+    for f in np.geomspace(lo, hi, 9):
+        assert model_difference(cal.at(f), view(true.at(f)), W, H) < 1.2, f
+    prov = cal.provenance
+    assert prov["calibrated_from_flight"] == "flight.mp4" and prov["method"] == "scene lines of a flight"
+    assert len(prov["bands_seen"]) + len(prov["not_seen"]) == 8
+    assert all(s["method"] == "flight lines" for s in cal.samples)
+    for line in prov["not_seen"]:
+        assert f"not seen (too few lines; the law holds its nearest end there): {line}" in r.stdout
+
+    (tmp_path / "field.csv").write_text("frame,focal_mm\n0,4.1\n29,8\n")
+    r = run("calibrate", "--video", flight / "field.mp4", "--focal-log", tmp_path / "field.csv", "--scene", "--bands",
+            "2", "-o", tmp_path / "field.json", "-q", cwd=tmp_path)
+    assert r.returncode == 2 and "no band of zoom saw enough straight lines" in r.stderr, r.stdout + r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and not (tmp_path / "field.json").exists()
+    for args, message in ((["--scene"], "--scene calibrates from a flight"),
+                          (["--video", flight / "flight.mp4", "--focal-log", flight / "flight.csv", "--bands", "3"],
+                           "--bands and --max-frames are for --scene"),
+                          (["--video", flight / "flight.mp4", "--focal-log", flight / "flight.csv", "--scene",
+                            "--max-frames", "0"], "--max-frames must be at least 1, got 0")):
+        r = run("calibrate", *args, "-o", tmp_path / "x.json", "-q", cwd=tmp_path)
+        assert r.returncode == 2 and message in r.stderr, (args, r.stderr)
+
+
+def test_a_law_from_frames_whose_distortion_changes_sign():
+    """The API on frames in memory: barrel at the wide end, pincushion at the long end (k1 crosses zero,
+    where no factor on a law could move it), the centre at the frame's; the law within 0.5 px."""
+    from zoomcorr.calib.scene import calibrate_frames
+
+    fs = np.array([4.0, 6.0, 9.0, 14.0, 20.0])
+    k1 = np.array([-9e-7, -3e-7, 1e-7, 3e-7, 3.5e-7])
+    true = Calibration((W, H), fit_zoom_law(fs, k1, [(W - 1) / 2] * 5, [(H - 1) / 2] * 5, frame_size=(W, H)))
+    focals = sweep(4.0, 20.0, 80)
+    frames = render_flight(line_scene(seed=2), [true.at(f) for f in focals], focals, (W, H))
+    scene = calibrate_frames([(im, float(f), i) for i, (im, f) in enumerate(zip(frames, focals))], (W, H), bands=6)
+    cal = scene.calibration
+    lo, hi = cal.law.focal_range_mm
+    assert lo == pytest.approx(4.0) and hi == pytest.approx(20.0), "\n".join(scene.table())
+    errors = [model_difference(cal.at(f), true.at(f), W, H) for f in np.geomspace(lo, hi, 13)]
+    assert max(errors) < 0.5, (errors, "\n".join(scene.table()))
+
+
 def test_an_archive_checked_on_ray_is_the_check_in_one_process(flight, tmp_path):
     """``--workers 2``: the flights on a local Ray, one per task; a broken video fails alone (exit 3)."""
     pytest.importorskip("ray", reason="Ray is the optional extra zoomcorr[cluster] (pip install ray)")

@@ -173,14 +173,36 @@ def cmd_calibrate(args):
     out = _check_json_output(args.output)
     options = {"kind": args.law, "focal_range_mm": args.focal_range, "progress": not args.quiet,
                "centre": args.center, "pattern": args.pattern, "sensor_width_mm": args.sensor_width}
+    scene = None
+    if args.scene and not (args.video and args.focal_log):
+        raise InputError("--scene calibrates from a flight: give --video FLIGHT and --focal-log LOG")
+    if not args.scene and (args.bands is not None or args.max_frames is not None):
+        raise InputError("--bands and --max-frames are for --scene (a flight); a sweep takes --frames")
     if args.video or args.focal_log:
         if not (args.video and args.focal_log):
             raise InputError("--video and --focal-log go together (the sweep and the focal length of its frames)")
         if args.templates or args.folder:
             raise InputError("give templates or --video with --focal-log, not both")
-        from .calib.calibrate import calibrate_video
         from .host.focal import read_focal_log
-        cal = calibrate_video(args.video, read_focal_log(args.focal_log), count=args.frames, **options)
+        if args.scene:
+            from .calib.scene import calibrate_scene
+
+            if args.focal_range:
+                raise InputError("--focal-range is for templates: a law from a flight reaches the bands it saw")
+            given = {k: v for k, v in (("bands", args.bands), ("max_frames", args.max_frames)) if v is not None}
+            for k, v in given.items():
+                if v < 1:
+                    raise InputError(f"--{k.replace('_', '-')} must be at least 1, got {v}")
+            scene = calibrate_scene(args.video, read_focal_log(args.focal_log), kind=args.law, progress=not args.quiet,
+                                    centre="fit" if args.center in ("fit", "search") else "fixed", **given)
+            for line in scene.table():
+                print(line)
+            for line in scene.warnings:
+                print(f"zoomcorr: warning: {scene.name}: {line}", file=sys.stderr)
+            cal = scene.calibration
+        else:
+            from .calib.calibrate import calibrate_video
+            cal = calibrate_video(args.video, read_focal_log(args.focal_log), count=args.frames, **options)
     else:
         from .calib.calibrate import templates_from
 
@@ -190,6 +212,13 @@ def cmd_calibrate(args):
     plot = Path(args.plot) if args.plot else out.with_suffix(".png")
     shots = next_shots(cal, args.suggest)
     plot_law(cal, plot, shots=shots)
+    if scene is not None:
+        seen = sum(b.confident for b in scene.bands)
+        print(f"{out}: law {cal.law.choices} from {seen} of {len(scene.bands)} bands of the flight, "
+              f"{cal.law.describe_range()}; plot {plot}")
+        for line in scene.not_seen:
+            print(f"not seen (too few lines; the law holds its nearest end there): {line}")
+        return 0
     used = sum(1 for s in cal.samples if s["confident"])
     print(f"{out}: law {cal.law.choices} from {used} of {len(cal.samples)} templates, "
           f"{cal.law.describe_range()}; plot {plot}")
@@ -644,6 +673,13 @@ def build_parser():
                                                       "or DJI SRT")
     p.add_argument("--frames", type=int, default=12, metavar="N",
                    help="frames picked from the sweep: the sharpest in each of N bands of the focal range (default 12)")
+    p.add_argument("--scene", action="store_true",
+                   help="the video is a flight over a scene with straight lines, not a template sweep: the law "
+                        "from the scene's lines pooled per band of zoom (with --video and --focal-log)")
+    p.add_argument("--bands", type=int, metavar="N",
+                   help="with --scene: bands of zoom the flight is cut into (default 8)")
+    p.add_argument("--max-frames", type=int, metavar="N",
+                   help="with --scene: frames sampled over the flight (default 160)")
     _add_estimation(p)
     p.add_argument("-o", "--output", required=True, metavar="LENS.json", help="calibration file to write")
     _add_law(p)

@@ -1,0 +1,236 @@
+"""A zoom law from a flight alone: the scene's lines, pooled per band of zoom, then fitted over all frames.
+
+No template and no calibration: a flight over a scene with straight lines
+(buildings, roads, field edges) and the zoom of each frame (a focal log or
+telemetry). The sampled frames are grouped by zoom into bands as the check
+groups them (:mod:`zoomcorr.calib.check`). In each band the voting search on a
+few frames near the band's median zoom gives a start; every frame's edge
+points are grouped into lines under it, and one plumb-line fit of all of them
+(:func:`~zoomcorr.calib.linefit.fit_lines`: the centre where the data
+determine it, k2 where it pays) gives the band's model, regrouped and fitted
+once more. A band is *seen* with enough frames, lines of several
+orientations and a model known to MAX_RESIDUAL_STD_PX (the fit's own
+uncertainty or a jackknife over its frames, the larger), as a check's band is
+confident.
+
+A law through the seen bands' models would take each band's frames as one
+zoom, and distortion changes fast at the wide end. So it is only a start:
+every frame's lines are regrouped under it at the frame's own zoom, and what
+is to be added to its k1 and k2 is fitted to all of them at once
+(:func:`~zoomcorr.calib.check.flight_factors`, ``additive``), at the seen
+range's two ends and the bands' medians, linear in the zoom between them,
+SCENE_ROUNDS times. The calibration's samples are the law's values there,
+and its range the seen bands'; the bands not seen are named.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..host.errors import InputError
+from ..host.model import DivisionModel
+from ..host.zoomkey import describe_range, from_law
+from .check import (MAX_RESIDUAL_STD_PX, MIN_FRAME_LINES, MIN_FRAMES, MIN_LINES, MIN_SPREAD_DEG, Band,
+                    band_edges, edge_lines, flight_factors, frame_edges, pooled, sample_frames)
+from .confidence import _orientation_spread_deg
+from .linefit import fit_lines
+from .metrics import model_difference
+from .observe import search_edges
+
+#: Bands of zoom a flight is cut into by default (each needs MIN_FRAMES frames with lines).
+SCENE_BANDS = 8
+#: The voting search runs on this many frames of each band, nearest its median zoom: their median k1
+#: is the start the band's lines are grouped under.
+STARTS_PER_BAND = 3
+#: Rounds of the fit over all frames (each regroups the lines under the last round's law).
+SCENE_ROUNDS = 2
+#: Frames sampled from a video by default.
+SCENE_MAX_FRAMES = 160
+
+
+@dataclass
+class SceneCalibration:
+    """A calibration from a flight's scene, and what each band of zoom saw."""
+
+    calibration: object
+    bands: list
+    name: str = "flight"
+    sampled: int = 0
+    duplicates: int = 0
+    seconds: float = 0.0
+    warnings: list = field(default_factory=list)
+
+    @property
+    def not_seen(self):
+        """Lines naming the zoom ranges whose bands saw too little, and why."""
+        return [f"{describe_range(b.key, *b.x_range)}: {'; '.join(b.reasons)}" for b in self.bands if not b.confident]
+
+    def table(self):
+        """What each band saw, as lines of text."""
+        rows = [f"{self.name}: {self.sampled} frames sampled ({self.duplicates} near-duplicates skipped); "
+                f"{sum(b.confident for b in self.bands)} of {len(self.bands)} bands seen",
+                f"  {'zoom':>24} {'frames':>7} {'lines':>6} {'distortion px':>14} {'+-':>6}  "]
+        for b in self.bands:
+            d = "-" if not math.isfinite(b.residual_px) else f"{b.residual_px:.2f}"
+            sd = "-" if not math.isfinite(b.residual_std_px) else f"{b.residual_std_px:.3f}"
+            why = f" ({'; '.join(b.reasons)})" if b.reasons else ""
+            rows.append(f"  {describe_range(b.key, *b.x_range):>24} {b.frames:>7} {b.lines:>6} {d:>14} {sd:>6}  "
+                        f"{b.verdict}{why}")
+        return rows
+
+
+def _edges_of_frames(frames, workers=None, progress=None):
+    """(edges, scale, law variable, index) of every frame, found in parallel, the frames not held."""
+    n = workers or os.cpu_count() or 1
+    out, pending = [], []
+
+    def collect(item):
+        fut, x, index = item
+        out.append((*fut.result(), x, index))
+        if progress is not None:
+            progress(len(out))
+
+    with ThreadPoolExecutor(max_workers=n) as pool:
+        for image, x, index in frames:
+            pending.append((pool.submit(frame_edges, image), x, index))
+            while len(pending) > 2 * n:
+                collect(pending.pop(0))
+        for item in pending:
+            collect(item)
+    return out
+
+
+def _measure(band, found, shape, centre, pool):
+    """Fill ``band`` from its frames' edges ``found``: the start, the pooled fit and whether it was seen."""
+    h, w = shape
+    c0 = DivisionModel(0.0, (w - 1) / 2, (h - 1) / 2)
+    xs = np.array([f[2] for f in found])
+    band.x_median = float(np.median(xs)) if len(xs) else math.nan
+    reasons = []
+    if len(found) < MIN_FRAMES:
+        band.frames = len(found)
+        reasons.append(f"{len(found)} frames sampled (need {MIN_FRAMES})")
+    else:
+        near = [found[i] for i in np.argsort(np.abs(xs - band.x_median), kind="stable")[:STARTS_PER_BAND]]
+        starts = list(pool.map(lambda f: search_edges(f[0], "fixed")[1].model.scaled(*f[1]), near))
+        model = DivisionModel(float(np.median([m.k1 for m in starts])), c0.xc, c0.yc)
+        for _ in range(2):                     # grouped under the start, fitted; regrouped under the fit
+            used = [fl for fl in pool.map(lambda f: edge_lines(f[0], f[1], model, f[3], f[2], raw=True), found)
+                    if fl.lines >= MIN_FRAME_LINES]
+            pts, grp = pooled(used)
+            band.frames, band.lines = len(used), int(grp.max()) + 1 if len(grp) else 0
+            if band.frames < MIN_FRAMES or band.lines < MIN_LINES:
+                break
+            fit = fit_lines(pts, grp, shape, model, centre)
+            model = fit.refinement.model
+        band.used = used
+        if band.frames < MIN_FRAMES:
+            reasons.append(f"{band.frames} frames with lines (need {MIN_FRAMES})")
+        if band.lines < MIN_LINES:
+            reasons.append(f"{band.lines} lines (need {MIN_LINES})")
+        if not reasons:
+            spread = _orientation_spread_deg(pts, grp)
+            if spread < MIN_SPREAD_DEG:
+                reasons.append(f"lines of one orientation only ({spread:.0f} deg spread, need {MIN_SPREAD_DEG:g})")
+        if not reasons:
+            band.residual = model
+            band.residual_px = model_difference(model, c0, w, h)
+            band.residual_std_px = sd = float(fit.refinement.corner_std)
+            if sd > MAX_RESIDUAL_STD_PX:
+                reasons.append(f"model uncertain (+- {sd:.2f} px, need {MAX_RESIDUAL_STD_PX})")
+    band.reasons = reasons
+    band.confident = not reasons
+    band.verdict = "seen" if band.confident else "not enough lines"
+    return band
+
+
+def calibrate_frames(frames, size, key="focal_mm", bands=SCENE_BANDS, centre="fixed", kind="auto", workers=None,
+                     progress=None, name="flight"):
+    """A :class:`SceneCalibration` from a flight's frames ((image, law variable, index), any iterable) of
+    ``size`` (w, h), their zoom readings of ``key``.
+
+    ``centre``: "fixed" (default) holds the centre at the frame's centre; "fit" or "auto" free it where
+    the lines determine it (:func:`~zoomcorr.calib.linefit.fit_lines`). Held by default: the scene's
+    own bends would move it, and most of what a moved centre changes is a homography, which keeps
+    lines straight (``zoomcorr.calib.metrics.projective_difference``), so a flight's lines say little
+    of it. ``kind``: the law's kind (:func:`~zoomcorr.calib.zoomfit.fit_zoom_law`)."""
+    from .. import __version__
+    from ..host.calibration import Calibration
+    from .calibrate import law_of_samples
+
+    t0 = time.perf_counter()
+    w, h = size
+    shape = (h, w)
+    found = _edges_of_frames(frames, workers, progress)
+    if not found:
+        raise InputError(f"{name}: no frames to calibrate from")
+    xs = np.array([f[2] for f in found])
+    edges = band_edges(xs, bands)
+    idx = np.clip(np.searchsorted(edges, xs, side="right") - 1, 0, len(edges) - 2)
+    in_band = [[f for f, i in zip(found, idx) if i == b] for b in range(len(edges) - 1)]
+    with ThreadPoolExecutor(max_workers=workers or os.cpu_count() or 1) as pool:
+        out = [_measure(Band((float(lo), float(hi)), key), fs, shape, centre, pool)
+               for lo, hi, fs in zip(edges[:-1], edges[1:], in_band)]
+        seen = [(b, fs) for b, fs in zip(out, in_band) if b.confident]
+        if not seen:
+            raise InputError(f"{name}: no band of zoom saw enough straight lines to calibrate from ("
+                             + "; ".join(f"{describe_range(key, *b.x_range)}: {', '.join(b.reasons)}" for b in out)
+                             + ")")
+        span = (seen[0][0].x_range[0], seen[-1][0].x_range[1])
+
+        def sample(x, m, **extra):
+            return {key: float(from_law(key, x)), "k1": m.k1, "k2": m.k2, "xc": m.xc, "yc": m.yc, "confident": True,
+                    "centre_std_px": None, "method": "flight lines", "source": name, **extra}
+
+        law = law_of_samples([sample(b.x_median, b.residual) for b, _ in seen], key, span, kind, size)
+        nodes = np.unique([span[0]] + [b.x_median for b, _ in seen] + [span[1]])
+        for _ in range(SCENE_ROUNDS):
+            for b, fs in seen:                 # each frame's lines under the law at its own zoom
+                b.used = [fl for fl in pool.map(lambda f, law=law: edge_lines(f[0], f[1], law.held(f[2]), f[3], f[2]),
+                                                fs) if fl.lines >= MIN_FRAME_LINES]
+            nodes, a1, a2 = flight_factors([b for b, _ in seen], law.held, shape, nodes=nodes, additive=True)
+            models = [law.held(x) for x in nodes]
+            samples = [sample(x, DivisionModel(m.k1 + d1, m.xc, m.yc, m.k2 + d2))
+                       for x, m, d1, d2 in zip(nodes, models, a1, a2)]
+            law = law_of_samples(samples, key, span, kind, size)
+    cal = Calibration(size, law, samples, {
+        "tool": f"zoomcorr {__version__}", "law_kind": kind, "calibrated_from_flight": name,
+        "method": "scene lines of a flight", "bands_seen": [describe_range(key, *b.x_range) for b, _ in seen],
+        "not_seen": [f"{describe_range(key, *b.x_range)}: {'; '.join(b.reasons)}" for b in out if not b.confident]})
+    for b in out:
+        b.used = []
+    return SceneCalibration(cal, out, name, len(found), seconds=time.perf_counter() - t0)
+
+
+def calibrate_scene(video, focal, bands=SCENE_BANDS, every=None, max_frames=SCENE_MAX_FRAMES, centre="fixed",
+                    kind="auto", workers=None, progress=True, log=sys.stderr):
+    """:func:`calibrate_frames` of a video's sampled frames (every ``every``-th, or about ``max_frames``
+    over it; near-duplicates skipped, as the check samples them), their zoom from ``focal``."""
+    from pathlib import Path
+
+    from ..host.stream.av import VideoSource
+    from ..host.stream.runner import Progress
+
+    name = Path(str(video)).name
+    counts = {}
+    src = VideoSource(video)
+    bar = Progress(max_frames if every is None else 0, enabled=progress, desc=f"lines of {name}", file=log)
+    try:
+        size = (src.width, src.height)
+        scene = calibrate_frames(sample_frames(src, None, focal, every, max_frames, counts), size, focal.zoom_key,
+                                 bands, centre, kind, workers, bar, name)
+    finally:
+        bar.close()
+        src.close()
+    scene.duplicates = counts["duplicates"]
+    line = focal.uncovered()
+    if line:
+        scene.warnings.append(line)
+    return scene

@@ -218,7 +218,7 @@ def residual_fit(pts, grp, shape, c0, centre="auto"):
 FACTOR_STD, FACTOR_STEP_STD = 1.0, 0.01
 #: Terms added to k1 and k2 instead (``additive``): each within ADD_STD_PX of none and ADD_STEP_STD_PX of
 #: its neighbour's, in px of the correction at the frame's half-diagonal.
-ADD_STD_PX, ADD_STEP_STD_PX = 20.0, 0.5
+ADD_STD_PX, ADD_STEP_STD_PX = 20.0, 2.0
 #: The joint fit of the factors uses about this many of the bands' points (each line thinned alike).
 FACTOR_FIT_POINTS = 30000
 

@@ -160,7 +160,8 @@ def calibrate_frames(frames, size, key="focal_mm", bands=SCENE_BANDS, centre="fi
     the lines determine it (:func:`~zoomcorr.calib.linefit.fit_lines`). Held by default: the scene's
     own bends would move it, and most of what a moved centre changes is a homography, which keeps
     lines straight (``zoomcorr.calib.metrics.projective_difference``), so a flight's lines say little
-    of it. ``kind``: the law's kind (:func:`~zoomcorr.calib.zoomfit.fit_zoom_law`)."""
+    of it. ``kind``: the law's kind (:func:`~zoomcorr.calib.zoomfit.fit_zoom_law`; "auto" is the
+    spline)."""
     from .. import __version__
     from ..host.calibration import Calibration
     from .calibrate import law_of_samples
@@ -168,6 +169,9 @@ def calibrate_frames(frames, size, key="focal_mm", bands=SCENE_BANDS, centre="fi
     t0 = time.perf_counter()
     w, h = size
     shape = (h, w)
+    # the samples are values of one fitted curve, not each an estimate with its own noise: "auto" takes
+    # the spline through them (from 7 samples it would take a smooth form, which averages noise)
+    kind = "spline" if kind == "auto" else kind
     found = _edges_of_frames(frames, workers, progress)
     if not found:
         raise InputError(f"{name}: no frames to calibrate from")

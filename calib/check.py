@@ -140,6 +140,21 @@ class Band:
                 "reasons": list(self.reasons)}
 
 
+def line_reasons(band, pts, grp):
+    """Why the pooled lines ``pts``, ``grp`` of ``band`` (its frames and lines counted) are too few to
+    measure by: frames, lines, their orientations; none where they are enough."""
+    reasons = []
+    if band.frames < MIN_FRAMES:
+        reasons.append(f"{band.frames} frames with lines (need {MIN_FRAMES})")
+    if band.lines < MIN_LINES:
+        reasons.append(f"{band.lines} lines (need {MIN_LINES})")
+    if not reasons:
+        spread = _orientation_spread_deg(pts, grp)
+        if spread < MIN_SPREAD_DEG:
+            reasons.append(f"lines of one orientation only ({spread:.0f} deg spread, need {MIN_SPREAD_DEG:g})")
+    return reasons
+
+
 def measure_band(band, frames, shape, model_at, centre="auto", drift_px=DRIFT_PX):
     """Fill ``band`` from its frames' lines: the pooled residual fit, its confidence and verdict.
 
@@ -153,15 +168,7 @@ def measure_band(band, frames, shape, model_at, centre="auto", drift_px=DRIFT_PX
     pts, grp = pooled(used)
     band.lines = int(grp.max()) + 1 if len(grp) else 0
     band.x_median = float(np.median([f.x for f in used])) if used else math.nan
-    reasons = []
-    if band.frames < MIN_FRAMES:
-        reasons.append(f"{band.frames} frames with lines (need {MIN_FRAMES})")
-    if band.lines < MIN_LINES:
-        reasons.append(f"{band.lines} lines (need {MIN_LINES})")
-    if not reasons:
-        spread = _orientation_spread_deg(pts, grp)
-        if spread < MIN_SPREAD_DEG:
-            reasons.append(f"lines of one orientation only ({spread:.0f} deg spread, need {MIN_SPREAD_DEG:g})")
+    reasons = line_reasons(band, pts, grp)
     if not reasons:
         c0 = DivisionModel(0.0, (w - 1) / 2, (h - 1) / 2)
         ref = residual_fit(pts, grp, (h, w), c0, centre).refinement
@@ -516,18 +523,22 @@ def check_video(video, calibration, focal, bands=6, every=None, max_frames=240, 
     return check
 
 
-def table(check):
-    """The check as a small table (lines of text)."""
-    rows = [f"{check.name}: {check.sampled} frames sampled ({check.duplicates} near-duplicates skipped), "
-            f"{check.with_lines} with lines; verdict {check.verdict.upper()}",
-            f"  {'zoom':>24} {'frames':>7} {'lines':>6} {'residual px':>12} {'+-':>6}  verdict"]
-    for b in check.bands:
+def band_rows(bands, measured="residual px"):
+    """Lines of text, one per :class:`Band` (its ``residual_px`` headed ``measured``), under a header."""
+    rows = [f"  {'zoom':>24} {'frames':>7} {'lines':>6} {measured:>14} {'+-':>6}  verdict"]
+    for b in bands:
         res = "-" if not math.isfinite(b.residual_px) else f"{b.residual_px:.3f}"
         sd = "-" if not math.isfinite(b.residual_std_px) else f"{b.residual_std_px:.3f}"
         why = f" ({'; '.join(b.reasons)})" if b.reasons else ""
-        rows.append(f"  {describe_range(b.key, *b.x_range):>24} {b.frames:>7} {b.lines:>6} {res:>12} {sd:>6}  "
+        rows.append(f"  {describe_range(b.key, *b.x_range):>24} {b.frames:>7} {b.lines:>6} {res:>14} {sd:>6}  "
                     f"{b.verdict}{why}")
     return rows
+
+
+def table(check):
+    """The check as a small table (lines of text)."""
+    return [f"{check.name}: {check.sampled} frames sampled ({check.duplicates} near-duplicates skipped), "
+            f"{check.with_lines} with lines; verdict {check.verdict.upper()}"] + band_rows(check.bands)
 
 
 def plot(checks, calibration, path, drift_px=DRIFT_PX):

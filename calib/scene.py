@@ -37,9 +37,8 @@ import numpy as np
 from ..host.errors import InputError
 from ..host.model import DivisionModel
 from ..host.zoomkey import describe_range, from_law
-from .check import (MAX_RESIDUAL_STD_PX, MIN_FRAME_LINES, MIN_FRAMES, MIN_LINES, MIN_SPREAD_DEG, Band,
-                    band_edges, edge_lines, flight_factors, frame_edges, pooled, sample_frames)
-from .confidence import _orientation_spread_deg
+from .check import (MAX_RESIDUAL_STD_PX, MIN_FRAME_LINES, MIN_FRAMES, MIN_LINES, Band, band_edges, band_rows,
+                    edge_lines, flight_factors, frame_edges, line_reasons, pooled, sample_frames)
 from .linefit import fit_lines
 from .metrics import model_difference
 from .observe import search_edges
@@ -74,16 +73,9 @@ class SceneCalibration:
 
     def table(self):
         """What each band saw, as lines of text."""
-        rows = [f"{self.name}: {self.sampled} frames sampled ({self.duplicates} near-duplicates skipped); "
-                f"{sum(b.confident for b in self.bands)} of {len(self.bands)} bands seen",
-                f"  {'zoom':>24} {'frames':>7} {'lines':>6} {'distortion px':>14} {'+-':>6}  "]
-        for b in self.bands:
-            d = "-" if not math.isfinite(b.residual_px) else f"{b.residual_px:.2f}"
-            sd = "-" if not math.isfinite(b.residual_std_px) else f"{b.residual_std_px:.3f}"
-            why = f" ({'; '.join(b.reasons)})" if b.reasons else ""
-            rows.append(f"  {describe_range(b.key, *b.x_range):>24} {b.frames:>7} {b.lines:>6} {d:>14} {sd:>6}  "
-                        f"{b.verdict}{why}")
-        return rows
+        return [f"{self.name}: {self.sampled} frames sampled ({self.duplicates} near-duplicates skipped); "
+                f"{sum(b.confident for b in self.bands)} of {len(self.bands)} bands seen"] \
+            + band_rows(self.bands, "distortion px")
 
 
 def _edges_of_frames(frames, workers=None, progress=None):
@@ -131,14 +123,7 @@ def _measure(band, found, shape, centre, pool):
             fit = fit_lines(pts, grp, shape, model, centre)
             model = fit.refinement.model
         band.used = used
-        if band.frames < MIN_FRAMES:
-            reasons.append(f"{band.frames} frames with lines (need {MIN_FRAMES})")
-        if band.lines < MIN_LINES:
-            reasons.append(f"{band.lines} lines (need {MIN_LINES})")
-        if not reasons:
-            spread = _orientation_spread_deg(pts, grp)
-            if spread < MIN_SPREAD_DEG:
-                reasons.append(f"lines of one orientation only ({spread:.0f} deg spread, need {MIN_SPREAD_DEG:g})")
+        reasons = line_reasons(band, pts, grp)
         if not reasons:
             band.residual = model
             band.residual_px = model_difference(model, c0, w, h)

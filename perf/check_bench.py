@@ -120,26 +120,52 @@ def perturbed(cal, kind, rng):
     return Calibration((w, h), law, samples), what
 
 
+def lens_flight(true, scene, is_photo, size, frames_n, seed):
+    """A flight of ``frames_n`` frames of ``size`` through the calibration ``true`` over ``scene``, over the
+    lens's range and back (a photo: the part where it is magnified at most MAX_MAGNIFICATION times):
+    (the flight's longest focal length, its frames as (image, focal length, index))."""
+    lo, hi = true.law.focal_range_mm
+    view = true.frames(size)
+    top = min(hi, lo * wide_scale(scene, view(true.at(lo)), size) * MAX_MAGNIFICATION) if is_photo else hi
+    focals = sweep(lo, top, frames_n)
+    frames = render_flight(scene, [view(true.at(f)) for f in focals], focals, size, seed=seed)
+    return top, [(im, float(f), i) for i, (im, f) in enumerate(zip(frames, focals))]
+
+
 def truth_px(cal, true, x, size, metric=model_difference):
     view = true.frames(size)
     return metric(view(cal.at(x)), view(true.at(x)), *size)
 
 
-def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="2 lenses, 1 photo, 72 frames")
-    ap.add_argument("--lenses", type=int, default=5, help="lensfun lenses (default 5)")
+def flight_options(argv, doc, output, lenses, quick_lenses, quick_help):
+    """The flight benchmarks' command line: (arguments, frame size, frames per flight, lensfun lenses as
+    calibrations at that size, the command that gives them); no lenses where lensfun's database is
+    missing (said on stdout)."""
+    ap = argparse.ArgumentParser(description=doc.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help=quick_help)
+    ap.add_argument("--lenses", type=int, default=lenses, help=f"lensfun lenses (default {lenses})")
     ap.add_argument("--size", default="720x576", help="flight frame size (default 720x576)")
     ap.add_argument("--shared", default="../shared",
                     help="folder holding data/ipol-lens-distortion (default: ../shared)")
-    add_output(ap, "check.json")
+    add_output(ap, output)
     args = ap.parse_args(argv)
     size = tuple(int(v) for v in args.size.lower().split("x"))
-    frames_n = 72 if args.quick else FRAMES
+    module = Path(output).stem
+    command = (f"python -m zoomcorr.perf.{module}_bench" + (" --quick" if args.quick else "")
+               + (f" --lenses {args.lenses}" if args.lenses != lenses else "")
+               + (f" --size {args.size}" if args.size != "720x576" else ""))
     try:
-        lenses = zoom_lenses(2 if args.quick else args.lenses, size)
+        found = zoom_lenses(quick_lenses if args.quick else args.lenses, size)
     except InputError as exc:
         print(f"skipped: {exc}")
+        found = None
+    return args, size, 72 if args.quick else FRAMES, found, command
+
+
+def main(argv=None):
+    args, size, frames_n, lenses, command = flight_options(argv, __doc__, "check.json", 5, 2,
+                                                           "2 lenses, 1 photo, 72 frames")
+    if lenses is None:
         return 0
     photos = photo_scenes(args.shared, ["building_2_1.png"] if args.quick else PHOTOS)
     scenes = [("segments", line_scene(), False)] + [(n, s, True) for n, s in photos]
@@ -147,16 +173,8 @@ def main(argv=None):
     cases, checked_frames, check_seconds = [], 0, 0.0
     t0 = time.perf_counter()
     for li, true in enumerate(lenses):
-        lo, hi = true.law.focal_range_mm
-        view = true.frames(size)
         for sname, scene, is_photo in scenes:
-            # photos: the part of the range where the scene is magnified at most MAX_MAGNIFICATION times
-            top = hi
-            if is_photo:
-                top = min(hi, lo * wide_scale(scene, view(true.at(lo)), size) * MAX_MAGNIFICATION)
-            focals = sweep(lo, top, frames_n)
-            frames = render_flight(scene, [view(true.at(f)) for f in focals], focals, size, seed=li)
-            items = [(im, float(f), i) for i, (im, f) in enumerate(zip(frames, focals))]
+            _, items = lens_flight(true, scene, is_photo, size, frames_n, li)
             cals = [("right", true, "the lens's own law")] + [(k, *perturbed(true, k, rng)) for k in
                                                               ("copy", "copy", "centre")]
             for kind, cal, what in cals:
@@ -196,11 +214,14 @@ def main(argv=None):
                  "frames_per_flight": frames_n, "size": list(size), "bands": BANDS, "drift_px": DRIFT_PX,
                  "check_frames_per_s": checked_frames / max(check_seconds, 1e-9),
                  "seconds": time.perf_counter() - t0, "environment": environment(), "cases": cases,
-                 "command": "python -m zoomcorr.perf.check_bench" + (" --quick" if args.quick else "")
-                 + (f" --lenses {args.lenses}" if args.lenses != 5 else "")
-                 + (f" --size {args.size}" if args.size != "720x576" else "")})
-    write_json(args.output, data)
-    plot(cases, Path(args.output).with_suffix(".png"))
+                 "command": command})
+    return written(args.output, data, lambda path: plot(cases, path))
+
+
+def written(path, data, plot):
+    """``data`` written to ``path`` as JSON, ``plot(png path)`` beside it, the summary on stdout; 0."""
+    write_json(path, data)
+    plot(Path(path).with_suffix(".png"))
     print(json.dumps({k: v for k, v in data.items() if k not in ("cases", "environment")}, indent=1))
     return 0
 

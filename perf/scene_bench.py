@@ -14,12 +14,9 @@ Run: ``python -m zoomcorr.perf.scene_bench [--quick] [--lenses N] [--shared ../s
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
@@ -27,9 +24,9 @@ from ..calib.metrics import model_difference, projective_difference
 from ..calib.scene import calibrate_frames
 from ..host.calibration import Calibration
 from ..host.errors import InputError
-from .check_bench import FRAMES, MAX_MAGNIFICATION, PHOTOS, TARGET_SIZE, photo_scenes, zoom_lenses
-from .common import add_output, environment, finish_figure, write_json
-from .flight import line_scene, render_flight, sweep, wide_scale
+from .check_bench import PHOTOS, TARGET_SIZE, flight_options, lens_flight, photo_scenes, written
+from .common import environment, finish_figure
+from .flight import line_scene
 
 #: Focal lengths the law is scored at over the range it saw.
 SCORED = 25
@@ -46,20 +43,9 @@ def scored(cal, true, lo, hi, size):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="1 lens, the segment scene, 72 frames")
-    ap.add_argument("--lenses", type=int, default=3, help="lensfun lenses (default 3)")
-    ap.add_argument("--size", default="720x576", help="flight frame size (default 720x576)")
-    ap.add_argument("--shared", default="../shared",
-                    help="folder holding data/ipol-lens-distortion (default: ../shared)")
-    add_output(ap, "scene.json")
-    args = ap.parse_args(argv)
-    size = tuple(int(v) for v in args.size.lower().split("x"))
-    frames_n = 72 if args.quick else FRAMES
-    try:
-        lenses = zoom_lenses(1 if args.quick else args.lenses, size)
-    except InputError as exc:
-        print(f"skipped: {exc}")
+    args, size, frames_n, lenses, command = flight_options(argv, __doc__, "scene.json", 3, 1,
+                                                           "1 lens, the segment scene, 72 frames")
+    if lenses is None:
         return 0
     paper = Calibration.paper_camera()
     lenses = [(lens.provenance.get("lens"), lens, "fixed") for lens in lenses] \
@@ -68,19 +54,13 @@ def main(argv=None):
     scenes = [("segments", line_scene(), False)] + [(n, s, True) for n, s in photos]
     cases, t0 = [], time.perf_counter()
     for name, true, centre in lenses:
-        lo, hi = true.law.focal_range_mm
-        view = true.frames(size)
+        lo = true.law.focal_range_mm[0]
         for sname, scene, is_photo in scenes:
-            top = hi
-            if is_photo:
-                top = min(hi, lo * wide_scale(scene, view(true.at(lo)), size) * MAX_MAGNIFICATION)
-            focals = sweep(lo, top, frames_n)
-            frames = render_flight(scene, [view(true.at(f)) for f in focals], focals, size, seed=1)
+            top, items = lens_flight(true, scene, is_photo, size, frames_n, 1)
             case = {"lens": name, "scene": sname, "centre": centre, "flight_mm": [round(lo, 3), round(top, 3)],
                     "frames": frames_n}
             try:
-                sc = calibrate_frames([(im, float(f), i) for i, (im, f) in enumerate(zip(frames, focals))], size,
-                                      centre=centre)
+                sc = calibrate_frames(items, size, centre=centre)
             except InputError as exc:
                 case.update(seen_fraction=0.0, error=str(exc))
                 cases.append(case)
@@ -98,13 +78,8 @@ def main(argv=None):
     data = summarise(cases)
     data.update({"frames_per_flight": frames_n, "size": list(size), "seconds": time.perf_counter() - t0,
                  "environment": environment(), "cases": cases,
-                 "command": "python -m zoomcorr.perf.scene_bench" + (" --quick" if args.quick else "")
-                 + (f" --lenses {args.lenses}" if args.lenses != 3 else "")
-                 + (f" --size {args.size}" if args.size != "720x576" else "")})
-    write_json(args.output, data)
-    plot(cases, Path(args.output).with_suffix(".png"))
-    print(json.dumps({k: v for k, v in data.items() if k not in ("cases", "environment")}, indent=1))
-    return 0
+                 "command": command})
+    return written(args.output, data, lambda path: plot(cases, path))
 
 
 def summarise(cases):

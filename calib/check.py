@@ -69,6 +69,7 @@ class FrameLines:
     points: np.ndarray       # (N, 2) undistorted px of the frame
     groups: np.ndarray       # (N,) line of each point
     lines: int
+    shown: np.ndarray = None  # (N, 2) the same points as the frame shows them
 
 
 def frame_edges(image):
@@ -91,9 +92,8 @@ def edge_lines(edges, scale, model, index=0, x=0.0, config=DEFAULT_CONFIG, raw=F
     sel = groups >= 0
     pts = (edges.points[sel] + 0.5) * [sx, sy] - 0.5
     grp = np.unique(groups[sel], return_inverse=True)[1].ravel() if sel.any() else np.zeros(0, int)
-    if len(pts) and not raw:
-        pts = model.undistort_points(pts)
-    return FrameLines(index, x, pts, grp, int(grp.max()) + 1 if len(grp) else 0)
+    out = model.undistort_points(pts) if len(pts) and not raw else pts
+    return FrameLines(index, x, out, grp, int(grp.max()) + 1 if len(grp) else 0, pts)
 
 
 def frame_lines(image, model, index=0, x=0.0, config=DEFAULT_CONFIG):
@@ -237,8 +237,8 @@ def flight_factors(bands, model_at, shape, iterations=20, huber=3.0, nodes=None,
     k2 there instead of factors (a calibration whose k1 crosses zero, which no factor moves: a law
     first drawn through the flight's own bands).
 
-    Each frame's points are put back as the frame showed them (distorted again by ``model_at`` its
-    zoom); the fitted law is the calibration's, its k1 and k2 multiplied by factors interpolated
+    Each frame's points are taken as the frame showed them (those its lines were found as, or its
+    points distorted again by ``model_at`` its zoom); the fitted law is the calibration's, its k1 and k2 multiplied by factors interpolated
     linearly in the zoom between the bands' medians, its centre kept. A lens copy, a refocus or a
     changed optic keeps the calibration's shape along the zoom where a few band samples could not:
     between the medians the factors, not the coefficients, are interpolated. The lines that fit leaves
@@ -253,7 +253,7 @@ def flight_factors(bands, model_at, shape, iterations=20, huber=3.0, nodes=None,
     eye = np.eye(len(nodes))
     for f in frames:
         m = model_at(f.x)
-        p = m.distort_points(f.points, invalid="nan")
+        p = f.shown if f.shown is not None else m.distort_points(f.points, invalid="nan")
         ok = np.all(np.isfinite(p), axis=1)
         pts.append(p[ok])
         grp.append(f.groups[ok] + off)

@@ -277,7 +277,8 @@ def test_refine_leaves_out_a_band_whose_factors_disagree_with_both_neighbours():
     odd = DivisionModel(1.2e-6, (W - 1) / 2, (H - 1) / 2)
     middle = check_lines(found, wrong, (W, H), bands=3).bands[1]
     ids = {id(f) for f in middle.used}
-    bent = [dataclasses.replace(f, points=odd.undistort_points(f.points)) if id(f) in ids else f for f in found]
+    bent = [dataclasses.replace(f, points=odd.undistort_points(f.points), shown=None) if id(f) in ids else f
+            for f in found]
     check = check_lines(bent, wrong, (W, H), bands=3)
     assert all(b.confident for b in check.bands), "\n".join(table(check))
     new = refined(wrong, check, (W, H))

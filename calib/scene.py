@@ -42,6 +42,7 @@ from .check import (MAX_RESIDUAL_STD_PX, MIN_FRAME_LINES, MIN_FRAMES, MIN_LINES,
 from .linefit import fit_lines
 from .metrics import model_difference
 from .observe import search_edges
+from .search import subsample
 
 #: Bands of zoom a flight is cut into by default (each needs MIN_FRAMES frames with lines).
 SCENE_BANDS = 8
@@ -52,6 +53,10 @@ STARTS_PER_BAND = 3
 SCENE_ROUNDS = 2
 #: Frames sampled from a video by default.
 SCENE_MAX_FRAMES = 160
+#: A frame's edge points are held (for its lines' regrouping) up to this many: beyond it, texture and
+#: corners are dropped first, then an even subsample (a 1080p aerial frame holds about 136000, 8.7 MB;
+#: a 720x576 one of the benchmark's 20000-40000).
+SCENE_MAX_EDGE_POINTS = 60000
 
 
 @dataclass
@@ -78,6 +83,12 @@ class SceneCalibration:
             + band_rows(self.bands, "distortion px")
 
 
+def _held_edges(image):
+    """:func:`~zoomcorr.calib.check.frame_edges` of ``image``, at most SCENE_MAX_EDGE_POINTS of them."""
+    edges, scale = frame_edges(image)
+    return (subsample(edges, SCENE_MAX_EDGE_POINTS) if len(edges) > SCENE_MAX_EDGE_POINTS else edges), scale
+
+
 def _edges_of_frames(frames, workers=None, progress=None):
     """(edges, scale, law variable, index) of every frame, found in parallel, the frames not held."""
     n = workers or os.cpu_count() or 1
@@ -91,7 +102,7 @@ def _edges_of_frames(frames, workers=None, progress=None):
 
     with ThreadPoolExecutor(max_workers=n) as pool:
         for image, x, index in frames:
-            pending.append((pool.submit(frame_edges, image), x, index))
+            pending.append((pool.submit(_held_edges, image), x, index))
             while len(pending) > 2 * n:
                 collect(pending.pop(0))
         for item in pending:

@@ -2,6 +2,7 @@
 
 import dataclasses
 import json
+import math
 import shutil
 import subprocess
 import sys
@@ -12,12 +13,19 @@ import pytest
 from zoomcorr.calib.check import check_frames, refined, table
 from zoomcorr.calib.metrics import model_difference
 from zoomcorr.calib.zoomfit import fit_zoom_law
+from zoomcorr.host import klv
 from zoomcorr.host.calibration import Calibration
+from zoomcorr.host.zoomkey import from_law
 from zoomcorr.perf.clips import write_video
 from zoomcorr.perf.flight import line_scene, render_flight, sweep
 
 EXE = shutil.which("zoomcorr", path=str(Path(sys.executable).parent))
 W, H, N = 360, 288, 96
+SENSOR_MM = 5.6                            # the width of a 1/2.5" sensor, for the flight's KLV
+
+
+def hfov_of(f_mm):
+    return math.degrees(2 * math.atan(SENSOR_MM / (2 * f_mm)))
 
 
 def run(*args, cwd=None):
@@ -44,7 +52,12 @@ def flight(tmp_path_factory):
     focals = sweep(4.1, 50, N)
     models = [view(true.at(f)) for f in focals]
     scene = line_scene()
-    write_video(d / "flight.mp4", render_flight(scene, models, focals, (W, H)), fps=24)
+    frames = render_flight(scene, models, focals, (W, H))
+    write_video(d / "flight.mp4", frames, fps=24)
+    # the same flight with its field of view in MISB ST 0601 KLV, one packet a frame
+    write_video(d / "flight.ts", frames, fps=24, klv=[(i / 24, klv.encode({
+        2: (1_700_000_000_000_000 + round(i / 24 * 1e6)).to_bytes(8, "big"), 16: klv.fov_bytes(hfov_of(f)),
+        17: klv.fov_bytes(0.8 * hfov_of(f))})) for i, f in enumerate(focals)])
     write_video(d / "second.mp4", render_flight(scene, models, focals, (W, H), seed=3), fps=24)
     (d / "flight.csv").write_text("frame,focal_mm\n" + "".join(f"{i},{float(f)!r}\n" for i, f in enumerate(focals)))
     true.save(d / "right.json")
@@ -188,6 +201,18 @@ def test_a_law_from_the_flight_alone(flight, tmp_path):
     for line in prov["not_seen"]:
         assert f"not seen (too few lines; the law holds its nearest end there): {line}" in r.stdout
 
+    # the zoom from the flight's own KLV: a law keyed by the field of view, the same lens
+    r = run("calibrate", "--video", flight / "flight.ts", "--focal-source", "klv", "--scene", "--center", "fit",
+            "-o", tmp_path / "klv.json", "-q", cwd=tmp_path)
+    assert r.returncode == 0, r.stdout + r.stderr
+    by_fov = Calibration.load(tmp_path / "klv.json")
+    assert by_fov.zoom_key == "hfov_deg"
+    narrow, wide = sorted(from_law("hfov_deg", x) for x in by_fov.law.focal_range_mm)     # degrees
+    assert wide > 3 * narrow, (narrow, wide)
+    for fov in np.geomspace(narrow, wide, 5):
+        f = SENSOR_MM / (2 * math.tan(math.radians(fov) / 2))
+        assert model_difference(by_fov.at(fov), view(true.at(f)), W, H) < 1.2, (fov, f)
+
     (tmp_path / "field.csv").write_text("frame,focal_mm\n0,4.1\n29,8\n")
     r = run("calibrate", "--video", flight / "field.mp4", "--focal-log", tmp_path / "field.csv", "--scene", "--bands",
             "2", "-o", tmp_path / "field.json", "-q", cwd=tmp_path)
@@ -195,7 +220,7 @@ def test_a_law_from_the_flight_alone(flight, tmp_path):
     assert len(r.stderr.strip().splitlines()) == 1 and not (tmp_path / "field.json").exists()
     for args, message in ((["--scene"], "--scene calibrates from a flight"),
                           (["--video", flight / "flight.mp4", "--focal-log", flight / "flight.csv", "--bands", "3"],
-                           "--bands and --max-frames are for --scene"),
+                           "--bands, --max-frames and --focal-source are for --scene"),
                           (["--video", flight / "flight.mp4", "--focal-log", flight / "flight.csv", "--scene",
                             "--max-frames", "0"], "--max-frames must be at least 1, got 0")):
         r = run("calibrate", *args, "-o", tmp_path / "x.json", "-q", cwd=tmp_path)

@@ -174,35 +174,38 @@ def cmd_calibrate(args):
     options = {"kind": args.law, "focal_range_mm": args.focal_range, "progress": not args.quiet,
                "centre": args.center, "pattern": args.pattern, "sensor_width_mm": args.sensor_width}
     scene = None
-    if args.scene and not (args.video and args.focal_log):
-        raise InputError("--scene calibrates from a flight: give --video FLIGHT and --focal-log LOG")
-    if not args.scene and (args.bands is not None or args.max_frames is not None):
-        raise InputError("--bands and --max-frames are for --scene (a flight); a sweep takes --frames")
-    if args.video or args.focal_log:
+    if not args.scene and (args.bands is not None or args.max_frames is not None or args.focal_source):
+        raise InputError("--bands, --max-frames and --focal-source are for --scene (a flight); a sweep takes "
+                         "--frames and --focal-log")
+    if args.scene:
+        from .calib.scene import calibrate_scene
+        from .host.focal import focal_source
+
+        if not args.video or not (args.focal_log or args.focal_source) or args.templates or args.folder:
+            raise InputError("--scene calibrates from a flight alone: give --video FLIGHT (and its zoom: "
+                             "--focal-log LOG or --focal-source klv|telemetry), no templates")
+        if args.focal_range:
+            raise InputError("--focal-range is for templates: a law from a flight reaches the bands it saw")
+        given = {k: v for k, v in (("bands", args.bands), ("max_frames", args.max_frames)) if v is not None}
+        for k, v in given.items():
+            if v < 1:
+                raise InputError(f"--{k.replace('_', '-')} must be at least 1, got {v}")
+        focal = focal_source(focal_log=args.focal_log, source=args.focal_source, video=args.video)
+        scene = calibrate_scene(args.video, focal, kind=args.law, progress=not args.quiet,
+                                centre="fit" if args.center in ("fit", "search") else "fixed", **given)
+        for line in scene.table():
+            print(line)
+        for line in scene.warnings:
+            print(f"zoomcorr: warning: {scene.name}: {line}", file=sys.stderr)
+        cal = scene.calibration
+    elif args.video or args.focal_log:
         if not (args.video and args.focal_log):
             raise InputError("--video and --focal-log go together (the sweep and the focal length of its frames)")
         if args.templates or args.folder:
             raise InputError("give templates or --video with --focal-log, not both")
+        from .calib.calibrate import calibrate_video
         from .host.focal import read_focal_log
-        if args.scene:
-            from .calib.scene import calibrate_scene
-
-            if args.focal_range:
-                raise InputError("--focal-range is for templates: a law from a flight reaches the bands it saw")
-            given = {k: v for k, v in (("bands", args.bands), ("max_frames", args.max_frames)) if v is not None}
-            for k, v in given.items():
-                if v < 1:
-                    raise InputError(f"--{k.replace('_', '-')} must be at least 1, got {v}")
-            scene = calibrate_scene(args.video, read_focal_log(args.focal_log), kind=args.law, progress=not args.quiet,
-                                    centre="fit" if args.center in ("fit", "search") else "fixed", **given)
-            for line in scene.table():
-                print(line)
-            for line in scene.warnings:
-                print(f"zoomcorr: warning: {scene.name}: {line}", file=sys.stderr)
-            cal = scene.calibration
-        else:
-            from .calib.calibrate import calibrate_video
-            cal = calibrate_video(args.video, read_focal_log(args.focal_log), count=args.frames, **options)
+        cal = calibrate_video(args.video, read_focal_log(args.focal_log), count=args.frames, **options)
     else:
         from .calib.calibrate import templates_from
 
@@ -675,9 +678,12 @@ def build_parser():
                    help="frames picked from the sweep: the sharpest in each of N bands of the focal range (default 12)")
     p.add_argument("--scene", action="store_true",
                    help="the video is a flight over a scene with straight lines, not a template sweep: the law "
-                        "from the scene's lines pooled per band of zoom (with --video and --focal-log)")
+                        "from the scene's lines pooled per band of zoom (with --video, and --focal-log or --focal-source)")
     p.add_argument("--bands", type=int, metavar="N",
                    help="with --scene: bands of zoom the flight is cut into (default 8)")
+    p.add_argument("--focal-source", choices=("klv", "telemetry"),
+                   help="with --scene, instead of --focal-log: the flight's own metadata gives each frame's zoom "
+                        "(MISB ST 0601 KLV, or the camera's lens metadata)")
     p.add_argument("--max-frames", type=int, metavar="N",
                    help="with --scene: frames sampled over the flight (default 160)")
     _add_estimation(p)

@@ -28,6 +28,7 @@ import os
 import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -238,8 +239,9 @@ def flight_factors(bands, model_at, shape, iterations=20, huber=3.0, nodes=None,
     first drawn through the flight's own bands).
 
     Each frame's points are taken as the frame showed them (those its lines were found as, or its
-    points distorted again by ``model_at`` its zoom); the fitted law is the calibration's, its k1 and k2 multiplied by factors interpolated
-    linearly in the zoom between the bands' medians, its centre kept. A lens copy, a refocus or a
+    points distorted again by ``model_at`` its zoom); the fitted law is the calibration's, its k1 and
+    k2 multiplied by factors (or added to) interpolated linearly in the zoom between the nodes, held
+    beyond them, its centre kept. A lens copy, a refocus or a
     changed optic keeps the calibration's shape along the zoom where a few band samples could not:
     between the medians the factors, not the coefficients, are interpolated. The lines that fit leaves
     bent (LINE_OUTLIER_FACTOR, as the check's own fit) are left out of a second. (Freed, the centre
@@ -422,27 +424,41 @@ def sample_frames(src, calibration, focal, every=None, max_frames=240, counts=No
             return
 
 
-def lines_of_frames(frames, calibration, size, workers=None, progress=None):
-    """:class:`FrameLines` of ``frames`` ((image, law variable, index), any iterable), found in parallel."""
-    view = calibration.frames(size)
-    law = calibration.law
-    out = []
+def map_frames(fn, frames, workers=None, progress=None):
+    """``fn(image, law variable, index)`` of every frame of ``frames`` (any iterable), in order, on a thread
+    pool; at most twice as many frames in flight as threads, so that they are not all held at once.
+    ``progress(count done)`` after each."""
+    n = workers or os.cpu_count() or 1
+    out, pending = [], []
 
     def collect(fut):
         out.append(fut.result())
         if progress is not None:
             progress(len(out))
 
-    n = workers or os.cpu_count() or 1
     with ThreadPoolExecutor(max_workers=n) as pool:
-        pending = []
         for image, x, index in frames:
-            pending.append(pool.submit(frame_lines, image, view(law.held(x)), index, x))
-            while len(pending) > 2 * n:                # bounded: frames are not all held at once
+            pending.append(pool.submit(fn, image, x, index))
+            while len(pending) > 2 * n:
                 collect(pending.pop(0))
         for fut in pending:
             collect(fut)
     return out
+
+
+def lines_of_frames(frames, calibration, size, workers=None, progress=None):
+    """:class:`FrameLines` of ``frames`` ((image, law variable, index), any iterable), found in parallel."""
+    view, law = calibration.frames(size), calibration.law
+    return map_frames(lambda image, x, index: frame_lines(image, view(law.held(x)), index, x), frames, workers,
+                      progress)
+
+
+def split_bands(xs, count):
+    """``count`` bands over the law variables ``xs`` (:func:`band_edges`): ((lo, hi), indices of the xs in
+    it) for each."""
+    edges = band_edges(xs, count)
+    idx = np.clip(np.searchsorted(edges, xs, side="right") - 1, 0, len(edges) - 2)
+    return [((float(lo), float(hi)), np.flatnonzero(idx == b)) for b, (lo, hi) in enumerate(zip(edges[:-1], edges[1:]))]
 
 
 def check_lines(found, calibration, size, name="flight", bands=6, centre="auto", drift_px=DRIFT_PX):
@@ -454,16 +470,9 @@ def check_lines(found, calibration, size, name="flight", bands=6, centre="auto",
     def model_at(x):
         return view(law.held(x))
 
-    out = []
     xs = [f.x for f in found]
-    if xs:
-        edges = band_edges(xs, bands)
-        idx = np.clip(np.searchsorted(edges, xs, side="right") - 1, 0, len(edges) - 2)
-        for b in range(len(edges) - 1):
-            band = Band((float(edges[b]), float(edges[b + 1])), calibration.zoom_key)
-            measure_band(band, [f for f, i in zip(found, idx) if i == b], (size[1], size[0]), model_at, centre,
-                         drift_px)
-            out.append(band)
+    out = [measure_band(Band(rng, calibration.zoom_key), [found[i] for i in members], (size[1], size[0]), model_at,
+                        centre, drift_px) for rng, members in (split_bands(xs, bands) if xs else [])]
     check = FlightCheck(name, calibration.zoom_key, out, sampled=len(found),
                         with_lines=sum(f.lines >= MIN_FRAME_LINES for f in found), lines_found=found,
                         size=tuple(size))
@@ -493,34 +502,46 @@ def check_video(video, calibration, focal, bands=6, every=None, max_frames=240, 
 
     ``progress``: a bar on ``log`` (True), none (False), or a callable given the count of frames
     done so far."""
+    t0 = time.perf_counter()
+    with sampled_video(video, calibration, focal, every, max_frames, progress, log, "checking") as v:
+        found = lines_of_frames(v.frames, calibration, v.size, workers, v.bar)
+    if not found:
+        raise InputError(f"{video}: no frames decoded")
+    check = check_lines(found, calibration, v.size, v.name, bands, centre, drift_px)
+    check.duplicates = v.counts["duplicates"]
+    check.seconds = time.perf_counter() - t0
+    check.warnings += v.warnings
+    return check
+
+
+@contextmanager
+def sampled_video(video, calibration, focal, every, max_frames, progress, log, doing):
+    """The frames :func:`sample_frames` takes of ``video`` (read while the context lasts), as a namespace:
+    ``name``, ``size`` (w, h), ``frames``, ``bar`` (a progress bar on ``log`` described as ``doing`` the
+    video, where ``progress`` is True; none for False; ``progress`` itself where it is a callable),
+    ``counts`` (the near-duplicates skipped, once read), ``warnings`` (the focal source's, after)."""
     from pathlib import Path
+    from types import SimpleNamespace
 
     from ..host.stream.av import VideoSource
     from ..host.stream.runner import Progress
 
-    t0 = time.perf_counter()
     name = Path(str(video)).name
-    counts = {}
     src = VideoSource(video)
     bar = progress if callable(progress) else \
-        Progress(max_frames if every is None else 0, enabled=progress, desc=f"checking {name}", file=log)
+        Progress(max_frames if every is None else 0, enabled=progress, desc=f"{doing} {name}", file=log)
+    counts = {}
+    v = SimpleNamespace(name=name, size=(src.width, src.height), bar=bar, counts=counts, warnings=[],
+                        frames=sample_frames(src, calibration, focal, every, max_frames, counts))
     try:
-        size = (src.width, src.height)
-        found = lines_of_frames(sample_frames(src, calibration, focal, every, max_frames, counts), calibration,
-                                size, workers, bar)
+        yield v
     finally:
         if bar is not progress:
             bar.close()
         src.close()
-    if not found:
-        raise InputError(f"{video}: no frames decoded")
-    check = check_lines(found, calibration, size, name, bands, centre, drift_px)
-    check.duplicates = counts["duplicates"]
-    check.seconds = time.perf_counter() - t0
     line = focal.uncovered()
     if line:
-        check.warnings.append(line)
-    return check
+        v.warnings.append(line)
 
 
 def band_rows(bands, measured="residual px"):

@@ -37,8 +37,8 @@ import numpy as np
 from ..host.errors import InputError
 from ..host.model import DivisionModel
 from ..host.zoomkey import describe_range, from_law
-from .check import (MAX_RESIDUAL_STD_PX, MIN_FRAME_LINES, MIN_FRAMES, MIN_LINES, Band, band_edges, band_rows,
-                    edge_lines, flight_factors, frame_edges, line_reasons, pooled, sample_frames)
+from .check import (MAX_RESIDUAL_STD_PX, MIN_FRAME_LINES, MIN_FRAMES, MIN_LINES, Band, band_rows, edge_lines,
+                    flight_factors, frame_edges, line_reasons, map_frames, pooled, sampled_video, split_bands)
 from .linefit import fit_lines
 from .metrics import model_difference
 from .observe import search_edges
@@ -74,7 +74,7 @@ class SceneCalibration:
     @property
     def not_seen(self):
         """Lines naming the zoom ranges whose bands saw too little, and why."""
-        return [f"{describe_range(b.key, *b.x_range)}: {'; '.join(b.reasons)}" for b in self.bands if not b.confident]
+        return [_unseen(b) for b in self.bands if not b.confident]
 
     def table(self):
         """What each band saw, as lines of text."""
@@ -83,31 +83,15 @@ class SceneCalibration:
             + band_rows(self.bands, "distortion px")
 
 
+def _unseen(band):
+    """A band that saw too little: its zoom range and why."""
+    return f"{describe_range(band.key, *band.x_range)}: {'; '.join(band.reasons)}"
+
+
 def _held_edges(image):
     """:func:`~zoomcorr.calib.check.frame_edges` of ``image``, at most SCENE_MAX_EDGE_POINTS of them."""
     edges, scale = frame_edges(image)
     return (subsample(edges, SCENE_MAX_EDGE_POINTS) if len(edges) > SCENE_MAX_EDGE_POINTS else edges), scale
-
-
-def _edges_of_frames(frames, workers=None, progress=None):
-    """(edges, scale, law variable, index) of every frame, found in parallel, the frames not held."""
-    n = workers or os.cpu_count() or 1
-    out, pending = [], []
-
-    def collect(item):
-        fut, x, index = item
-        out.append((*fut.result(), x, index))
-        if progress is not None:
-            progress(len(out))
-
-    with ThreadPoolExecutor(max_workers=n) as pool:
-        for image, x, index in frames:
-            pending.append((pool.submit(_held_edges, image), x, index))
-            while len(pending) > 2 * n:
-                collect(pending.pop(0))
-        for item in pending:
-            collect(item)
-    return out
 
 
 def _measure(band, found, shape, centre, pool):
@@ -168,21 +152,16 @@ def calibrate_frames(frames, size, key="focal_mm", bands=SCENE_BANDS, centre="fi
     # the samples are values of one fitted curve, not each an estimate with its own noise: "auto" takes
     # the spline through them (from 7 samples it would take a smooth form, which averages noise)
     kind = "spline" if kind == "auto" else kind
-    found = _edges_of_frames(frames, workers, progress)
+    found = map_frames(lambda image, x, index: (*_held_edges(image), x, index), frames, workers, progress)
     if not found:
         raise InputError(f"{name}: no frames to calibrate from")
-    xs = np.array([f[2] for f in found])
-    edges = band_edges(xs, bands)
-    idx = np.clip(np.searchsorted(edges, xs, side="right") - 1, 0, len(edges) - 2)
-    in_band = [[f for f, i in zip(found, idx) if i == b] for b in range(len(edges) - 1)]
+    in_band = [(rng, [found[i] for i in members]) for rng, members in split_bands([f[2] for f in found], bands)]
     with ThreadPoolExecutor(max_workers=workers or os.cpu_count() or 1) as pool:
-        out = [_measure(Band((float(lo), float(hi)), key), fs, shape, centre, pool)
-               for lo, hi, fs in zip(edges[:-1], edges[1:], in_band)]
-        seen = [(b, fs) for b, fs in zip(out, in_band) if b.confident]
+        out = [_measure(Band(rng, key), fs, shape, centre, pool) for rng, fs in in_band]
+        seen = [(b, fs) for b, (_, fs) in zip(out, in_band) if b.confident]
         if not seen:
             raise InputError(f"{name}: no band of zoom saw enough straight lines to calibrate from ("
-                             + "; ".join(f"{describe_range(key, *b.x_range)}: {', '.join(b.reasons)}" for b in out)
-                             + ")")
+                             + "; ".join(map(_unseen, out)) + ")")
         span = (seen[0][0].x_range[0], seen[-1][0].x_range[1])
 
         def sample(x, m, **extra):
@@ -203,7 +182,7 @@ def calibrate_frames(frames, size, key="focal_mm", bands=SCENE_BANDS, centre="fi
     cal = Calibration(size, law, samples, {
         "tool": f"zoomcorr {__version__}", "law_kind": kind, "calibrated_from_flight": name,
         "method": "scene lines of a flight", "bands_seen": [describe_range(key, *b.x_range) for b, _ in seen],
-        "not_seen": [f"{describe_range(key, *b.x_range)}: {'; '.join(b.reasons)}" for b in out if not b.confident]})
+        "not_seen": [_unseen(b) for b in out if not b.confident]})
     for b in out:
         b.used = []
     return SceneCalibration(cal, out, name, len(found), seconds=time.perf_counter() - t0)
@@ -213,24 +192,8 @@ def calibrate_scene(video, focal, bands=SCENE_BANDS, every=None, max_frames=SCEN
                     kind="auto", workers=None, progress=True, log=sys.stderr):
     """:func:`calibrate_frames` of a video's sampled frames (every ``every``-th, or about ``max_frames``
     over it; near-duplicates skipped, as the check samples them), their zoom from ``focal``."""
-    from pathlib import Path
-
-    from ..host.stream.av import VideoSource
-    from ..host.stream.runner import Progress
-
-    name = Path(str(video)).name
-    counts = {}
-    src = VideoSource(video)
-    bar = Progress(max_frames if every is None else 0, enabled=progress, desc=f"lines of {name}", file=log)
-    try:
-        size = (src.width, src.height)
-        scene = calibrate_frames(sample_frames(src, None, focal, every, max_frames, counts), size, focal.zoom_key,
-                                 bands, centre, kind, workers, bar, name)
-    finally:
-        bar.close()
-        src.close()
-    scene.duplicates = counts["duplicates"]
-    line = focal.uncovered()
-    if line:
-        scene.warnings.append(line)
+    with sampled_video(video, None, focal, every, max_frames, progress, log, "lines of") as v:
+        scene = calibrate_frames(v.frames, v.size, focal.zoom_key, bands, centre, kind, workers, v.bar, v.name)
+    scene.duplicates = v.counts["duplicates"]
+    scene.warnings += v.warnings
     return scene

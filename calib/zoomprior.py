@@ -121,6 +121,13 @@ def lens_curve(f, k1, k2, frame_size):
     return c / max(float(np.max(np.abs(c))), 1e-12)
 
 
+def band_value(constants, sd, disagreement):
+    """The band (px) from its constants (alpha, beta, floor px): ``alpha`` standard deviations of the
+    corner's correction plus ``beta`` times the law's distance from the posterior mean, plus the floor."""
+    alpha, beta, floor = constants
+    return alpha * sd + beta * disagreement + floor
+
+
 @dataclass
 class Prior:
     """Mean and covariance (``factor @ factor.T``) of the normalised curves, and the band's calibration:
@@ -274,7 +281,7 @@ class Uncertainty:
         alpha, beta, floor = self.prior.constants(len(self.x))
         sd = self.sd_px if cov is None else self.sd(cov)
         shrink = sd / np.maximum(self.sd_px, 1e-12)
-        return alpha * sd + beta * self.disagreement_px * shrink + floor * self.R
+        return band_value((alpha, beta, floor * self.R), sd, self.disagreement_px * shrink)
 
     def _on_grid(self, px):
         return ErrorBand(self.grid_x, px, self.frame_size, "1/f" if self.inverse else "f")
@@ -466,7 +473,7 @@ def calibrate_band(rows):
         for floor in np.arange(0.0, 0.51, 0.025):
             for beta in np.concatenate([[0.0], np.geomspace(0.1, 10, 25)]):
                 for alpha in np.geomspace(0.05, 20, 121):
-                    band = alpha * sd + beta * dis + floor
+                    band = band_value((alpha, beta, floor), sd, dis)
                     if np.mean(e <= band) >= COVERAGE:   # the smallest alpha that covers: larger ones widen
                         ratio = float(np.median(band / np.maximum(e, 1e-3)))
                         if best is None or ratio < best[0]:
@@ -524,7 +531,7 @@ def main(argv=None):
     rows = cross_validate(lenses, prior_of)
     constants = calibrate_band(rows)
     R = half_diagonal(REFERENCE_FRAME)
-    scaled = [(c, e, constants[c][0] * sd + constants[c][1] * dis + constants[c][2]) for c, e, sd, dis in rows]
+    scaled = [(c, e, band_value(constants[c], sd, dis)) for c, e, sd, dis in rows]
     import importlib.metadata
     prior = learn_prior(lenses, bands={c: (a, b, fl / R) for c, (a, b, fl) in constants.items()})
     prior.source = (f"lensfun database (CC BY-SA 3.0): {prior.lenses} rectilinear zoom lenses with >= "

@@ -82,6 +82,16 @@ def main(argv=None):
     return written(args.output, data, lambda path: plot(cases, path))
 
 
+#: The groups of flights summarised and plotted: (JSON key, label, which cases).
+GROUPS = (
+    ("lensfun_segments", "lensfun, segments", lambda c: c["lens"] != "paper camera" and c["scene"] == "segments"),
+    ("lensfun_photos", "lensfun, photos", lambda c: c["lens"] != "paper camera" and c["scene"] != "segments"),
+    ("paper_camera_fixed_centre", "paper camera, centre held",
+     lambda c: c["lens"] == "paper camera" and c["centre"] == "fixed"),
+    ("paper_camera_fitted_centre", "paper camera, centre fitted",
+     lambda c: c["lens"] == "paper camera" and c["centre"] == "fit"))
+
+
 def summarise(cases):
     """Medians over the flights, per centre rule and for the lensfun lenses apart from the paper camera."""
     def stats(sel):
@@ -93,14 +103,8 @@ def summarise(cases):
                 "within_0_5_px": round(sum(c["max_px_720x576"] <= 0.5 for c in done) / len(done), 4) if done else None,
                 "seen_fraction_median": round(float(np.median([c["seen_fraction"] for c in sel])), 4) if sel else None,
                 "frames_per_s_median": med("frames_per_s")}
-    lensfun = [c for c in cases if c["lens"] != "paper camera"]
-    return {"lensfun": stats(lensfun),
-            "lensfun_segments": stats([c for c in lensfun if c["scene"] == "segments"]),
-            "lensfun_photos": stats([c for c in lensfun if c["scene"] != "segments"]),
-            "paper_camera_fixed_centre": stats([c for c in cases if c["lens"] == "paper camera"
-                                                and c["centre"] == "fixed"]),
-            "paper_camera_fitted_centre": stats([c for c in cases if c["lens"] == "paper camera"
-                                                 and c["centre"] == "fit"])}
+    return {"lensfun": stats([c for c in cases if c["lens"] != "paper camera"]),
+            **{key: stats([c for c in cases if which(c)]) for key, _, which in GROUPS}}
 
 
 def plot(cases, path):
@@ -109,12 +113,8 @@ def plot(cases, path):
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6.5, 5))
-    for (label, sel), colour in zip((
-            ("lensfun, segments", [c for c in cases if c["lens"] != "paper camera" and c["scene"] == "segments"]),
-            ("lensfun, photos", [c for c in cases if c["lens"] != "paper camera" and c["scene"] != "segments"]),
-            ("paper camera, centre held", [c for c in cases if c["lens"] == "paper camera" and c["centre"] == "fixed"]),
-            ("paper camera, centre fitted", [c for c in cases if c["lens"] == "paper camera" and c["centre"] == "fit"])),
-            ("C0", "C1", "C3", "C2")):
+    for (_, label, which), colour in zip(GROUPS, ("C0", "C1", "C3", "C2")):
+        sel = [c for c in cases if which(c)]
         done = [c for c in sel if "max_px_720x576" in c]
         ax.scatter([c["seen_fraction"] for c in done], [c["max_px_720x576"] for c in done], s=16, color=colour,
                    label=f"{label} ({len(done)} of {len(sel)} flights)")

@@ -678,7 +678,8 @@ def build_parser():
                    help="frames picked from the sweep: the sharpest in each of N bands of the focal range (default 12)")
     p.add_argument("--scene", action="store_true",
                    help="the video is a flight over a scene with straight lines, not a template sweep: the law "
-                        "from the scene's lines pooled per band of zoom (with --video, and --focal-log or --focal-source)")
+                        "from the scene's lines pooled per band of zoom (with --video, and --focal-log or "
+                        "--focal-source)")
     p.add_argument("--bands", type=int, metavar="N",
                    help="with --scene: bands of zoom the flight is cut into (default 8)")
     p.add_argument("--focal-source", choices=("klv", "telemetry"),

@@ -43,6 +43,7 @@ from .metrics import after_difference, model_difference
 from .observe import _reduced
 from .refine import group_points
 from .search import DEFAULT_CONFIG
+from .views import corrected_at, features, track_pairs, view_residual
 
 #: A confident band whose residual exceeds this (px at the frames' size) has drifted.
 DRIFT_PX = 0.4
@@ -71,6 +72,8 @@ class FrameLines:
     groups: np.ndarray       # (N,) line of each point
     lines: int
     shown: np.ndarray = None  # (N, 2) the same points as the frame shows them
+    features: object = None   # the frame's :class:`~zoomcorr.calib.views.Features`, where views are measured
+    matches: list = field(default_factory=list, repr=False)  # (other FrameLines, points here, there)
 
 
 def frame_edges(image):
@@ -97,9 +100,13 @@ def edge_lines(edges, scale, model, index=0, x=0.0, config=DEFAULT_CONFIG, raw=F
     return FrameLines(index, x, out, grp, int(grp.max()) + 1 if len(grp) else 0, pts)
 
 
-def frame_lines(image, model, index=0, x=0.0, config=DEFAULT_CONFIG):
-    """The edge points of ``image`` on lines under ``model`` (its calibration at the frame's zoom)."""
-    return edge_lines(*frame_edges(image), model, index, x, config)
+def frame_lines(image, model, index=0, x=0.0, config=DEFAULT_CONFIG, views=True):
+    """The edge points of ``image`` on lines under ``model`` (its calibration at the frame's zoom), and
+    (``views``) its features."""
+    found = edge_lines(*frame_edges(image), model, index, x, config)
+    if views:
+        found.features = features(image)
+    return found
 
 
 def pooled(frames):
@@ -131,14 +138,23 @@ class Band:
     x_median: float = math.nan
     reasons: list = field(default_factory=list)
     used: list = field(default_factory=list, repr=False)    # the FrameLines measured
+    measured_by: str = None   # "views" or "lines": which measure the verdict is from
+    lines_px: tuple = (math.nan, math.nan)     # the lines' residual and its standard deviation
+    views: object = None      # the views' :class:`~zoomcorr.calib.views.ViewFit`
 
     def to_dict(self):
         lo, hi = sorted(from_law(self.key, v) for v in self.x_range)
-        r = None if not math.isfinite(self.residual_px) else round(self.residual_px, 4)
+        v = self.views
         return {self.key: [round(lo, 4), round(hi, 4)], "frames": self.frames, "lines": self.lines,
-                "residual_px": r, "residual_std_px": None if not math.isfinite(self.residual_std_px)
-                else round(self.residual_std_px, 4), "confident": self.confident, "verdict": self.verdict,
-                "reasons": list(self.reasons)}
+                "residual_px": _rounded(self.residual_px), "residual_std_px": _rounded(self.residual_std_px),
+                "confident": self.confident, "verdict": self.verdict, "measured_by": self.measured_by,
+                "lines_residual_px": _rounded(self.lines_px[0]), "lines_residual_std_px": _rounded(self.lines_px[1]),
+                "view_pairs": v.pairs if v else 0, "views_residual_px": _rounded(v.residual_px if v else math.nan),
+                "views_residual_std_px": _rounded(v.residual_std_px if v else math.nan), "reasons": list(self.reasons)}
+
+
+def _rounded(v, digits=4):
+    return round(float(v), digits) if v is not None and math.isfinite(v) else None
 
 
 def line_reasons(band, pts, grp):
@@ -157,10 +173,14 @@ def line_reasons(band, pts, grp):
 
 
 def measure_band(band, frames, shape, model_at, centre="auto", drift_px=DRIFT_PX):
-    """Fill ``band`` from its frames' lines: the pooled residual fit, its confidence and verdict.
+    """Fill ``band`` from its frames: the views' residual (:func:`~zoomcorr.calib.views.view_residual`)
+    where it is decided, else the lines' pooled residual fit; its confidence and verdict.
 
     ``model_at(x)``: the calibration's model of the frames at the law variable ``x``; the residual is
-    measured after the model at the band's median.
+    measured after the model at the band's median. The views see the lens's bend against the other
+    frames and the lines against straightness, which a scene's curved edges mislead: where both
+    decide, the views'. A band is measured only where its lines are enough to count (frames, lines,
+    orientations): a scene without lines (an open field, water) is not one to judge a lens by.
     """
     h, w = shape
     used = [f for f in frames if f.lines >= MIN_FRAME_LINES]
@@ -168,25 +188,43 @@ def measure_band(band, frames, shape, model_at, centre="auto", drift_px=DRIFT_PX
     band.frames = len(used)
     pts, grp = pooled(used)
     band.lines = int(grp.max()) + 1 if len(grp) else 0
-    band.x_median = float(np.median([f.x for f in used])) if used else math.nan
+    band.x_median = float(np.median([f.x for f in (used or frames)])) if frames else math.nan
     reasons = line_reasons(band, pts, grp)
     if not reasons:
         c0 = DivisionModel(0.0, (w - 1) / 2, (h - 1) / 2)
         ref = residual_fit(pts, grp, (h, w), c0, centre).refinement
         base = model_at(band.x_median)
         band.residual = ref.model
-        band.residual_px = after_difference(ref.model, base, w, h)
-        band.residual_std_px = sd = max(float(ref.corner_std), _jackknife_std(used, (h, w), c0, base,
-                                                                              band.residual_px))
-        # decided where the residual is known well, or lies clear of the threshold either way
-        clear = abs(band.residual_px - drift_px) > 2 * sd
-        if not (sd <= MAX_RESIDUAL_STD_PX or clear):
-            reasons.append(f"residual uncertain ({band.residual_px:.2f} +- {sd:.2f} px: neither known to "
-                           f"{MAX_RESIDUAL_STD_PX} px nor clear of {drift_px:g} px by two standard deviations)")
+        res = after_difference(ref.model, base, w, h)
+        views = band.views = view_residual(frames, model_at, shape) \
+            if any(f.features is not None for f in frames) else None
+        why_not = [] if views is None else [views.reason] if views.reason else \
+            _undecided(views.residual_px, views.residual_std_px, drift_px)
+        if views is not None and not why_not:
+            # decided by the views: the lines' own uncertainty (the fit's; their jackknife is not needed)
+            band.lines_px = (res, float(ref.corner_std))
+            band.measured_by, band.residual_px, band.residual_std_px = \
+                "views", views.residual_px, views.residual_std_px
+            reasons = []
+        else:
+            band.lines_px = (res, max(float(ref.corner_std), _jackknife_std(used, (h, w), c0, base, res)))
+            band.measured_by, (band.residual_px, band.residual_std_px) = "lines", band.lines_px
+            reasons = _undecided(*band.lines_px, drift_px)
+            if reasons:
+                reasons += [f"views: {r}" for r in why_not]
     band.reasons = reasons
     band.confident = not reasons
     band.verdict = ("drift" if band.residual_px > drift_px else "ok") if band.confident else "not enough lines"
     return band
+
+
+def _undecided(res, sd, drift_px):
+    """Why a residual ``res`` +- ``sd`` decides nothing: neither known to MAX_RESIDUAL_STD_PX nor clear of
+    ``drift_px`` by two standard deviations; none where it decides."""
+    if sd <= MAX_RESIDUAL_STD_PX or abs(res - drift_px) > 2 * sd:
+        return []
+    return [f"residual uncertain ({res:.2f} +- {sd:.2f} px: neither known to {MAX_RESIDUAL_STD_PX} px nor "
+            f"clear of {drift_px:g} px by two standard deviations)"]
 
 
 #: Lines whose RMS straightness residual under the first fit exceeds this many times the median line's
@@ -446,11 +484,17 @@ def map_frames(fn, frames, workers=None, progress=None):
     return out
 
 
-def lines_of_frames(frames, calibration, size, workers=None, progress=None):
-    """:class:`FrameLines` of ``frames`` ((image, law variable, index), any iterable), found in parallel."""
+def lines_of_frames(frames, calibration, size, workers=None, progress=None, bands=6):
+    """:class:`FrameLines` of ``frames`` ((image, law variable, index), any iterable), found in parallel,
+    and the pairs of frames within each of ``bands`` bands of zoom tracked (:func:`~zoomcorr.calib.views.
+    track_pairs`)."""
     view, law = calibration.frames(size), calibration.law
-    return map_frames(lambda image, x, index: frame_lines(image, view(law.held(x)), index, x), frames, workers,
-                      progress)
+    found = map_frames(lambda image, x, index: frame_lines(image, view(law.held(x)), index, x), frames, workers,
+                       progress)
+    if found:
+        track_pairs([[found[i] for i in members] for _, members in split_bands([f.x for f in found], bands)],
+                    workers)
+    return found
 
 
 def split_bands(xs, count):
@@ -490,7 +534,7 @@ def check_frames(frames, calibration, size, bands=6, centre="auto", drift_px=DRI
                  name="flight", progress=None):
     """Check ``frames`` ((image, law variable, index)) against ``calibration``: a :class:`FlightCheck`."""
     t0 = time.perf_counter()
-    found = lines_of_frames(frames, calibration, size, workers, progress)
+    found = lines_of_frames(frames, calibration, size, workers, progress, bands)
     check = check_lines(found, calibration, size, name, bands, centre, drift_px)
     check.seconds = time.perf_counter() - t0
     return check
@@ -504,7 +548,7 @@ def check_video(video, calibration, focal, bands=6, every=None, max_frames=240, 
     done so far."""
     t0 = time.perf_counter()
     with sampled_video(video, calibration, focal, every, max_frames, progress, log, "checking") as v:
-        found = lines_of_frames(v.frames, calibration, v.size, workers, v.bar)
+        found = lines_of_frames(v.frames, calibration, v.size, workers, v.bar, bands)
     if not found:
         raise InputError(f"{video}: no frames decoded")
     check = check_lines(found, calibration, v.size, v.name, bands, centre, drift_px)
@@ -546,13 +590,14 @@ def sampled_video(video, calibration, focal, every, max_frames, progress, log, d
 
 def band_rows(bands, measured="residual px"):
     """Lines of text, one per :class:`Band` (its ``residual_px`` headed ``measured``), under a header."""
-    rows = [f"  {'zoom':>24} {'frames':>7} {'lines':>6} {measured:>14} {'+-':>6}  verdict"]
+    rows = [f"  {'zoom':>24} {'frames':>7} {'lines':>6} {'pairs':>6} {measured:>14} {'+-':>6} {'by':>5}  verdict"]
     for b in bands:
         res = "-" if not math.isfinite(b.residual_px) else f"{b.residual_px:.3f}"
         sd = "-" if not math.isfinite(b.residual_std_px) else f"{b.residual_std_px:.3f}"
         why = f" ({'; '.join(b.reasons)})" if b.reasons else ""
-        rows.append(f"  {describe_range(b.key, *b.x_range):>24} {b.frames:>7} {b.lines:>6} {res:>14} {sd:>6}  "
-                    f"{b.verdict}{why}")
+        pairs = b.views.pairs if b.views is not None else "-"
+        rows.append(f"  {describe_range(b.key, *b.x_range):>24} {b.frames:>7} {b.lines:>6} {pairs:>6} {res:>14} "
+                    f"{sd:>6} {b.measured_by or '-':>5}  {b.verdict}{why}")
     return rows
 
 
@@ -595,8 +640,9 @@ def plot(checks, calibration, path, drift_px=DRIFT_PX):
 
 #: ``--refine`` checks the flight again under the refined calibration and refines that, at most this
 #: many rounds in all (lines found under a far-off calibration miss the most bent parts, and so
-#: understate what is off), until no factor moves by more than REFINE_SETTLED.
-REFINE_ROUNDS, REFINE_SETTLED = 2, 0.005
+#: understate what is off), until no factor moves by more than REFINE_SETTLED, or (views) no band's
+#: residual was over REFINE_SETTLED_PX.
+REFINE_ROUNDS, REFINE_SETTLED, REFINE_SETTLED_PX = 2, 0.005, 0.05
 #: A calibration without samples (a law built in or imported) is refined through its law's values at
 #: this many zooms over its range (even in log f).
 LAW_SAMPLES = 9
@@ -609,28 +655,35 @@ def refined(calibration, check, size, kind="auto", recheck=None, rounds=None, fl
     ``recheck(calibration)``: the same flights checked again under another calibration, for further
     rounds (none without it); ``flights``: their names for the provenance (``check.name``'s).
 
-    The factors by which the calibration's k1 and k2 are off (:func:`flight_factors`, one pair per
-    band, fitted to all the bands' lines together) correct every ground sample: at its zoom, linear
-    between the bands' medians and held beyond them (where nothing was seen, the nearest band's
-    correction is the best guess: a lens copy or a refocus changes the whole range). A band beyond
-    the calibrated range adds a sample at its median, so that the law reaches it. The ground samples
-    stay in the file, marked as corrected by the flight. A flight that found no drift within the
-    calibrated range leaves the factors at 1 (its residuals, under DRIFT_PX, are not worth folding
-    in). A band whose own factors would move the
+    Where bands were measured by their views, what they say is off (the terms added to k1 and k2, and
+    how they change across each band: :func:`~zoomcorr.calib.views.view_residual`) is added to every
+    ground sample: at its zoom, linear between the bands' ends and medians and held beyond them. Bands
+    measured by lines alone are then left out and named. Otherwise the factors by which the
+    calibration's k1 and k2 are off (:func:`flight_factors`, one pair per band, fitted to all the
+    bands' lines together) correct every ground sample: at its zoom, linear between the bands' medians
+    and held beyond them (where nothing was seen, the nearest band's correction is the best guess: a
+    lens copy or a refocus changes the whole range), and a band whose own factors would move the
     correction at its zoom from both its confident neighbours' by more than DRIFT_PX and three standard
-    deviations is left out and named.
+    deviations is left out and named. A band beyond the calibrated range adds a sample at its median,
+    so that the law reaches it. The ground samples stay in the file, marked as corrected by the flight.
+    A flight that found no drift within the calibrated range leaves the calibration as it is (its
+    residuals, under DRIFT_PX, are not worth folding in).
     """
     view = calibration.frames(size)
     shape = (size[1], size[0])
-    factors, new = [], calibration
+    steps, new = [], calibration
     for rnd in range((rounds or REFINE_ROUNDS) if recheck is not None else 1):
         if rnd:
             check = recheck(new)
         def model_at(x, law=new.law):
             return view(law.held(x))
 
+        seen = [b for b in check.bands if b.confident and b.measured_by == "views"]
         try:
-            bands, left_out = _agreeing_bands(check, model_at, shape)
+            bands, left_out = (seen, [f"{check.name} {describe_range(check.key, *b.x_range)}: measured by lines "
+                                      "alone, not folded in with the views" for b in check.bands
+                                      if b.confident and b not in seen]) if seen else \
+                _agreeing_bands(check, model_at, shape)
         except InputError:
             if not rnd:
                 raise
@@ -638,15 +691,35 @@ def refined(calibration, check, size, kind="auto", recheck=None, rounds=None, fl
         lo, hi = new.law.focal_range_mm
         if not rnd and not any(b.verdict == "drift" for b in bands) and all(lo <= b.x_median <= hi for b in bands):
             # nothing drifted where the calibration reaches: what its bands measured is within the noise
-            nodes, f1, f2 = np.array([b.x_median for b in bands]), np.ones(len(bands)), np.ones(len(bands))
+            steps.append(("factors", np.array([b.x_median for b in bands]), np.ones(len(bands)), np.ones(len(bands))))
+            settled = True
+        elif seen:
+            steps.append(("additions", *_view_additions(bands, view, model_at, shape)))
+            settled = max(b.residual_px for b in bands) < REFINE_SETTLED_PX
         else:
             nodes, f1, f2 = flight_factors(bands, model_at, shape)
-        factors.append((nodes, f1, f2))
-        new = _corrected(calibration, factors, bands, left_out, flights or [check.name], kind)
-        if max(np.max(np.abs(f1 - 1)), np.max(np.abs(f2 - 1))) < REFINE_SETTLED:
+            steps.append(("factors", nodes, f1, f2))
+            settled = max(np.max(np.abs(f1 - 1)), np.max(np.abs(f2 - 1))) < REFINE_SETTLED
+        new = _corrected(calibration, steps, bands, left_out, flights or [check.name], kind)
+        if settled:
             break
-    new.provenance["refine_rounds"] = len(factors)
+    new.provenance["refine_rounds"] = len(steps)
     return new
+
+
+def _view_additions(bands, view, model_at, shape):
+    """What the views of ``bands`` say to add to the calibration's k1 and k2 (its own px), at the ends and
+    median of each band's frames: (law variables, k1 additions, k2 additions)."""
+    nodes, d1, d2 = [], [], []
+    for b in sorted(bands, key=lambda b: b.x_median):
+        v = b.views
+        for u in ((-0.5, 0.0, 0.5) if v.x_span > 0 else (0.0,)):
+            x = v.x_median + u * v.x_span
+            now, then = view.back(model_at(x)), view.back(corrected_at(v, model_at, shape, x))
+            nodes.append(x)
+            d1.append(then.k1 - now.k1)
+            d2.append(then.k2 - now.k2)
+    return np.array(nodes), np.array(d1), np.array(d2)
 
 
 def _agreeing_bands(check, model_at, shape):
@@ -676,24 +749,29 @@ def _agreeing_bands(check, model_at, shape):
     return used, left_out
 
 
-def _corrected(calibration, factors, bands, left_out, flights, kind):
-    """``calibration`` with every ground sample's k1 and k2 multiplied by the flights' ``factors`` (rounds
-    of (band medians, k1 factors, k2 factors), multiplied), and a sample at each of ``bands`` beyond its
+def _corrected(calibration, steps, bands, left_out, flights, kind):
+    """``calibration`` with every ground sample's k1 and k2 corrected by the flights' ``steps`` (rounds of
+    ("factors", band medians, k1 factors, k2 factors), multiplied, or ("additions", law variables, k1
+    additions, k2 additions), added; one after the other), and a sample at each of ``bands`` beyond its
     range."""
     from ..host.calibration import Calibration
     from .calibrate import law_of_samples
 
     key, law = calibration.zoom_key, calibration.law
 
-    def factor_at(x):
-        """The rounds' k1 and k2 factors at ``x``, multiplied."""
-        return tuple(float(np.prod([np.interp(x, f[0], f[j]) for f in factors])) for j in (1, 2))
+    def fixed(x, k1, k2):
+        """``k1``, ``k2`` at ``x`` after every step."""
+        for how, at, a1, a2 in steps:
+            a, b = float(np.interp(x, at, a1)), float(np.interp(x, at, a2))
+            k1, k2 = (k1 * a, k2 * b) if how == "factors" else (k1 + a, k2 + b)
+        return k1, k2
 
     def corrected(s, x, model=None):
-        a, b = factor_at(x)
         k1, k2 = (model.k1, model.k2) if model is not None else (s["k1"], s.get("k2", 0.0))
-        return dict(s, k1=k1 * a, k2=k2 * b, confident=True, source="calibration corrected by the flight",
-                    method="flight lines", flight_factors=[round(a, 6), round(b, 6)])
+        n1, n2 = fixed(x, k1, k2)
+        return dict(s, k1=n1, k2=n2, confident=True, source="calibration corrected by the flight",
+                    method="flight " + ("views" if any(st[0] == "additions" for st in steps) else "lines"),
+                    before_flight={"k1": k1, "k2": k2})
 
     samples, new = [], []
     for s in calibration.samples:
@@ -715,9 +793,13 @@ def _corrected(calibration, factors, bands, left_out, flights, kind):
                                   "centre_std_px": None, "frames": b.frames, "lines": b.lines}, b.x_median, m))
     span = (min(lo, min(b.x_range[0] for b in bands)), max(hi, max(b.x_range[1] for b in bands)))
     new_law = law_of_samples(new, key, span, kind, calibration.frame_size)
-    nodes = factors[-1][0]
     prov = dict(calibration.provenance, refined_from_flights=list(flights),
-                refined_with_bands=[f"{describe_range(key, *b.x_range)}" for b in bands], bands_left_out=left_out,
-                flight_factors={"at": [float(from_law(key, x)) for x in nodes],
-                                "k1": [factor_at(x)[0] for x in nodes], "k2": [factor_at(x)[1] for x in nodes]})
+                refined_with_bands=[f"{describe_range(key, *b.x_range)}" for b in bands], bands_left_out=left_out)
+    for how, join in (("factors", np.prod), ("additions", np.sum)):
+        sel = [st for st in steps if st[0] == how]
+        if sel:                                # the steps of one kind together, where the last one was taken
+            at = sel[-1][1]
+            prov["flight_" + how] = {"at": [float(from_law(key, x)) for x in at], **{
+                k: [float(join([np.interp(x, st[1], st[j]) for st in sel])) for x in at]
+                for j, k in ((2, "k1"), (3, "k2"))}}
     return Calibration(calibration.frame_size, new_law, samples + new, prov, calibration.sensor_width_mm)

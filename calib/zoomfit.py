@@ -67,11 +67,13 @@ def poly(f, v, degree, variable, w=None):
     return Polynomial(tuple(float(c) for c in np.polyfit(x, v, degree, w=w)), variable)
 
 
-def _rational(f, v):
-    """a / (f + b)^2 + c: b by a grid then a shrinking local search; a and c in closed form."""
+def _rational(f, v, start=None):
+    """a / (f + b)^2 + c: b by a grid then a shrinking local search; a and c in closed form. Its pole
+    (f = -b) stays below 0.9 times ``start``, where the form begins to apply (the samples' least ``f``
+    by default)."""
     f = np.asarray(f, dtype=np.float64)
     v = np.asarray(v, dtype=np.float64)
-    lo = -0.9 * f.min()
+    lo = -0.9 * (f.min() if start is None else min(float(start), f.min()))
 
     def fit_b(bs):
         """Least-squares a, c and the squared error for every b of ``bs`` (vectorised 2x2 solves)."""
@@ -111,7 +113,7 @@ def _paper_k1(f, v):
     best = None
     for i in range(3, len(f) - 2):  # at least 3 samples each side
         below = poly(f[:i], v[:i], 2, "f")
-        above = _rational(f[i:], v[i:])
+        above = _rational(f[i:], v[i:], f[i - 1])     # it applies from the breakpoint, above f[i - 1]
         # the breakpoint: where the branches meet between the two samples
         # (the law stays continuous), else where they come closest
         gap = np.linspace(f[i - 1], f[i], 201)

@@ -99,12 +99,12 @@ def test_the_right_calibration_is_ok_and_a_wrong_one_drifts(flight, tmp_path):
     for f in (5.0, 6.0, 7.5, 9.0):
         before = model_difference(view(wrong.at(f)), view(true.at(f)), W, H)
         after = model_difference(view(new.at(f)), view(true.at(f)), W, H)
-        assert after < 0.5 * before, (f, before, after)
+        assert after < 0.25 * before, (f, before, after)
     assert new.provenance["refined_from_flights"] == ["flight.mp4"] and new.provenance["refined_with_bands"]
-    # the wrong copy's k1 is 1.3 times the lens's at every focal length: the flight's factors say so
-    factors = new.provenance["flight_factors"]["k1"]
-    assert all(abs(f * 1.3 - 1) < 0.04 for f in factors), factors
-    assert new.provenance["refine_rounds"] == 2
+    # measured by the views, whose terms were added to the samples (the lines' factors are the fallback)
+    assert wide["measured_by"] == "views" and wide["view_pairs"] >= 8, wide
+    assert len(new.provenance["flight_additions"]["at"]) >= 3 and "flight_factors" not in new.provenance
+    assert new.provenance["refine_rounds"] in (1, 2)
     assert any(s.get("source") == "calibration corrected by the flight" for s in new.samples)
 
 
@@ -285,8 +285,10 @@ def test_a_moved_centre_is_mostly_a_homography():
     assert projective_difference(k1, m, 720, 576) > 0.7 * model_difference(k1, m, 720, 576)
 
 
-def test_refine_leaves_out_a_band_whose_factors_disagree_with_both_neighbours():
-    """A band whose lines say another lens than both its neighbours' is named and not used."""
+def test_bent_scene_lines_a_band_left_out_by_lines_and_seen_through_by_views():
+    """A band whose lines say another lens than both its neighbours' (as a scene with curves there would):
+    measured by lines alone it is named and not used; its views, which do not ask for straight lines,
+    measure it as its neighbours."""
     from zoomcorr.calib.check import check_lines
     from zoomcorr.host.model import DivisionModel
 
@@ -298,14 +300,14 @@ def test_refine_leaves_out_a_band_whose_factors_disagree_with_both_neighbours():
     wrong = scaled_law(true, 0.8)
     found = check_frames([(im, float(f), i) for i, (im, f) in enumerate(zip(frames, focals))], wrong, (W, H),
                          bands=3).lines_found
-    # the middle band's lines bent the other way, as a scene with curves there would
+    # the middle band's lines bent the other way
     odd = DivisionModel(1.2e-6, (W - 1) / 2, (H - 1) / 2)
     middle = check_lines(found, wrong, (W, H), bands=3).bands[1]
     ids = {id(f) for f in middle.used}
-    bent = [dataclasses.replace(f, points=odd.undistort_points(f.points), shown=None) if id(f) in ids else f
-            for f in found]
+    bent = [dataclasses.replace(f, points=odd.undistort_points(f.points), shown=None, features=None, matches=[])
+            if id(f) in ids else dataclasses.replace(f, features=None, matches=[]) for f in found]
     check = check_lines(bent, wrong, (W, H), bands=3)
-    assert all(b.confident for b in check.bands), "\n".join(table(check))
+    assert all(b.confident and b.measured_by == "lines" for b in check.bands), "\n".join(table(check))
     new = refined(wrong, check, (W, H))
     assert len(new.provenance["bands_left_out"]) == 1, new.provenance
     assert "differs from its neighbours'" in new.provenance["bands_left_out"][0]
@@ -313,3 +315,18 @@ def test_refine_leaves_out_a_band_whose_factors_disagree_with_both_neighbours():
     for f in (4.5, 12.0):                      # the law from the other two bands: near the lens again
         assert model_difference(view(new.at(f)), view(true.at(f)), W, H) < \
             0.5 * model_difference(view(wrong.at(f)), view(true.at(f)), W, H)
+
+    # the same bend with the frames' views: the lines say one thing, the views what the lens does
+    for f in found:
+        if id(f) in ids:
+            f.points, f.shown = odd.undistort_points(f.points), None
+    check = check_lines(found, wrong, (W, H), bands=3)
+    b = check.bands[1]
+    truth = model_difference(view(wrong.at(b.x_median)), view(true.at(b.x_median)), W, H)
+    assert b.measured_by == "views" and abs(b.residual_px - truth) < 0.15 * truth, (b.to_dict(), truth)
+    assert abs(b.lines_px[0] - truth) > 0.5 * truth, (b.lines_px, truth)
+    new = refined(wrong, check, (W, H))
+    assert new.provenance["bands_left_out"] == [] and len(new.provenance["refined_with_bands"]) == 3
+    for f in (4.5, 8.0, 12.0):
+        assert model_difference(view(new.at(f)), view(true.at(f)), W, H) < \
+            0.25 * model_difference(view(wrong.at(f)), view(true.at(f)), W, H)

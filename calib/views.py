@@ -1,0 +1,342 @@
+"""Do a flight's frames agree with each other under a calibration? Points tracked between frames of a band.
+
+From a flying camera the scene is close to a plane (or the camera turns about
+its own centre), so two frames of it are related by a homography once the lens
+is corrected. A wrong correction leaves each frame's points displaced by the
+lens's bend at where they fall in that frame; as the zoom and the view move,
+the same scene point falls elsewhere in the next frame, and no homography maps
+one frame's points onto the other's. The scene's own shape does not enter: an
+edge that curves in the scene curves alike in every frame, which is what
+misleads a plumb-line fit of one frame.
+
+Per frame (:func:`features`): ORB features (to find how two frames overlap)
+and corners found to a fraction of a pixel. Per pair of frames in a band of
+zoom (:func:`track_pairs`): the ORB matches give a first homography, the wider
+frame is warped onto the narrower by it, and every corner of the narrower is
+followed into the warped frame by pyramidal Lucas-Kanade and mapped back
+(the warp only brings the two views to one scale: the points are the frames'
+own). Per band (:func:`view_residual`): one term added to the calibration's k1
+and one to its k2 at every frame (px of correction at the half-diagonal),
+and how each changes across the band, fitted to all the band's tracked points with each pair's homography refitted
+(variable projection, Huber weights); its uncertainty a jackknife over groups
+of frames. What any homography can absorb (the first-order effect of a moved
+centre) stays invisible, as it does to lines.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..host.model import DivisionModel
+from .metrics import model_difference
+
+#: ORB features per frame (for the first homography of a pair) and corners tracked.
+ORB_FEATURES, CORNERS = 500, 500
+#: A pair counts with at least this many tracked points that a homography maps within RANSAC_PX (px):
+#: wide in the first round (a far-off calibration displaces the frame's corners by pixels, and a tight
+#: threshold would keep only the middle, where it is right), tighter in each round after.
+MIN_PAIR_MATCHES, RANSAC_PX = 15, (4.0, 1.0)
+#: Lucas-Kanade's window (px), pyramid levels above the frame, iterations.
+LK_WINDOW, LK_LEVELS, LK_ITERATIONS = 11, 1, 10
+#: A band's views are measured from at least this many pairs.
+MIN_PAIRS = 8
+#: The jackknife leaves out every k-th frame's pairs in turn, k = this.
+JACKKNIFE_GROUPS = 5
+#: Residuals beyond this many robust standard deviations are weighted down (Huber).
+HUBER = 3.0
+#: Gauss-Newton iterations at each RANSAC_PX threshold.
+ITERATIONS = 2
+#: Points this close to a frame's border (px) are not tracked.
+BORDER_PX = 8
+
+
+def _cv2():
+    """OpenCV, its own OpenCL use turned off: its small calls here gain nothing from it, and its first
+    look for an OpenCL platform, made from a worker thread, can leave pyopencl's loader finding none."""
+    import cv2
+
+    cv2.ocl.setUseOpenCL(False)
+    return cv2
+
+
+@dataclass
+class Features:
+    """What a frame needs to be tracked: its grey levels (dropped once its pairs are tracked), ORB
+    features and descriptors, corners."""
+
+    grey: np.ndarray
+    keys: np.ndarray
+    descriptors: np.ndarray
+    corners: np.ndarray
+
+
+def features(image):
+    """:class:`Features` of a frame."""
+    cv2 = _cv2()
+
+    image = np.asarray(image)
+    grey = image if image.ndim == 2 else cv2.cvtColor(image[..., :3], cv2.COLOR_BGR2GRAY)
+    if grey.dtype != np.uint8:
+        grey = cv2.normalize(grey, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
+    keys, desc = cv2.ORB_create(nfeatures=ORB_FEATURES).detectAndCompute(grey, None)
+    corners = cv2.goodFeaturesToTrack(grey, CORNERS, 0.01, 7)
+    if corners is None:
+        corners = np.zeros((0, 2), np.float32)
+    else:
+        corners = cv2.cornerSubPix(grey, corners, (4, 4), (-1, -1),
+                                   (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 20, 0.01)).reshape(-1, 2)
+    return Features(grey, np.array([k.pt for k in keys], np.float64).reshape(-1, 2), desc, corners)
+
+
+def tracked(a, b):
+    """Corners of :class:`Features` ``a`` followed into ``b`` (``a`` the narrower view): (pa, pb) in the
+    frames' px, or None where the two do not overlap."""
+    cv2 = _cv2()
+
+    if a.descriptors is None or b.descriptors is None or min(len(a.keys), len(b.keys), len(a.corners)) < 2 * MIN_PAIR_MATCHES:
+        return None
+    knn = cv2.BFMatcher(cv2.NORM_HAMMING).knnMatch(a.descriptors, b.descriptors, k=2)
+    good = [m[0] for m in knn if len(m) == 2 and m[0].distance < 0.8 * m[1].distance]
+    if len(good) < MIN_PAIR_MATCHES:
+        return None
+    hom, mask = cv2.findHomography(a.keys[[m.queryIdx for m in good]], b.keys[[m.trainIdx for m in good]],
+                                   cv2.RANSAC, 4.0)
+    if hom is None or mask.sum() < MIN_PAIR_MATCHES:
+        return None
+    h, w = a.grey.shape
+    warped = cv2.warpPerspective(b.grey, hom, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
+    p0 = a.corners.astype(np.float32).reshape(-1, 1, 2)
+    p1, status, _ = cv2.calcOpticalFlowPyrLK(
+        a.grey, warped, p0, p0.copy(), winSize=(LK_WINDOW, LK_WINDOW), maxLevel=LK_LEVELS,
+        criteria=(cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, LK_ITERATIONS, 0.01),
+        flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
+    ok = status.ravel() == 1
+    pa = p0.reshape(-1, 2)[ok].astype(np.float64)
+    pb = cv2.perspectiveTransform(p1.reshape(-1, 1, 2)[ok].astype(np.float64), hom).reshape(-1, 2)
+    hb, wb = b.grey.shape
+    inside = np.all((pb >= BORDER_PX) & (pb <= [wb - 1 - BORDER_PX, hb - 1 - BORDER_PX]), axis=1)
+    return (pa[inside], pb[inside]) if inside.sum() >= MIN_PAIR_MATCHES else None
+
+
+def band_pairs(frames):
+    """Index pairs of ``frames`` (each with ``x`` and ``index``) to track: each frame with the ones a half
+    and a third of the band away in zoom (the largest changes of scale that still overlap) and two
+    frames on in time (views that overlap for certain)."""
+    n = len(frames)
+    pairs = set()
+    for order, offsets in ((np.argsort([f.x for f in frames], kind="stable"), (n // 2,)),
+                           (np.argsort([f.index for f in frames], kind="stable"), (2,))):
+        for a in range(n):
+            for off in offsets:
+                b = (a + off) % n
+                if off and a != b:
+                    pairs.add((int(min(order[a], order[b])), int(max(order[a], order[b]))))
+    return sorted(pairs)
+
+
+def track_pairs(groups, workers=None):
+    """Track the pairs of each group of frames (a band: objects with ``features``, ``x``, ``index`` and a
+    list ``matches``): each tracked pair is appended to its first frame's ``matches`` as (other frame, its
+    points, the other's points); then every frame's grey levels are dropped."""
+    jobs = []
+    for frames in groups:
+        frames = [f for f in frames if f.features is not None]
+        for i, j in band_pairs(frames):
+            a, b = (frames[i], frames[j]) if frames[i].x >= frames[j].x else (frames[j], frames[i])
+            jobs.append((a, b))
+    with ThreadPoolExecutor(max_workers=workers or os.cpu_count() or 1) as pool:
+        for (a, b), found in zip(jobs, pool.map(lambda ab: tracked(ab[0].features, ab[1].features), jobs)):
+            if found is not None:
+                a.matches.append((b, *found))
+    for frames in groups:
+        for f in frames:
+            if f.features is not None:
+                f.features.grey = None
+
+
+# The four terms fitted: what to add to k1's and k2's correction (px at the half-diagonal) at the band's
+# median zoom, and how each changes across the band, linearly in the law's variable. What is off may change
+# within a band as fast as the lens does (a copy's k1 off by a fifth where k1 changes by a third), and terms
+# held over the band would be fitted to a change they cannot follow.
+def added(model, t, radius, u=0.0):
+    """``model`` with ``t[0] + u t[2]`` px (at ``radius``) added to its k1's correction and ``t[1] + u t[3]``
+    to its k2's (``u``: where the frame lies in its band, -1/2 to 1/2; the terms missing from ``t``: 0)."""
+    t = tuple(t) + (0.0,) * (4 - len(t))
+    return DivisionModel(model.k1 + (t[0] + u * t[2]) / radius ** 3, model.xc, model.yc,
+                         model.k2 + (t[1] + u * t[3]) / radius ** 5)
+
+
+@dataclass
+class ViewFit:
+    """What the views of a band measured."""
+
+    pairs: int = 0
+    points: int = 0
+    t_px: tuple = ()              # the four terms (px of correction at the half-diagonal)
+    x_median: float = math.nan    # the band's median law variable, where the terms' u is 0 ...
+    x_span: float = 0.0           # ... and its frames' span, over which u goes from -1/2 to 1/2
+    residual_px: float = math.nan
+    residual_std_px: float = math.nan
+    reason: str = ""
+
+
+def corrected_at(fit, model_at, shape, x):
+    """The calibration's model at ``x`` (``model_at(x)``, frames of ``shape``) with the terms ``fit``
+    (a :class:`ViewFit`) measured added: what the views say the lens is there."""
+    h, w = shape
+    u = (x - fit.x_median) / max(fit.x_span, 1e-12)
+    return added(model_at(x), fit.t_px, math.hypot(w / 2, h / 2), u)
+
+
+def _undistorted(p, model, dk, radius, u):
+    """Points ``p`` corrected by ``model`` with ``dk`` added to its (k1, k2), and their derivatives in the
+    four terms (N, 2, 4): the division model written out, as ``DivisionModel.undistort_points`` has it."""
+    d = p - model.centre
+    r2 = np.sum(d * d, axis=1)
+    den = model.denominator(r2) + dk[0] * r2 + dk[1] * r2 * r2
+    g1 = -d * (r2 / (den * den))[:, None] / radius ** 3
+    g2 = -d * (r2 * r2 / (den * den))[:, None] / radius ** 5
+    return model.centre + d / den[:, None], np.stack([g1, g2, u * g1, u * g2], axis=2)
+
+
+class _Pair:
+    """A tracked pair in the fit: its points, the frames' models and places in the band, its homography."""
+
+    def __init__(self, pa, pb, a, b, i, j, hom):
+        self.pa, self.pb, self.a, self.b, self.i, self.j, self.hom = pa, pb, a, b, i, j, hom
+
+    def linearised(self, t, radius):
+        """Transfer residuals (2N,) under ``t`` and this homography, their derivatives in t (2N, 4) and in
+        the homography's first eight entries (2N, 8)."""
+        (ma, ua), (mb, ub) = self.a, self.b
+        dka = ((t[0] + ua * t[2]) / radius ** 3, (t[1] + ua * t[3]) / radius ** 5)
+        dkb = ((t[0] + ub * t[2]) / radius ** 3, (t[1] + ub * t[3]) / radius ** 5)
+        a, ga = _undistorted(self.pa, ma, dka, radius, ua)
+        b, gb = _undistorted(self.pb, mb, dkb, radius, ub)
+        x = np.column_stack([a, np.ones(len(a))])
+        wv = x @ self.hom.T
+        z = wv[:, 2]
+        proj = wv[:, :2] / z[:, None]
+        # d proj / d w: [[1/z, 0, -x/z], [0, 1/z, -y/z]]
+        jp = np.zeros((len(a), 2, 3))
+        jp[:, 0, 0] = jp[:, 1, 1] = 1 / z
+        jp[:, :, 2] = -proj / z[:, None]
+        jt = (jp @ self.hom[:, :2]) @ ga - gb
+        jh = (jp[:, :, :, None] * x[:, None, None, :]).reshape(len(a), 2, 9)[:, :, :8]
+        return (proj - b).ravel(), jt.reshape(-1, 4), jh.reshape(-1, 8)
+
+
+def _normal(pairs, t, radius, scale=None):
+    """Per pair, its share of the Gauss-Newton normal equations in t once its homography is eliminated
+    (variable projection), Huber-weighted at the residuals' robust ``scale`` (found here where None):
+    (A, g, residuals, Q, R, weighted jt, weighted r); and the scale."""
+    lin = [p.linearised(t, radius) for p in pairs]
+    if scale is None:
+        scale = 1.4826 * float(np.median(np.abs(np.concatenate([r for r, _, _ in lin])))) + 1e-9
+    out = []
+    for r, jt, jh in lin:
+        sw = np.sqrt(np.minimum(1.0, HUBER * scale / np.maximum(np.abs(r), 1e-12)))
+        rw, jtw, jhw = r * sw, jt * sw[:, None], jh * sw[:, None]
+        q, rr = np.linalg.qr(jhw)
+        rp, jp = rw - q @ (q.T @ rw), jtw - q @ (q.T @ jtw)
+        out.append((jp.T @ jp, jp.T @ rp, r, q, rr, jtw, rw))
+    return out, scale
+
+
+def _solve(shares, keep=None):
+    a = sum(s[0] for k, s in enumerate(shares) if keep is None or keep[k])
+    g = sum(s[1] for k, s in enumerate(shares) if keep is None or keep[k])
+    return -np.linalg.solve(a + 1e-9 * np.trace(a) * np.eye(len(a)), g)
+
+
+def _iterate(pairs, t, radius, iterations):
+    """Gauss-Newton in t and every pair's homography; the shares of the last linearisation."""
+    for _ in range(iterations):
+        shares, _ = _normal(pairs, t, radius)
+        dt = _solve(shares)
+        for p, (_, _, _, q, rr, jtw, rw) in zip(pairs, shares):
+            dh = -np.linalg.lstsq(rr, q.T @ (rw + jtw @ dt), rcond=None)[0]
+            p.hom = p.hom + np.append(dh, 0.0).reshape(3, 3)
+        t = t + dt
+    return t
+
+
+def _start(tracks, t, radius, threshold):
+    """The tracked pairs whose homography (RANSAC, ``threshold`` px) under ``t`` keeps MIN_PAIR_MATCHES of
+    their points, as :class:`_Pair`."""
+    import cv2
+
+    out = []
+    for pa, pb, (ma, ua), (mb, ub), i, j in tracks:
+        hom, mask = cv2.findHomography(added(ma, t, radius, ua).undistort_points(pa),
+                                       added(mb, t, radius, ub).undistort_points(pb), cv2.RANSAC, threshold)
+        if hom is None:
+            continue
+        keep = mask.ravel().astype(bool)
+        if keep.sum() >= MIN_PAIR_MATCHES:
+            out.append(_Pair(pa[keep], pb[keep], (ma, ua), (mb, ub), i, j, hom / hom[2, 2]))
+    return out
+
+
+def _tightened(pairs, t, radius, threshold):
+    """The pairs with only their points within ``threshold`` px of their homography under ``t``; those left
+    with under MIN_PAIR_MATCHES dropped."""
+    out = []
+    for p in pairs:
+        r = p.linearised(t, radius)[0].reshape(-1, 2)
+        keep = np.hypot(r[:, 0], r[:, 1]) <= threshold
+        if keep.sum() >= MIN_PAIR_MATCHES:
+            out.append(_Pair(p.pa[keep], p.pb[keep], p.a, p.b, p.i, p.j, p.hom))
+    return out
+
+
+def view_residual(frames, model_at, shape):
+    """:class:`ViewFit` of a band's ``frames`` (each with ``x`` and the ``matches`` :func:`track_pairs`
+    found); ``model_at(x)`` the calibration's model of a frame at the law variable x. The residual is the
+    correction difference the fitted terms make at the band's median (px over the frame, as
+    :func:`~zoomcorr.calib.metrics.model_difference`)."""
+    h, w = shape
+    radius = math.hypot(w / 2, h / 2)
+    where = {id(f): k for k, f in enumerate(frames)}
+    xs = np.array([f.x for f in frames])
+    xm, span = float(np.median(xs)), max(float(np.ptp(xs)), 1e-12)   # as corrected_at has them
+
+    def at(f):
+        return model_at(f.x), (f.x - xm) / span
+    tracks = [(pa, pb, at(f), at(g), where[id(f)], where[id(g)])
+              for f in frames for g, pa, pb in (getattr(f, "matches", None) or []) if id(g) in where]
+    fit = ViewFit(x_median=xm, x_span=float(np.ptp(xs)))
+    t = np.zeros(4)
+    pairs = _start(tracks, t, radius, RANSAC_PX[0])
+    for k, threshold in enumerate(RANSAC_PX):
+        if k:
+            pairs = _tightened(pairs, t, radius, threshold)
+        if len(pairs) < MIN_PAIRS:
+            break
+        t = _iterate(pairs, t, radius, ITERATIONS)
+    fit.pairs, fit.points = len(pairs), sum(len(p.pa) for p in pairs)
+    if len(pairs) < MIN_PAIRS:
+        fit.reason = f"{len(pairs)} frame pairs tracked (need {MIN_PAIRS})"
+        return fit
+    shares, _ = _normal(pairs, t, radius)
+    base = model_at(xm)
+    fit.t_px = tuple(float(v) for v in t)
+    fit.residual_px = model_difference(added(base, t, radius), base, w, h)
+    vals = []
+    for g in range(JACKKNIFE_GROUPS):
+        keep = [p.i % JACKKNIFE_GROUPS != g and p.j % JACKKNIFE_GROUPS != g for p in pairs]
+        if sum(keep) >= MIN_PAIRS // 2:
+            tg = t + _solve(shares, keep)
+            # signed by the side the correction moves the half-diagonal to
+            vals.append(math.copysign(model_difference(added(base, tg, radius), base, w, h), tg[0] + tg[1]))
+    if len(vals) < 2:
+        fit.residual_std_px = math.inf
+        return fit
+    vals = np.array(vals)
+    fit.residual_std_px = float(np.sqrt((len(vals) - 1) / len(vals) * np.sum((vals - vals.mean()) ** 2)))
+    return fit

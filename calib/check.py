@@ -589,15 +589,19 @@ def sampled_video(video, calibration, focal, every, max_frames, progress, log, d
 
 
 def band_rows(bands, measured="residual px"):
-    """Lines of text, one per :class:`Band` (its ``residual_px`` headed ``measured``), under a header."""
-    rows = [f"  {'zoom':>24} {'frames':>7} {'lines':>6} {'pairs':>6} {measured:>14} {'+-':>6} {'by':>5}  verdict"]
+    """Lines of text, one per :class:`Band` (its ``residual_px`` headed ``measured``), under a header; the
+    pairs of frames tracked and which measure decided, where views were measured."""
+    views = any(b.views is not None for b in bands)
+    rows = [f"  {'zoom':>24} {'frames':>7} {'lines':>6}" + (f" {'pairs':>6}" if views else "")
+            + f" {measured:>14} {'+-':>6}" + (f" {'by':>5}" if views else "") + "  verdict"]
     for b in bands:
         res = "-" if not math.isfinite(b.residual_px) else f"{b.residual_px:.3f}"
         sd = "-" if not math.isfinite(b.residual_std_px) else f"{b.residual_std_px:.3f}"
         why = f" ({'; '.join(b.reasons)})" if b.reasons else ""
-        pairs = b.views.pairs if b.views is not None else "-"
-        rows.append(f"  {describe_range(b.key, *b.x_range):>24} {b.frames:>7} {b.lines:>6} {pairs:>6} {res:>14} "
-                    f"{sd:>6} {b.measured_by or '-':>5}  {b.verdict}{why}")
+        pairs = f" {b.views.pairs if b.views is not None else '-':>6}" if views else ""
+        by = f" {b.measured_by or '-':>5}" if views else ""
+        rows.append(f"  {describe_range(b.key, *b.x_range):>24} {b.frames:>7} {b.lines:>6}{pairs} {res:>14} "
+                    f"{sd:>6}{by}  {b.verdict}{why}")
     return rows
 
 
@@ -682,7 +686,7 @@ def refined(calibration, check, size, kind="auto", recheck=None, rounds=None, fl
         try:
             bands, left_out = (seen, [f"{check.name} {describe_range(check.key, *b.x_range)}: measured by lines "
                                       "alone, not folded in with the views" for b in check.bands
-                                      if b.confident and b not in seen]) if seen else \
+                                      if b.confident and all(b is not v for v in seen)]) if seen else \
                 _agreeing_bands(check, model_at, shape)
         except InputError:
             if not rnd:
@@ -694,7 +698,7 @@ def refined(calibration, check, size, kind="auto", recheck=None, rounds=None, fl
             steps.append(("factors", np.array([b.x_median for b in bands]), np.ones(len(bands)), np.ones(len(bands))))
             settled = True
         elif seen:
-            steps.append(("additions", *_view_additions(bands, view, model_at, shape)))
+            steps.append(("additions", *view_additions(bands, view, model_at, shape)))
             settled = max(b.residual_px for b in bands) < REFINE_SETTLED_PX
         else:
             nodes, f1, f2 = flight_factors(bands, model_at, shape)
@@ -707,15 +711,16 @@ def refined(calibration, check, size, kind="auto", recheck=None, rounds=None, fl
     return new
 
 
-def _view_additions(bands, view, model_at, shape):
-    """What the views of ``bands`` say to add to the calibration's k1 and k2 (its own px), at the ends and
+def view_additions(bands, view, model_at, shape):
+    """What the views of ``bands`` say to add to the calibration's k1 and k2 (in px of the calibration's
+    frame, which ``view``, a FrameView, maps to the check's; None where they are the same), at the ends and
     median of each band's frames: (law variables, k1 additions, k2 additions)."""
     nodes, d1, d2 = [], [], []
-    for b in sorted(bands, key=lambda b: b.x_median):
+    back = view.back if view is not None else (lambda m: m)
+    for b in sorted(bands, key=lambda b: b.views.x_median):
         v = b.views
-        for u in ((-0.5, 0.0, 0.5) if v.x_span > 0 else (0.0,)):
-            x = v.x_median + u * v.x_span
-            now, then = view.back(model_at(x)), view.back(corrected_at(v, model_at, shape, x))
+        for x in sorted({v.x_range[0], v.x_median, v.x_range[1]}):
+            now, then = back(model_at(x)), back(corrected_at(v, model_at, shape, x))
             nodes.append(x)
             d1.append(then.k1 - now.k1)
             d2.append(then.k2 - now.k2)

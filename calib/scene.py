@@ -36,21 +36,25 @@ import numpy as np
 
 from ..host.errors import InputError
 from ..host.model import DivisionModel
-from ..host.zoomkey import describe_range, from_law
-from .check import (MAX_RESIDUAL_STD_PX, MIN_FRAME_LINES, MIN_FRAMES, MIN_LINES, Band, band_rows, edge_lines,
-                    flight_factors, frame_edges, line_reasons, map_frames, pooled, sampled_video, split_bands)
+from ..host.zoomkey import describe_range, from_law, to_law
+from .check import (MAX_RESIDUAL_STD_PX, MIN_FRAME_LINES, MIN_FRAMES, MIN_LINES, Band, FrameLines, band_rows,
+                    edge_lines, flight_factors, frame_edges, line_reasons, map_frames, pooled, sampled_video,
+                    split_bands, view_additions)
 from .linefit import fit_lines
 from .metrics import model_difference
 from .observe import search_edges
 from .search import subsample
+from .views import features, track_pairs, view_residual
 
 #: Bands of zoom a flight is cut into by default (each needs MIN_FRAMES frames with lines).
 SCENE_BANDS = 8
 #: The voting search runs on this many frames of each band, nearest its median zoom: their median k1
 #: is the start the band's lines are grouped under.
 STARTS_PER_BAND = 3
-#: Rounds of the fit over all frames (each regroups the lines under the last round's law).
+#: Rounds of the fit over all frames (each regroups the lines under the last round's law) ...
 SCENE_ROUNDS = 2
+#: ... then rounds of the views' terms added to the law (:func:`~zoomcorr.calib.views.view_residual`).
+VIEW_ROUNDS = 2
 #: Frames sampled from a video by default.
 SCENE_MAX_FRAMES = 160
 #: A frame's edge points are held (for its lines' regrouping) up to this many: beyond it, texture and
@@ -88,10 +92,12 @@ def _unseen(band):
     return f"{describe_range(band.key, *band.x_range)}: {'; '.join(band.reasons)}"
 
 
-def _held_edges(image):
-    """:func:`~zoomcorr.calib.check.frame_edges` of ``image``, at most SCENE_MAX_EDGE_POINTS of them."""
+def _held(image, x, index):
+    """What a frame is calibrated from: (its :func:`~zoomcorr.calib.check.frame_edges`, at most
+    SCENE_MAX_EDGE_POINTS of them; their scale; ``x``; ``index``; its :func:`~zoomcorr.calib.views.features`)."""
     edges, scale = frame_edges(image)
-    return (subsample(edges, SCENE_MAX_EDGE_POINTS) if len(edges) > SCENE_MAX_EDGE_POINTS else edges), scale
+    return (subsample(edges, SCENE_MAX_EDGE_POINTS) if len(edges) > SCENE_MAX_EDGE_POINTS else edges), scale, x, \
+        index, features(image)
 
 
 def _measure(band, found, shape, centre, pool):
@@ -152,7 +158,7 @@ def calibrate_frames(frames, size, key="focal_mm", bands=SCENE_BANDS, centre="fi
     # the samples are values of one fitted curve, not each an estimate with its own noise: "auto" takes
     # the spline through them (from 7 samples it would take a smooth form, which averages noise)
     kind = "spline" if kind == "auto" else kind
-    found = map_frames(lambda image, x, index: (*_held_edges(image), x, index), frames, workers, progress)
+    found = map_frames(_held, frames, workers, progress)
     if not found:
         raise InputError(f"{name}: no frames to calibrate from")
     in_band = [(rng, [found[i] for i in members]) for rng, members in split_bands([f[2] for f in found], bands)]
@@ -178,6 +184,27 @@ def calibrate_frames(frames, size, key="focal_mm", bands=SCENE_BANDS, centre="fi
             models = [law.held(x) for x in nodes]
             samples = [sample(x, DivisionModel(m.k1 + d1, m.xc, m.yc, m.k2 + d2))
                        for x, m, d1, d2 in zip(nodes, models, a1, a2)]
+            law = law_of_samples(samples, key, span, kind, size)
+        # then what that law leaves, measured against the other frames: a scene's own bends, which the
+        # lines take for the lens's, do not enter
+        viewed = [[FrameLines(f[3], f[2], np.zeros((0, 2)), np.zeros(0, int), 0, features=f[4]) for f in fs]
+                  for _, fs in seen]
+        track_pairs(viewed, workers)
+        for _ in range(VIEW_ROUNDS):
+            for (b, _), frs in zip(seen, viewed):
+                b.views = view_residual(frs, law.held, shape)
+            by_views = [b for b, _ in seen if not b.views.reason and b.views.residual_std_px <= MAX_RESIDUAL_STD_PX]
+            for b, _ in seen:
+                b.measured_by = "views" if any(b is v for v in by_views) else "lines"
+            if not by_views:
+                break
+            at, d1, d2 = view_additions(by_views, None, law.held, shape)
+            # the views' nodes, and the lines' where no band's views decided
+            kept = [x for x in nodes if not any(b.views.x_range[0] <= x <= b.views.x_range[1] for b in by_views)]
+            samples = sorted([sample(x, DivisionModel(m.k1 + a, m.xc, m.yc, m.k2 + c), method="flight views")
+                              for x, m, a, c in zip(at, map(law.held, at), d1, d2)]
+                             + [sample(x, law.held(x)) for x in kept], key=lambda s: to_law(key, s[key]))
+            nodes = np.array([to_law(key, s[key]) for s in samples])
             law = law_of_samples(samples, key, span, kind, size)
     cal = Calibration(size, law, samples, {
         "tool": f"zoomcorr {__version__}", "law_kind": kind, "calibrated_from_flight": name,

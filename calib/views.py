@@ -179,7 +179,7 @@ class ViewFit:
     points: int = 0
     t_px: tuple = ()              # the four terms (px of correction at the half-diagonal)
     x_median: float = math.nan    # the band's median law variable, where the terms' u is 0 ...
-    x_span: float = 0.0           # ... and its frames' span, over which u goes from -1/2 to 1/2
+    x_range: tuple = (math.nan, math.nan)   # ... and its frames' least and greatest: u changes by 1 over it
     residual_px: float = math.nan
     residual_std_px: float = math.nan
     reason: str = ""
@@ -189,7 +189,7 @@ def corrected_at(fit, model_at, shape, x):
     """The calibration's model at ``x`` (``model_at(x)``, frames of ``shape``) with the terms ``fit``
     (a :class:`ViewFit`) measured added: what the views say the lens is there."""
     h, w = shape
-    u = (x - fit.x_median) / max(fit.x_span, 1e-12)
+    u = (x - fit.x_median) / max(fit.x_range[1] - fit.x_range[0], 1e-12)
     return added(model_at(x), fit.t_px, math.hypot(w / 2, h / 2), u)
 
 
@@ -310,7 +310,7 @@ def view_residual(frames, model_at, shape):
         return model_at(f.x), (f.x - xm) / span
     tracks = [(pa, pb, at(f), at(g), where[id(f)], where[id(g)])
               for f in frames for g, pa, pb in (getattr(f, "matches", None) or []) if id(g) in where]
-    fit = ViewFit(x_median=xm, x_span=float(np.ptp(xs)))
+    fit = ViewFit(x_median=xm, x_range=(float(xs.min()), float(xs.max())))
     t = np.zeros(4)
     pairs = _start(tracks, t, radius, RANSAC_PX[0])
     for k, threshold in enumerate(RANSAC_PX):

@@ -198,7 +198,10 @@ def main(argv=None):
                                   "perturbation": what, "band_mm": [round(v, 3) for v in b.x_range],
                                   "frames": b.frames, "lines": b.lines, "verdict": b.verdict,
                                   "confident": b.confident, "residual_px": b.residual_px,
-                                  "residual_std_px": b.residual_std_px,
+                                  "residual_std_px": b.residual_std_px, "measured_by": b.measured_by,
+                                  "lines_residual_px": b.lines_px[0],
+                                  "views_residual_px": b.views.residual_px if b.views else None,
+                                  "view_pairs": b.views.pairs if b.views else 0,
                                   "truth_px": truth_px(cal, true, x, size),
                                   "truth_px_720x576": truth_px(cal, true, x, TARGET_SIZE),
                                   "visible_px_720x576": truth_px(cal, true, x, TARGET_SIZE, projective_difference)})
@@ -249,6 +252,7 @@ def summarise(cases):
             "detection_by_kind": {k: rate([c for c in drifted if c["calibration"] == k],
                                           lambda c: c["verdict"] == "drift") for k in ("copy", "centre")},
             "false_alarm_rate": rate(right, lambda c: c["verdict"] == "drift"), "right_bands": len(right),
+            "measured_by_views": rate([c for c in cases if c["confident"]], lambda c: c.get("measured_by") == "views"),
             "not_enough_lines_drifted": rate(drifted, lambda c: c["verdict"] == "not enough lines"),
             "refined_after_px_median": float(np.median([r["after_px"] for r in refined_cases]))
             if refined_cases else None,

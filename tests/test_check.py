@@ -197,7 +197,7 @@ def test_a_law_from_the_flight_alone(flight, tmp_path):
     prov = cal.provenance
     assert prov["calibrated_from_flight"] == "flight.mp4" and prov["method"] == "scene lines of a flight"
     assert len(prov["bands_seen"]) + len(prov["not_seen"]) == 8
-    assert all(s["method"] == "flight lines" for s in cal.samples)
+    assert all(s["method"] in ("flight lines", "flight views") for s in cal.samples)
     for line in prov["not_seen"]:
         assert f"not seen (too few lines; the law holds its nearest end there): {line}" in r.stdout
 

@@ -165,7 +165,8 @@ def track_pairs(groups, workers=None):
 # held over the band would be fitted to a change they cannot follow.
 def added(model, t, radius, u=0.0):
     """``model`` with ``t[0] + u t[2]`` px (at ``radius``) added to its k1's correction and ``t[1] + u t[3]``
-    to its k2's (``u``: where the frame lies in its band, -1/2 to 1/2; the terms missing from ``t``: 0)."""
+    to its k2's (``u``: where the frame lies in its band, its distance from the band's median zoom over the
+    band's span; the terms missing from ``t``: 0)."""
     t = tuple(t) + (0.0,) * (4 - len(t))
     return DivisionModel(model.k1 + (t[0] + u * t[2]) / radius ** 3, model.xc, model.yc,
                          model.k2 + (t[1] + u * t[3]) / radius ** 5)

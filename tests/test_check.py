@@ -330,3 +330,33 @@ def test_bent_scene_lines_a_band_left_out_by_lines_and_seen_through_by_views():
     for f in (4.5, 8.0, 12.0):
         assert model_difference(view(new.at(f)), view(true.at(f)), W, H) < \
             0.25 * model_difference(view(wrong.at(f)), view(true.at(f)), W, H)
+
+
+def test_the_views_derivatives_are_their_differences():
+    """The views' fit differentiates the transfer residuals in closed form (in the four terms and the
+    homography's entries): the same as central differences."""
+    from zoomcorr.calib.views import _Pair
+    from zoomcorr.host.model import DivisionModel
+
+    rng = np.random.default_rng(3)
+    pa = rng.uniform([0, 0], [W - 1, H - 1], (40, 2))
+    hom = np.array([[1.1, 0.02, -12.0], [-0.01, 1.08, 7.0], [1e-5, -2e-5, 1.0]])
+    pb = pa @ hom[:2, :2].T + hom[:2, 2] + rng.normal(0, 0.5, pa.shape)
+    ma, mb = DivisionModel(-2e-6, 181.0, 142.0, 3e-12), DivisionModel(-1.5e-6, 178.0, 145.0)
+    radius = math.hypot(W / 2, H / 2)
+    pair = _Pair(pa, pb, (ma, -0.3), (mb, 0.4), 0, 1, hom.copy())
+    t = np.array([0.3, -0.2, 0.5, 0.1])
+    _, jt, jh = pair.linearised(t, radius)
+    for k in range(4):
+        e = np.zeros(4)
+        e[k] = 1e-4
+        num = (pair.linearised(t + e, radius)[0] - pair.linearised(t - e, radius)[0]) / 2e-4
+        assert np.allclose(jt[:, k], num, rtol=1e-4, atol=1e-7), k
+    for k in range(8):
+        step = 1e-6 * max(abs(hom.flat[k]), 1e-3)
+        plus, minus = hom.copy(), hom.copy()
+        plus.flat[k] += step
+        minus.flat[k] -= step
+        num = (_Pair(pa, pb, pair.a, pair.b, 0, 1, plus).linearised(t, radius)[0]
+               - _Pair(pa, pb, pair.a, pair.b, 0, 1, minus).linearised(t, radius)[0]) / (2 * step)
+        assert np.allclose(jh[:, k], num, rtol=1e-4, atol=1e-6 * np.abs(num).max()), k

@@ -678,8 +678,8 @@ def build_parser():
                    help="frames picked from the sweep: the sharpest in each of N bands of the focal range (default 12)")
     p.add_argument("--scene", action="store_true",
                    help="the video is a flight over a scene with straight lines, not a template sweep: the law "
-                        "from the scene's lines pooled per band of zoom (with --video, and --focal-log or "
-                        "--focal-source)")
+                        "from the scene's lines pooled per band of zoom, then what the frames' views say it "
+                        "leaves added (with --video, and --focal-log or --focal-source)")
     p.add_argument("--bands", type=int, metavar="N",
                    help="with --scene: bands of zoom the flight is cut into (default 8)")
     p.add_argument("--focal-source", choices=("klv", "telemetry"),
@@ -794,11 +794,13 @@ def build_parser():
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar (progress lines still go to a log)")
     p.set_defaults(func=cmd_batch)
 
-    p = sub.add_parser("check", help="check a calibration against flights: scene lines pooled per band of zoom",
+    p = sub.add_parser("check", help="check a calibration against flights: the frames' views and scene lines "
+                                     "per band of zoom",
                        description="Sample frames across each flight (every N-th, near-duplicates and frames "
                                    "without lines skipped), group them into bands of zoom, and measure per band the "
-                                   "distortion left after the calibration's correction, from the scene's lines "
-                                   "pooled over the band's frames. A table per video (and one for all), a plot of "
+                                   "distortion left after the calibration's correction: from the band's frames "
+                                   "tracked in pairs (no homography maps one view onto another under a wrong "
+                                   "correction), else from the scene's lines pooled over the band's frames. A table per video (and one for all), a plot of "
                                    "the residual against zoom, --json: one JSON object on the last line. Exit 0: "
                                    "ok; 4: drift in some band; 5: no band had enough lines; 3: some video could not be "
                                    "checked (the others were); 2: bad input.")

@@ -12,6 +12,11 @@ the centre freed where the data determine it, k2 where it pays. The residual
 is the largest difference it makes to the correction over the frame (px, up
 to a uniform scale and shift: :func:`~zoomcorr.calib.metrics.model_difference`).
 
+The frames' views measure the same residual without asking for straight
+lines (:mod:`zoomcorr.calib.views`: frames of a band tracked in pairs, no
+homography maps one view onto another under a wrong correction); where they
+decide, the band's residual is theirs, the lines' otherwise.
+
 Per band the verdict is ``ok`` (confident and at most DRIFT_PX), ``drift``
 (confident and over it) or ``not enough lines``. The residual's uncertainty is
 the larger of the fit's own and a jackknife over the band's frames; a band is

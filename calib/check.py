@@ -48,12 +48,12 @@ from .metrics import after_difference, model_difference
 from .observe import _reduced
 from .refine import group_points
 from .search import DEFAULT_CONFIG
-from .views import corrected_at, features, track_pairs, view_residual
+from .views import JACKKNIFE_GROUPS, corrected_at, features, jackknife_std, track_pairs, view_residual
 
 #: A confident band whose residual exceeds this (px at the frames' size) has drifted.
 DRIFT_PX = 0.4
-#: The residual's uncertainty also comes from a jackknife over this many groups of the band's frames.
-JACKKNIFE_GROUPS = 5
+# The residual's uncertainty also comes from a jackknife over JACKKNIFE_GROUPS groups of the band's frames
+# (the views' number: one for both measures).
 #: A band is confident with at least MIN_LINES pooled lines of MIN_SPREAD_DEG orientation spread,
 #: from MIN_FRAMES frames (enough for the jackknife), and a residual known to MAX_RESIDUAL_STD_PX
 #: (one standard deviation).
@@ -105,12 +105,11 @@ def edge_lines(edges, scale, model, index=0, x=0.0, config=DEFAULT_CONFIG, raw=F
     return FrameLines(index, x, out, grp, int(grp.max()) + 1 if len(grp) else 0, pts)
 
 
-def frame_lines(image, model, index=0, x=0.0, config=DEFAULT_CONFIG, views=True):
-    """The edge points of ``image`` on lines under ``model`` (its calibration at the frame's zoom), and
-    (``views``) its features."""
+def frame_lines(image, model, index=0, x=0.0, config=DEFAULT_CONFIG):
+    """The edge points of ``image`` on lines under ``model`` (its calibration at the frame's zoom), and its
+    features."""
     found = edge_lines(*frame_edges(image), model, index, x, config)
-    if views:
-        found.features = features(image)
+    found.features = features(image)
     return found
 
 
@@ -390,10 +389,7 @@ def _jackknife_std(frames, shape, c0, base, full, groups=JACKKNIFE_GROUPS):
         m = residual_fit(pts, grp, shape, c0, centre="fixed").refinement.model
         # signed: the residual's k1 decides the side
         vals.append(np.sign(m.k1) * after_difference(m, base, w, h))
-    if len(vals) < 2:
-        return 0.0
-    vals = np.array(vals)
-    return float(np.sqrt((len(vals) - 1) / len(vals) * np.sum((vals - vals.mean()) ** 2)))
+    return jackknife_std(vals) if len(vals) >= 2 else 0.0
 
 
 def band_edges(xs, count):
@@ -688,15 +684,17 @@ def refined(calibration, check, size, kind="auto", recheck=None, rounds=None, fl
             return view(law.held(x))
 
         seen = [b for b in check.bands if b.confident and b.measured_by == "views"]
-        try:
-            bands, left_out = (seen, [f"{check.name} {describe_range(check.key, *b.x_range)}: measured by lines "
-                                      "alone, not folded in with the views" for b in check.bands
-                                      if b.confident and all(b is not v for v in seen)]) if seen else \
-                _agreeing_bands(check, model_at, shape)
-        except InputError:
-            if not rnd:
-                raise
-            break                              # checked again, no band was confident: the last round stands
+        if seen:
+            bands = seen
+            left_out = [f"{check.name} {describe_range(check.key, *b.x_range)}: measured by lines alone, not "
+                        "folded in with the views" for b in check.bands if b.confident and b.measured_by == "lines"]
+        else:
+            try:
+                bands, left_out = _agreeing_bands(check, model_at, shape)
+            except InputError:
+                if not rnd:
+                    raise
+                break                          # checked again, no band was confident: the last round stands
         lo, hi = new.law.focal_range_mm
         if not rnd and not any(b.verdict == "drift" for b in bands) and all(lo <= b.x_median <= hi for b in bands):
             # nothing drifted where the calibration reaches: what its bands measured is within the noise

@@ -98,7 +98,8 @@ def tracked(a, b):
     frames' px, or None where the two do not overlap."""
     cv2 = _cv2()
 
-    if a.descriptors is None or b.descriptors is None or min(len(a.keys), len(b.keys), len(a.corners)) < 2 * MIN_PAIR_MATCHES:
+    if a.descriptors is None or b.descriptors is None or \
+            min(len(a.keys), len(b.keys), len(a.corners)) < 2 * MIN_PAIR_MATCHES:
         return None
     knn = cv2.BFMatcher(cv2.NORM_HAMMING).knnMatch(a.descriptors, b.descriptors, k=2)
     good = [m[0] for m in knn if len(m) == 2 and m[0].distance < 0.8 * m[1].distance]
@@ -124,18 +125,17 @@ def tracked(a, b):
 
 
 def band_pairs(frames):
-    """Index pairs of ``frames`` (each with ``x`` and ``index``) to track: each frame with the ones a half
-    and a third of the band away in zoom (the largest changes of scale that still overlap) and two
-    frames on in time (views that overlap for certain)."""
+    """Index pairs of ``frames`` (each with ``x`` and ``index``) to track: each frame with the one half the
+    band away in zoom (the largest change of scale that still overlaps) and the one two frames on in time
+    (views that overlap for certain)."""
     n = len(frames)
     pairs = set()
-    for order, offsets in ((np.argsort([f.x for f in frames], kind="stable"), (n // 2,)),
-                           (np.argsort([f.index for f in frames], kind="stable"), (2,))):
+    for key, off in (("x", n // 2), ("index", 2)):
+        order = np.argsort([getattr(f, key) for f in frames], kind="stable")
         for a in range(n):
-            for off in offsets:
-                b = (a + off) % n
-                if off and a != b:
-                    pairs.add((int(min(order[a], order[b])), int(max(order[a], order[b]))))
+            b = (a + off) % n
+            if a != b:
+                pairs.add((int(min(order[a], order[b])), int(max(order[a], order[b]))))
     return sorted(pairs)
 
 
@@ -165,9 +165,7 @@ def track_pairs(groups, workers=None):
 # held over the band would be fitted to a change they cannot follow.
 def added(model, t, radius, u=0.0):
     """``model`` with ``t[0] + u t[2]`` px (at ``radius``) added to its k1's correction and ``t[1] + u t[3]``
-    to its k2's (``u``: where the frame lies in its band, its distance from the band's median zoom over the
-    band's span; the terms missing from ``t``: 0)."""
-    t = tuple(t) + (0.0,) * (4 - len(t))
+    to its k2's (``u``: where the frame lies in its band, :meth:`ViewFit.u`)."""
     return DivisionModel(model.k1 + (t[0] + u * t[2]) / radius ** 3, model.xc, model.yc,
                          model.k2 + (t[1] + u * t[3]) / radius ** 5)
 
@@ -177,7 +175,6 @@ class ViewFit:
     """What the views of a band measured."""
 
     pairs: int = 0
-    points: int = 0
     t_px: tuple = ()              # the four terms (px of correction at the half-diagonal)
     x_median: float = math.nan    # the band's median law variable, where the terms' u is 0 ...
     x_range: tuple = (math.nan, math.nan)   # ... and its frames' least and greatest: u changes by 1 over it
@@ -185,13 +182,16 @@ class ViewFit:
     residual_std_px: float = math.nan
     reason: str = ""
 
+    def u(self, x):
+        """Where the law variable ``x`` lies in the band: its distance from the median over the band's span."""
+        return (x - self.x_median) / max(self.x_range[1] - self.x_range[0], 1e-12)
+
 
 def corrected_at(fit, model_at, shape, x):
     """The calibration's model at ``x`` (``model_at(x)``, frames of ``shape``) with the terms ``fit``
     (a :class:`ViewFit`) measured added: what the views say the lens is there."""
     h, w = shape
-    u = (x - fit.x_median) / max(fit.x_range[1] - fit.x_range[0], 1e-12)
-    return added(model_at(x), fit.t_px, math.hypot(w / 2, h / 2), u)
+    return added(model_at(x), fit.t_px, math.hypot(w / 2, h / 2), fit.u(x))
 
 
 def _undistorted(p, model, dk, radius, u):
@@ -305,13 +305,13 @@ def view_residual(frames, model_at, shape):
     radius = math.hypot(w / 2, h / 2)
     where = {id(f): k for k, f in enumerate(frames)}
     xs = np.array([f.x for f in frames])
-    xm, span = float(np.median(xs)), max(float(np.ptp(xs)), 1e-12)   # as corrected_at has them
+    xm = float(np.median(xs))
+    fit = ViewFit(x_median=xm, x_range=(float(xs.min()), float(xs.max())))
 
     def at(f):
-        return model_at(f.x), (f.x - xm) / span
+        return model_at(f.x), fit.u(f.x)
     tracks = [(pa, pb, at(f), at(g), where[id(f)], where[id(g)])
               for f in frames for g, pa, pb in (getattr(f, "matches", None) or []) if id(g) in where]
-    fit = ViewFit(x_median=xm, x_range=(float(xs.min()), float(xs.max())))
     t = np.zeros(4)
     pairs = _start(tracks, t, radius, RANSAC_PX[0])
     for k, threshold in enumerate(RANSAC_PX):
@@ -320,7 +320,7 @@ def view_residual(frames, model_at, shape):
         if len(pairs) < MIN_PAIRS:
             break
         t = _iterate(pairs, t, radius, ITERATIONS)
-    fit.pairs, fit.points = len(pairs), sum(len(p.pa) for p in pairs)
+    fit.pairs = len(pairs)
     if len(pairs) < MIN_PAIRS:
         fit.reason = f"{len(pairs)} frame pairs tracked (need {MIN_PAIRS})"
         return fit
@@ -335,9 +335,11 @@ def view_residual(frames, model_at, shape):
             tg = t + _solve(shares, keep)
             # signed by the side the correction moves the half-diagonal to
             vals.append(math.copysign(model_difference(added(base, tg, radius), base, w, h), tg[0] + tg[1]))
-    if len(vals) < 2:
-        fit.residual_std_px = math.inf
-        return fit
-    vals = np.array(vals)
-    fit.residual_std_px = float(np.sqrt((len(vals) - 1) / len(vals) * np.sum((vals - vals.mean()) ** 2)))
+    fit.residual_std_px = jackknife_std(vals) if len(vals) >= 2 else math.inf
     return fit
+
+
+def jackknife_std(values):
+    """The jackknife's standard deviation of an estimate from its ``values`` with each group left out."""
+    v = np.asarray(values, dtype=np.float64)
+    return float(np.sqrt((len(v) - 1) / len(v) * np.sum((v - v.mean()) ** 2)))

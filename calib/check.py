@@ -48,7 +48,8 @@ from .metrics import after_difference, model_difference
 from .observe import _reduced
 from .refine import group_points
 from .search import DEFAULT_CONFIG
-from .views import JACKKNIFE_GROUPS, corrected_at, features, jackknife_std, track_pairs, view_residual
+from .views import (CENTRE_T2, JACKKNIFE_GROUPS, CentreFit, corrected_at, features, flight_views, jackknife_std,
+                    track_pairs)
 
 #: A confident band whose residual exceeds this (px at the frames' size) has drifted.
 DRIFT_PX = 0.4
@@ -176,9 +177,10 @@ def line_reasons(band, pts, grp):
     return reasons
 
 
-def measure_band(band, frames, shape, model_at, centre="auto", drift_px=DRIFT_PX):
-    """Fill ``band`` from its frames: the views' residual (:func:`~zoomcorr.calib.views.view_residual`)
-    where it is decided, else the lines' pooled residual fit; its confidence and verdict.
+def measure_band(band, frames, shape, model_at, centre="auto", drift_px=DRIFT_PX, views=None):
+    """Fill ``band`` from its frames: the views' residual (``views``, the band's
+    :class:`~zoomcorr.calib.views.ViewFit`, or None) where it is decided, else the lines' pooled residual
+    fit; its confidence and verdict.
 
     ``model_at(x)``: the calibration's model of the frames at the law variable ``x``; the residual is
     measured after the model at the band's median. The views see the lens's bend against the other
@@ -200,8 +202,7 @@ def measure_band(band, frames, shape, model_at, centre="auto", drift_px=DRIFT_PX
         base = model_at(band.x_median)
         band.residual = ref.model
         res = after_difference(ref.model, base, w, h)
-        views = band.views = view_residual(frames, model_at, shape) \
-            if any(f.features is not None for f in frames) else None
+        band.views = views
         why_not = [] if views is None else [views.reason] if views.reason else \
             _undecided(views.residual_px, views.residual_std_px, drift_px)
         if views is not None and not why_not:
@@ -414,6 +415,7 @@ class FlightCheck:
     warnings: list = field(default_factory=list)
     lines_found: list = field(default_factory=list, repr=False)
     size: tuple = None
+    centre: object = None     # the views' :class:`~zoomcorr.calib.views.CentreFit` of the flight
 
     @property
     def verdict(self):
@@ -424,7 +426,9 @@ class FlightCheck:
         return {"name": self.name, "bands": [b.to_dict() for b in self.bands], "verdict": self.verdict,
                 "frames_sampled": self.sampled, "frames_with_lines": self.with_lines,
                 "near_duplicates_skipped": self.duplicates, "seconds": round(self.seconds, 3),
-                "frames_per_s": round(self.sampled / max(self.seconds, 1e-9), 2), "warnings": self.warnings}
+                "frames_per_s": round(self.sampled / max(self.seconds, 1e-9), 2), "warnings": self.warnings,
+                "centre": self.centre.to_dict() if self.centre is not None and math.isfinite(self.centre.t2)
+                else None}
 
 
 def _thumb(image):
@@ -516,11 +520,17 @@ def check_lines(found, calibration, size, name="flight", bands=6, centre="auto",
         return view(law.held(x))
 
     xs = [f.x for f in found]
-    out = [measure_band(Band(rng, calibration.zoom_key), [found[i] for i in members], (size[1], size[0]), model_at,
-                        centre, drift_px) for rng, members in (split_bands(xs, bands) if xs else [])]
+    shape = (size[1], size[0])
+    split = [(rng, [found[i] for i in members]) for rng, members in (split_bands(xs, bands) if xs else [])]
+    viewed = [k for k, (_, frames) in enumerate(split) if any(f.features is not None for f in frames)]
+    fits, moved = flight_views([split[k][1] for k in viewed], model_at, shape, centre != "fixed") \
+        if viewed else ([], CentreFit())
+    views = dict(zip(viewed, fits))
+    out = [measure_band(Band(rng, calibration.zoom_key), frames, shape, model_at, centre, drift_px, views.get(k))
+           for k, (rng, frames) in enumerate(split)]
     check = FlightCheck(name, calibration.zoom_key, out, sampled=len(found),
                         with_lines=sum(f.lines >= MIN_FRAME_LINES for f in found), lines_found=found,
-                        size=tuple(size))
+                        size=tuple(size), centre=moved)
     lo, hi = law.focal_range_mm
     outside = [x for x in xs if not lo <= x <= hi]
     if outside:
@@ -609,7 +619,15 @@ def band_rows(bands, measured="residual px"):
 def table(check):
     """The check as a small table (lines of text)."""
     return [f"{check.name}: {check.sampled} frames sampled ({check.duplicates} near-duplicates skipped), "
-            f"{check.with_lines} with lines; verdict {check.verdict.upper()}"] + band_rows(check.bands)
+            f"{check.with_lines} with lines; verdict {check.verdict.upper()}"] + band_rows(check.bands) \
+        + ([centre_row(check.centre)] if check.to_dict()["centre"] else [])
+
+
+def centre_row(c):
+    """A line saying what the views found of the centre (:class:`~zoomcorr.calib.views.CentreFit`)."""
+    move = f"({c.px[0]:+.2f}, {c.px[1]:+.2f}) +- ({c.std_px[0]:.2f}, {c.std_px[1]:.2f}) px"
+    return (f"  centre moved by {move}: every band measured with it" if c.moved else
+            f"  centre held: its move {move} is not determined (T^2 {c.t2:.1f} < {CENTRE_T2:g})")
 
 
 def plot(checks, calibration, path, drift_px=DRIFT_PX):
@@ -698,7 +716,7 @@ def refined(calibration, check, size, kind="auto", recheck=None, rounds=None, fl
         lo, hi = new.law.focal_range_mm
         if not rnd and not any(b.verdict == "drift" for b in bands) and all(lo <= b.x_median <= hi for b in bands):
             # nothing drifted where the calibration reaches: what its bands measured is within the noise
-            steps.append(("factors", np.array([b.x_median for b in bands]), np.ones(len(bands)), np.ones(len(bands))))
+            steps.append(("factors", np.array([b.x_median for b in bands]), *np.ones((2, len(bands)))))
             settled = True
         elif seen:
             steps.append(("additions", *view_additions(bands, view, model_at, shape)))
@@ -715,19 +733,18 @@ def refined(calibration, check, size, kind="auto", recheck=None, rounds=None, fl
 
 
 def view_additions(bands, view, model_at, shape):
-    """What the views of ``bands`` say to add to the calibration's k1 and k2 (in px of the calibration's
-    frame, which ``view``, a FrameView, maps to the check's; None where they are the same), at the ends and
-    median of each band's frames: (law variables, k1 additions, k2 additions)."""
-    nodes, d1, d2 = [], [], []
+    """What the views of ``bands`` say to add to the calibration's k1, k2 and centre (in the calibration's
+    frame, which ``view``, a FrameView, maps to the check's; None where they are the same), at the ends
+    and median of each band's frames: (law variables, k1, k2, xc and yc additions)."""
+    nodes, adds = [], []
     back = view.back if view is not None else (lambda m: m)
     for b in sorted(bands, key=lambda b: b.views.x_median):
         v = b.views
         for x in sorted({v.x_range[0], v.x_median, v.x_range[1]}):
             now, then = back(model_at(x)), back(corrected_at(v, model_at, shape, x))
             nodes.append(x)
-            d1.append(then.k1 - now.k1)
-            d2.append(then.k2 - now.k2)
-    return np.array(nodes), np.array(d1), np.array(d2)
+            adds.append([then.k1 - now.k1, then.k2 - now.k2, then.xc - now.xc, then.yc - now.yc])
+    return (np.array(nodes), *np.array(adds).T)
 
 
 def _agreeing_bands(check, model_at, shape):
@@ -758,28 +775,30 @@ def _agreeing_bands(check, model_at, shape):
 
 
 def _corrected(calibration, steps, bands, left_out, flights, kind):
-    """``calibration`` with every ground sample's k1 and k2 corrected by the flights' ``steps`` (rounds of
-    ("factors", band medians, k1 factors, k2 factors), multiplied, or ("additions", law variables, k1
-    additions, k2 additions), added; one after the other), and a sample at each of ``bands`` beyond its
-    range."""
+    """``calibration`` with every ground sample's k1 and k2 (and centre) corrected by the flights'
+    ``steps`` (rounds of ("factors", band medians, k1 factors, k2 factors), multiplied, or ("additions",
+    law variables, k1, k2, xc and yc additions), added; one after the other), and a sample at each of
+    ``bands`` beyond its range."""
     from ..host.calibration import Calibration
     from .calibrate import law_of_samples
 
     key, law = calibration.zoom_key, calibration.law
 
-    def fixed(x, k1, k2):
-        """``k1``, ``k2`` at ``x`` after every step."""
-        for how, at, a1, a2 in steps:
-            a, b = float(np.interp(x, at, a1)), float(np.interp(x, at, a2))
-            k1, k2 = (k1 * a, k2 * b) if how == "factors" else (k1 + a, k2 + b)
-        return k1, k2
+    def fixed(x, p):
+        """The parameters ``p`` (k1, k2, xc, yc) at ``x`` after every step."""
+        for how, at, *by in steps:
+            a = np.array([float(np.interp(x, at, v)) for v in by])
+            p = p * np.append(a, [1.0, 1.0]) if how == "factors" else p + a
+        return p
 
     def corrected(s, x, model=None):
-        k1, k2 = (model.k1, model.k2) if model is not None else (s["k1"], s.get("k2", 0.0))
-        n1, n2 = fixed(x, k1, k2)
-        return dict(s, k1=n1, k2=n2, confident=True, source="calibration corrected by the flight",
+        was = dict(zip(("k1", "k2", "xc", "yc"), (model.k1, model.k2, model.xc, model.yc) if model is not None
+                       else (s["k1"], s.get("k2", 0.0), s["xc"], s["yc"])))
+        now = fixed(x, np.array(list(was.values()), dtype=np.float64))
+        return dict(s, **dict(zip(was, map(float, now))), confident=True,
+                    source="calibration corrected by the flight",
                     method="flight " + ("views" if any(st[0] == "additions" for st in steps) else "lines"),
-                    before_flight={"k1": k1, "k2": k2})
+                    before_flight=was)
 
     samples, new = [], []
     for s in calibration.samples:
@@ -809,5 +828,5 @@ def _corrected(calibration, steps, bands, left_out, flights, kind):
             at = sel[-1][1]
             prov["flight_" + how] = {"at": [float(from_law(key, x)) for x in at], **{
                 k: [float(join([np.interp(x, st[1], st[j]) for st in sel])) for x in at]
-                for j, k in ((2, "k1"), (3, "k2"))}}
+                for j, k in enumerate(("k1", "k2", "xc", "yc")[:len(sel[-1]) - 2], 2)}}
     return Calibration(calibration.frame_size, new_law, samples + new, prov, calibration.sensor_width_mm)

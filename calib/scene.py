@@ -198,7 +198,7 @@ def calibrate_frames(frames, size, key="focal_mm", bands=SCENE_BANDS, centre="fi
                 b.measured_by = "views" if any(b is v for v in by_views) else "lines"
             if not by_views:
                 break
-            at, d1, d2 = view_additions(by_views, None, law.held, shape)
+            at, d1, d2, _, _ = view_additions(by_views, None, law.held, shape)   # its centre held
             # the views' nodes, and the lines' where no band's views decided
             kept = [x for x in nodes if not any(b.views.x_range[0] <= x <= b.views.x_range[1] for b in by_views)]
             samples = sorted([sample(x, DivisionModel(m.k1 + a, m.xc, m.yc, m.k2 + c), method="flight views")

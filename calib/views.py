@@ -15,12 +15,15 @@ zoom (:func:`track_pairs`): the ORB matches give a first homography, the wider
 frame is warped onto the narrower by it, and every corner of the narrower is
 followed into the warped frame by pyramidal Lucas-Kanade and mapped back
 (the warp only brings the two views to one scale: the points are the frames'
-own). Per band (:func:`view_residual`): one term added to the calibration's k1
+own). Per band (:func:`flight_views`): one term added to the calibration's k1
 and one to its k2 at every frame (px of correction at the half-diagonal),
-and how each changes across the band, fitted to all the band's tracked points with each pair's homography refitted
-(variable projection, Huber weights); its uncertainty a jackknife over groups
-of frames. What any homography can absorb (the first-order effect of a moved
-centre) stays invisible, as it does to lines.
+and how each changes across the band, fitted to all the band's tracked
+points with each pair's homography refitted (variable projection, Huber
+weights); its uncertainty a jackknife over groups of frames. Then the
+distortion centre's move, shared by every band, fitted with them all: most
+of what a moved centre displaces a homography absorbs, which no band's
+lines or views alone tell apart, but the rest is the same move in every
+frame of the flight. It is kept where the flight determines it.
 """
 
 from __future__ import annotations
@@ -159,14 +162,20 @@ def track_pairs(groups, workers=None):
                 f.features.grey = None
 
 
-# The four terms fitted: what to add to k1's and k2's correction (px at the half-diagonal) at the band's
-# median zoom, and how each changes across the band, linearly in the law's variable. What is off may change
-# within a band as fast as the lens does (a copy's k1 off by a fifth where k1 changes by a third), and terms
-# held over the band would be fitted to a change they cannot follow.
+# The four terms fitted in a band: what to add to k1's and k2's correction (px at the half-diagonal) at the
+# band's median zoom, and how each changes across the band, linearly in the law's variable. What is off may
+# change within a band as fast as the lens does (a copy's k1 off by a fifth where k1 changes by a third), and
+# terms held over the band would be fitted to a change they cannot follow. Two more, shared by every band
+# of a flight: how far the distortion centre moved (px); held at zero unless the flight determines them.
+TERMS = 6
+
+
 def added(model, t, radius, u=0.0):
-    """``model`` with ``t[0] + u t[2]`` px (at ``radius``) added to its k1's correction and ``t[1] + u t[3]``
-    to its k2's (``u``: where the frame lies in its band, :meth:`ViewFit.u`)."""
-    return DivisionModel(model.k1 + (t[0] + u * t[2]) / radius ** 3, model.xc, model.yc,
+    """``model`` with ``t[0] + u t[2]`` px (at ``radius``) added to its k1's correction, ``t[1] + u t[3]``
+    to its k2's (``u``: where the frame lies in its band, :meth:`ViewFit.u`) and its centre moved by
+    ``t[4:6]`` where given."""
+    dc = t[4:6] if len(t) > 4 else (0.0, 0.0)
+    return DivisionModel(model.k1 + (t[0] + u * t[2]) / radius ** 3, model.xc + dc[0], model.yc + dc[1],
                          model.k2 + (t[1] + u * t[3]) / radius ** 5)
 
 
@@ -175,7 +184,7 @@ class ViewFit:
     """What the views of a band measured."""
 
     pairs: int = 0
-    t_px: tuple = ()              # the four terms (px of correction at the half-diagonal)
+    t_px: tuple = ()              # the six terms (px of correction at the half-diagonal; the centre's move)
     x_median: float = math.nan    # the band's median law variable, where the terms' u is 0 ...
     x_range: tuple = (math.nan, math.nan)   # ... and its frames' least and greatest: u changes by 1 over it
     residual_px: float = math.nan
@@ -194,15 +203,19 @@ def corrected_at(fit, model_at, shape, x):
     return added(model_at(x), fit.t_px, math.hypot(w / 2, h / 2), fit.u(x))
 
 
-def _undistorted(p, model, dk, radius, u):
-    """Points ``p`` corrected by ``model`` with ``dk`` added to its (k1, k2), and their derivatives in the
-    four terms (N, 2, 4): the division model written out, as ``DivisionModel.undistort_points`` has it."""
+def _undistorted(p, model, radius, u):
+    """Points ``p`` corrected by ``model`` (the calibration's with a band's terms added) and their
+    derivatives in the six terms (N, 2, 6): the division model written out, as
+    ``DivisionModel.undistort_points`` has it."""
     d = p - model.centre
     r2 = np.sum(d * d, axis=1)
-    den = model.denominator(r2) + dk[0] * r2 + dk[1] * r2 * r2
+    den = model.denominator(r2)
     g1 = -d * (r2 / (den * den))[:, None] / radius ** 3
     g2 = -d * (r2 * r2 / (den * den))[:, None] / radius ** 5
-    return model.centre + d / den[:, None], np.stack([g1, g2, u * g1, u * g2], axis=2)
+    # the centre: d/dc (c + d / D) with d = p - c, dD/dc = -2 (k1 + 2 k2 r^2) d
+    gc = (1 - 1 / den)[:, None, None] * np.eye(2) \
+        + (2 * (model.k1 + 2 * model.k2 * r2) / (den * den))[:, None, None] * d[:, :, None] * d[:, None, :]
+    return model.centre + d / den[:, None], np.concatenate([np.stack([g1, g2, u * g1, u * g2], axis=2), gc], axis=2)
 
 
 class _Pair:
@@ -212,13 +225,11 @@ class _Pair:
         self.pa, self.pb, self.a, self.b, self.i, self.j, self.hom = pa, pb, a, b, i, j, hom
 
     def linearised(self, t, radius):
-        """Transfer residuals (2N,) under ``t`` and this homography, their derivatives in t (2N, 4) and in
-        the homography's first eight entries (2N, 8)."""
+        """Transfer residuals (2N,) under the six terms ``t`` and this homography, their derivatives in t
+        (2N, 6) and in the homography's first eight entries (2N, 8)."""
         (ma, ua), (mb, ub) = self.a, self.b
-        dka = ((t[0] + ua * t[2]) / radius ** 3, (t[1] + ua * t[3]) / radius ** 5)
-        dkb = ((t[0] + ub * t[2]) / radius ** 3, (t[1] + ub * t[3]) / radius ** 5)
-        a, ga = _undistorted(self.pa, ma, dka, radius, ua)
-        b, gb = _undistorted(self.pb, mb, dkb, radius, ub)
+        a, ga = _undistorted(self.pa, added(ma, t, radius, ua), radius, ua)
+        b, gb = _undistorted(self.pb, added(mb, t, radius, ub), radius, ub)
         x = np.column_stack([a, np.ones(len(a))])
         wv = x @ self.hom.T
         z = wv[:, 2]
@@ -229,7 +240,7 @@ class _Pair:
         jp[:, :, 2] = -proj / z[:, None]
         jt = (jp @ self.hom[:, :2]) @ ga - gb
         jh = (jp[:, :, :, None] * x[:, None, None, :]).reshape(len(a), 2, 9)[:, :, :8]
-        return (proj - b).ravel(), jt.reshape(-1, 4), jh.reshape(-1, 8)
+        return (proj - b).ravel(), jt.reshape(-1, TERMS), jh.reshape(-1, 8)
 
 
 def _normal(pairs, t, radius, scale=None):
@@ -249,20 +260,39 @@ def _normal(pairs, t, radius, scale=None):
     return out, scale
 
 
-def _solve(shares, keep=None):
-    a = sum(s[0] for k, s in enumerate(shares) if keep is None or keep[k])
-    g = sum(s[1] for k, s in enumerate(shares) if keep is None or keep[k])
-    return -np.linalg.solve(a + 1e-9 * np.trace(a) * np.eye(len(a)), g)
+def _steps(bands, keep=None, centre=False):
+    """One Gauss-Newton step of each band's terms from its pairs' ``shares`` (``bands``: one list per band;
+    ``keep``: which of them count, all where None): each band's four own terms, and with ``centre`` the
+    two it shares with every other band (their own equations eliminated first, Schur's complement)."""
+    blocks = []
+    for k, shares in enumerate(bands):
+        sel = [s for j, s in enumerate(shares) if keep is None or keep[k][j]]
+        a, g = sum((s[0] for s in sel), np.zeros((TERMS, TERMS))), sum((s[1] for s in sel), np.zeros(TERMS))
+        blocks.append((a[:4, :4] + 1e-9 * np.trace(a[:4, :4]) * np.eye(4), a[:4, 4:], a[4:, 4:], g))
+    dc = np.zeros(2)
+    if centre:
+        schur, rhs = np.zeros((2, 2)), np.zeros(2)
+        for att, atc, acc, g in blocks:
+            x = np.linalg.solve(att, np.column_stack([atc, g[:4]]))
+            schur += acc - atc.T @ x[:, :2]
+            rhs += g[4:] - atc.T @ x[:, 2]
+        dc = -np.linalg.solve(schur + 1e-9 * np.trace(schur) * np.eye(2), rhs)
+    return [np.append(-np.linalg.solve(att, g[:4] + atc @ dc), dc) for att, atc, _, g in blocks]
+
+
+def _moved(pairs, shares, dt):
+    """Each pair's homography moved by its part of the step ``dt``."""
+    for p, (_, _, _, q, rr, jtw, rw) in zip(pairs, shares):
+        dh = -np.linalg.lstsq(rr, q.T @ (rw + jtw @ dt), rcond=None)[0]
+        p.hom = p.hom + np.append(dh, 0.0).reshape(3, 3)
 
 
 def _iterate(pairs, t, radius, iterations):
-    """Gauss-Newton in t and every pair's homography; the shares of the last linearisation."""
+    """Gauss-Newton in a band's own terms and every pair's homography."""
     for _ in range(iterations):
         shares, _ = _normal(pairs, t, radius)
-        dt = _solve(shares)
-        for p, (_, _, _, q, rr, jtw, rw) in zip(pairs, shares):
-            dh = -np.linalg.lstsq(rr, q.T @ (rw + jtw @ dt), rcond=None)[0]
-            p.hom = p.hom + np.append(dh, 0.0).reshape(3, 3)
+        dt = _steps([shares])[0]
+        _moved(pairs, shares, dt)
         t = t + dt
     return t
 
@@ -296,23 +326,41 @@ def _tightened(pairs, t, radius, threshold):
     return out
 
 
-def view_residual(frames, model_at, shape):
-    """:class:`ViewFit` of a band's ``frames`` (each with ``x`` and the ``matches`` :func:`track_pairs`
-    found); ``model_at(x)`` the calibration's model of a frame at the law variable x. The residual is the
-    correction difference the fitted terms make at the band's median (px over the frame, as
-    :func:`~zoomcorr.calib.metrics.model_difference`)."""
-    h, w = shape
-    radius = math.hypot(w / 2, h / 2)
+@dataclass
+class CentreFit:
+    """How far a flight's views say the distortion centre moved, in px of the check's frames; ``moved``
+    where the flight determines it (:data:`CENTRE_T2`), else the centre was held."""
+
+    px: tuple = (0.0, 0.0)
+    std_px: tuple = (math.nan, math.nan)
+    t2: float = math.nan
+    moved: bool = False
+
+    def to_dict(self):
+        return {"moved": self.moved, "px": [round(float(v), 3) for v in self.px],
+                "std_px": [round(float(v), 3) for v in self.std_px], "t2": round(float(self.t2), 2)}
+
+
+#: The centre's move is jackknifed over this many groups of frames, and counts as moved where it lies
+#: this far from none in its jackknife covariance (Hotelling's T^2, two dimensions: a centre that did not
+#: move lies beyond 19.5 once in a hundred flights where the groups are independent; they are not quite).
+CENTRE_GROUPS, CENTRE_T2 = 10, 30.0
+#: Gauss-Newton iterations of the centre's move with every band's terms.
+CENTRE_ITERATIONS = 2
+
+
+def _band(frames, model_at, radius):
+    """A band's tracked pairs fitted with its own four terms: (its :class:`ViewFit` so far, its pairs
+    (:class:`_Pair`), the six terms)."""
     where = {id(f): k for k, f in enumerate(frames)}
     xs = np.array([f.x for f in frames])
-    xm = float(np.median(xs))
-    fit = ViewFit(x_median=xm, x_range=(float(xs.min()), float(xs.max())))
+    fit = ViewFit(x_median=float(np.median(xs)), x_range=(float(xs.min()), float(xs.max())))
 
     def at(f):
         return model_at(f.x), fit.u(f.x)
     tracks = [(pa, pb, at(f), at(g), where[id(f)], where[id(g)])
               for f in frames for g, pa, pb in (getattr(f, "matches", None) or []) if id(g) in where]
-    t = np.zeros(4)
+    t = np.zeros(TERMS)
     pairs = _start(tracks, t, radius, RANSAC_PX[0])
     for k, threshold in enumerate(RANSAC_PX):
         if k:
@@ -323,20 +371,78 @@ def view_residual(frames, model_at, shape):
     fit.pairs = len(pairs)
     if len(pairs) < MIN_PAIRS:
         fit.reason = f"{len(pairs)} frame pairs tracked (need {MIN_PAIRS})"
-        return fit
-    shares, _ = _normal(pairs, t, radius)
-    base = model_at(xm)
-    fit.t_px = tuple(float(v) for v in t)
-    fit.residual_px = model_difference(added(base, t, radius), base, w, h)
-    vals = []
-    for g in range(JACKKNIFE_GROUPS):
-        keep = [p.i % JACKKNIFE_GROUPS != g and p.j % JACKKNIFE_GROUPS != g for p in pairs]
-        if sum(keep) >= MIN_PAIRS // 2:
-            tg = t + _solve(shares, keep)
-            # signed by the side the correction moves the half-diagonal to
-            vals.append(math.copysign(model_difference(added(base, tg, radius), base, w, h), tg[0] + tg[1]))
-    fit.residual_std_px = jackknife_std(vals) if len(vals) >= 2 else math.inf
-    return fit
+    return fit, pairs, t
+
+
+def _groups(bands, count):
+    """For each of ``count`` jackknife groups, which of each band's pairs it keeps: those of neither frame
+    in the group (every count-th frame of the band)."""
+    return [[[p.i % count != g and p.j % count != g for p in pairs] for _, pairs, _ in bands] for g in range(count)]
+
+
+def flight_views(groups, model_at, shape, centre=True):
+    """:class:`ViewFit` of each band's frames (``groups``: lists of frames, each with ``x`` and the
+    ``matches`` :func:`track_pairs` found), and the :class:`CentreFit` of them all; ``model_at(x)`` the
+    calibration's model of a frame at the law variable x. A band's residual is the correction difference
+    its fitted terms make at its median (px over the frame, as
+    :func:`~zoomcorr.calib.metrics.model_difference`), its uncertainty a jackknife over its frames.
+
+    Each band's four terms are fitted first; then, with ``centre``, the centre's move with them all
+    together, kept where the flight determines it (:data:`CENTRE_T2`): a moved centre displaces
+    points mostly as a homography does, and one band seldom tells it from one, but every band's frames
+    are displaced by the same move."""
+    h, w = shape
+    radius = math.hypot(w / 2, h / 2)
+    bands = [_band(frames, model_at, radius) for frames in groups]
+    live = [b for b in bands if not b[0].reason]
+    moved = CentreFit()
+    if not live:
+        return [b[0] for b in bands], moved
+    ts = [t for _, _, t in live]
+    shares = [_normal(pairs, t, radius)[0] for _, pairs, t in live]
+    keeps = _groups(live, JACKKNIFE_GROUPS)
+    if centre:
+        joint_bands, joint = _joint(live, ts, shares, radius)
+        shares_c = [_normal(pairs, t, radius)[0] for (_, pairs, _), t in zip(joint_bands, joint)]
+        vals = [joint[0][4:] + _steps(shares_c, keep, centre=True)[0][4:]
+                for keep in _groups(joint_bands, CENTRE_GROUPS)]
+        dc, spread = joint[0][4:], np.array(vals) - np.mean(vals, axis=0)
+        cov = (len(vals) - 1) / len(vals) * spread.T @ spread
+        t2 = float(dc @ np.linalg.solve(cov + 1e-12 * np.eye(2), dc))
+        moved = CentreFit(tuple(float(v) for v in dc), tuple(float(v) for v in np.sqrt(np.diag(cov))), t2,
+                          t2 >= CENTRE_T2)
+        if moved.moved:                        # else each band as its own terms left it
+            live, ts, shares = joint_bands, joint, shares_c
+    groups_steps = [_steps(shares, keep, centre=moved.moved) for keep in keeps]
+    for k, ((fit, pairs, _), t) in enumerate(zip(live, ts)):
+        base = model_at(fit.x_median)
+        fit.t_px = tuple(float(v) for v in t)
+        fit.residual_px = model_difference(added(base, t, radius), base, w, h)
+        # each signed by the side of the whole band's terms it lies on
+        vals = [math.copysign(model_difference(added(base, t + steps[k], radius), base, w, h), (t + steps[k]) @ t)
+                for keep, steps in zip(keeps, groups_steps) if sum(keep[k]) >= MIN_PAIRS // 2]
+        fit.residual_std_px = jackknife_std(vals) if len(vals) >= 2 else math.inf
+    return [b[0] for b in bands], moved
+
+
+def _joint(bands, ts, shares, radius):
+    """``bands`` ((fit, pairs, terms)) after CENTRE_ITERATIONS Gauss-Newton steps of every band's four terms
+    and the centre's move together from the terms ``ts`` (``shares``: the pairs' shares there, or None):
+    the bands with copies of their pairs, each homography moved with the terms, and the terms."""
+    ts = list(ts)
+    bands = [(fit, [_Pair(p.pa, p.pb, p.a, p.b, p.i, p.j, p.hom) for p in pairs], t) for fit, pairs, t in bands]
+    for it in range(CENTRE_ITERATIONS):
+        if it or shares is None:
+            shares = [_normal(pairs, t, radius)[0] for (_, pairs, _), t in zip(bands, ts)]
+        for k, ((_, pairs, _), sh, dt) in enumerate(zip(bands, shares, _steps(shares, centre=True))):
+            _moved(pairs, sh, dt)
+            ts[k] = ts[k] + dt
+    return bands, ts
+
+
+def view_residual(frames, model_at, shape):
+    """:class:`ViewFit` of one band's ``frames``, its centre held (:func:`flight_views`)."""
+    return flight_views([frames], model_at, shape, centre=False)[0][0]
 
 
 def jackknife_std(values):

@@ -170,11 +170,12 @@ def main(argv=None):
     photos = photo_scenes(args.shared, ["building_2_1.png"] if args.quick else PHOTOS)
     scenes = [("segments", line_scene(), False)] + [(n, s, True) for n, s in photos]
     rng = np.random.default_rng(7)
-    cases, checked_frames, check_seconds = [], 0, 0.0
+    cases, flights, checked_frames, check_seconds = [], [], 0, 0.0
     t0 = time.perf_counter()
     for li, true in enumerate(lenses):
         for sname, scene, is_photo in scenes:
             _, items = lens_flight(true, scene, is_photo, size, frames_n, li)
+            view = true.frames(size)
             cals = [("right", true, "the lens's own law")] + [(k, *perturbed(true, k, rng)) for k in
                                                               ("copy", "copy", "centre")]
             for kind, cal, what in cals:
@@ -205,6 +206,11 @@ def main(argv=None):
                                   "truth_px": truth_px(cal, true, x, size),
                                   "truth_px_720x576": truth_px(cal, true, x, TARGET_SIZE),
                                   "visible_px_720x576": truth_px(cal, true, x, TARGET_SIZE, projective_difference)})
+                x0 = c.bands[0].x_median
+                move = view(true.at(x0)).centre - view(cal.at(x0)).centre
+                flights.append({"lens": true.provenance.get("lens"), "scene": sname, "calibration": kind,
+                                "perturbation": what, "centre": c.centre.to_dict() if c.centre else None,
+                                "true_centre_move_px": [round(float(v), 3) for v in move]})
                 if refined_err:
                     cases[-1]["refined"] = refined_err
                     cases[-1]["refined_case"] = True
@@ -213,11 +219,12 @@ def main(argv=None):
                       + (f"; refined {refined_err['before_px']:.2f} -> {refined_err['after_px']:.2f} px"
                          if refined_err else ""), flush=True)
     data = summarise(cases)
+    data.update(centre_summary(flights))
     data.update({"lenses": [c.provenance.get("lens") for c in lenses], "scenes": [s for s, _, _ in scenes],
                  "frames_per_flight": frames_n, "size": list(size), "bands": BANDS, "drift_px": DRIFT_PX,
                  "check_frames_per_s": checked_frames / max(check_seconds, 1e-9),
                  "seconds": time.perf_counter() - t0, "environment": environment(), "cases": cases,
-                 "command": command})
+                 "flights": flights, "command": command})
     return written(args.output, data, lambda path: plot(cases, path))
 
 
@@ -227,6 +234,18 @@ def written(path, data, plot):
     plot(Path(path).with_suffix(".png"))
     print(json.dumps({k: v for k, v in data.items() if k not in ("cases", "environment")}, indent=1))
     return 0
+
+
+def centre_summary(flights):
+    """How often each kind of calibration had its centre's move kept, and how far off the kept moves
+    were where the centre did move (px at the flight's size)."""
+    kinds = sorted({f["calibration"] for f in flights})
+    kept = {k: round(float(np.mean([bool(f["centre"] and f["centre"]["moved"]) for f in flights
+                                    if f["calibration"] == k])), 4) for k in kinds}
+    errs = [math.dist(f["centre"]["px"], f["true_centre_move_px"]) for f in flights
+            if f["calibration"] == "centre" and f["centre"] and f["centre"]["moved"]]
+    return {"centre_kept": kept, "centre_error_px_median": float(np.median(errs)) if errs else None,
+            "centre_error_px_max": float(max(errs)) if errs else None}
 
 
 def summarise(cases):

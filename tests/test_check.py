@@ -43,6 +43,17 @@ def scaled_law(cal, factor):
     return Calibration(cal.frame_size, law, samples)
 
 
+def moved_centre(cal, dx, dy):
+    """The lens with its distortion centre moved by (dx, dy) px of its frame at every focal length."""
+    fs = np.array([4.1, 5.6, 7.8, 13.2, 19.2, 29.0, 35.9, 43.0, 50.0])
+    ms = [cal.at(f) for f in fs]
+    law = fit_zoom_law(fs, [m.k1 for m in ms], [m.xc + dx for m in ms], [m.yc + dy for m in ms],
+                       frame_size=cal.frame_size)
+    samples = [{"focal_mm": float(f), "k1": m.k1, "k2": 0.0, "xc": m.xc + dx, "yc": m.yc + dy, "confident": True,
+                "centre_std_px": None} for f, m in zip(fs, ms)]
+    return Calibration(cal.frame_size, law, samples)
+
+
 @pytest.fixture(scope="module")
 def flight(tmp_path_factory):
     """A flight over a scene of straight segments (perf/check_bench.py also flies over the real photos)."""
@@ -106,6 +117,37 @@ def test_the_right_calibration_is_ok_and_a_wrong_one_drifts(flight, tmp_path):
     assert len(new.provenance["flight_additions"]["at"]) >= 3 and "flight_factors" not in new.provenance
     assert new.provenance["refine_rounds"] in (1, 2)
     assert any(s.get("source") == "calibration corrected by the flight" for s in new.samples)
+
+
+def test_a_moved_centre_is_found_by_the_views_of_every_band_and_refined():
+    """A centre moved by 3 % and 2.5 % of the frame: most of what it changes a homography absorbs, which
+    neither one band's lines nor its views tell apart; every band's views together find the move, the
+    check says drift and --refine moves the law's centre back. (At 360x288 the same flight leaves the
+    move undetermined, +- 8 px: a frame of 720x576 it is, as the benchmark's.)"""
+    size = (720, 576)
+    true = Calibration.paper_camera()
+    view = true.frames(size)
+    focals = sweep(4.1, 50, N)
+    items = [(im, float(f), i) for i, (im, f) in
+             enumerate(zip(render_flight(line_scene(), [view(true.at(f)) for f in focals], focals, size), focals))]
+    moved = moved_centre(true, 0.03 * true.frame_size[0], -0.025 * true.frame_size[1])
+    check = check_frames(items, moved, size, bands=4)
+    shift = view(true.at(5.0)).centre - view(moved.at(5.0)).centre
+    centre = check.to_dict()["centre"]
+    assert centre["moved"] and math.dist(centre["px"], shift) < 0.3 * math.hypot(*shift), (centre, shift)
+    assert any(line.startswith("  centre moved by") for line in table(check))
+    wide = check.bands[0]
+    assert wide.verdict == "drift" and wide.measured_by == "views", wide.to_dict()
+    held = check_frames(items, moved, size, bands=4, centre="fixed")
+    assert held.to_dict()["centre"] is None or not held.to_dict()["centre"]["moved"]
+    assert held.bands[0].residual_px < 0.5 * wide.residual_px       # what one band's views alone see of it
+    new = refined(moved, check, size, recheck=lambda c: check_frames(items, c, size, bands=4))
+    for f in (4.5, 6.0, 7.5, 9.0):
+        before = model_difference(view(moved.at(f)), view(true.at(f)), *size)
+        after = model_difference(view(new.at(f)), view(true.at(f)), *size)
+        assert after < 0.35 * before, (f, before, after)
+    assert math.dist(view(new.at(6.0)).centre, view(true.at(6.0)).centre) < 0.3 * math.hypot(*shift)
+    assert len(new.provenance["flight_additions"]["xc"]) == len(new.provenance["flight_additions"]["at"])
 
 
 def test_an_open_field_says_not_enough_lines(flight, tmp_path):
@@ -333,8 +375,8 @@ def test_bent_scene_lines_a_band_left_out_by_lines_and_seen_through_by_views():
 
 
 def test_the_views_derivatives_are_their_differences():
-    """The views' fit differentiates the transfer residuals in closed form (in the four terms and the
-    homography's entries): the same as central differences."""
+    """The views' fit differentiates the transfer residuals in closed form (in the four terms, the
+    centre's move and the homography's entries): the same as central differences."""
     from zoomcorr.calib.views import _Pair
     from zoomcorr.host.model import DivisionModel
 
@@ -345,10 +387,11 @@ def test_the_views_derivatives_are_their_differences():
     ma, mb = DivisionModel(-2e-6, 181.0, 142.0, 3e-12), DivisionModel(-1.5e-6, 178.0, 145.0)
     radius = math.hypot(W / 2, H / 2)
     pair = _Pair(pa, pb, (ma, -0.3), (mb, 0.4), 0, 1, hom.copy())
-    t = np.array([0.3, -0.2, 0.5, 0.1])
+    t = np.array([0.3, -0.2, 0.5, 0.1, 1.5, -2.0])
     _, jt, jh = pair.linearised(t, radius)
-    for k in range(4):
-        e = np.zeros(4)
+    assert jt.shape == (2 * len(pa), 6)
+    for k in range(6):
+        e = np.zeros(6)
         e[k] = 1e-4
         num = (pair.linearised(t + e, radius)[0] - pair.linearised(t - e, radius)[0]) / 2e-4
         assert np.allclose(jt[:, k], num, rtol=1e-4, atol=1e-7), k

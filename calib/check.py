@@ -679,9 +679,10 @@ def refined(calibration, check, size, kind="auto", recheck=None, rounds=None, fl
     rounds (none without it); ``flights``: their names for the provenance (``check.name``'s).
 
     Where bands were measured by their views, what they say is off (the terms added to k1 and k2, and
-    how they change across each band: :func:`~zoomcorr.calib.views.view_residual`) is added to every
-    ground sample: at its zoom, linear between the bands' ends and medians and held beyond them. Bands
-    measured by lines alone are then left out and named. Otherwise the factors by which the
+    how they change across each band: :func:`~zoomcorr.calib.views.flight_views`) is added to every
+    ground sample: at its zoom, linear between the bands' ends and medians and held beyond them; and
+    the centre's move, where the check kept one, to every sample's centre. Bands measured by lines
+    alone are then left out and named. Otherwise the factors by which the
     calibration's k1 and k2 are off (:func:`flight_factors`, one pair per band, fitted to all the
     bands' lines together) correct every ground sample: at its zoom, linear between the bands' medians
     and held beyond them (where nothing was seen, the nearest band's correction is the best guess: a

@@ -44,7 +44,7 @@ from .linefit import fit_lines
 from .metrics import model_difference
 from .observe import search_edges
 from .search import subsample
-from .views import features, track_pairs, view_residual
+from .views import features, flight_views, track_pairs
 
 #: Bands of zoom a flight is cut into by default (each needs MIN_FRAMES frames with lines).
 SCENE_BANDS = 8
@@ -53,7 +53,7 @@ SCENE_BANDS = 8
 STARTS_PER_BAND = 3
 #: Rounds of the fit over all frames (each regroups the lines under the last round's law) ...
 SCENE_ROUNDS = 2
-#: ... then rounds of the views' terms added to the law (:func:`~zoomcorr.calib.views.view_residual`).
+#: ... then rounds of the views' terms added to the law (:func:`~zoomcorr.calib.views.flight_views`).
 VIEW_ROUNDS = 2
 #: Frames sampled from a video by default.
 SCENE_MAX_FRAMES = 160
@@ -191,14 +191,16 @@ def calibrate_frames(frames, size, key="focal_mm", bands=SCENE_BANDS, centre="fi
                   for _, fs in seen]
         track_pairs(viewed, workers)
         for _ in range(VIEW_ROUNDS):
-            for (b, _), frs in zip(seen, viewed):
-                b.views = view_residual(frs, law.held, shape)
+            # the centre held, as the lines hold it: where they free it band by band, one move shared by
+            # every band does not follow them
+            for (b, _), fit in zip(seen, flight_views(viewed, law.held, shape, centre=False)[0]):
+                b.views = fit
             by_views = [b for b, _ in seen if not b.views.reason and b.views.residual_std_px <= MAX_RESIDUAL_STD_PX]
             for b, _ in seen:
                 b.measured_by = "views" if any(b is v for v in by_views) else "lines"
             if not by_views:
                 break
-            at, d1, d2, _, _ = view_additions(by_views, None, law.held, shape)   # its centre held
+            at, d1, d2, _, _ = view_additions(by_views, None, law.held, shape)
             # the views' nodes, and the lines' where no band's views decided
             kept = [x for x in nodes if not any(b.views.x_range[0] <= x <= b.views.x_range[1] for b in by_views)]
             samples = sorted([sample(x, DivisionModel(m.k1 + a, m.xc, m.yc, m.k2 + c), method="flight views")

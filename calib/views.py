@@ -440,11 +440,6 @@ def _joint(bands, ts, shares, radius):
     return bands, ts
 
 
-def view_residual(frames, model_at, shape):
-    """:class:`ViewFit` of one band's ``frames``, its centre held (:func:`flight_views`)."""
-    return flight_views([frames], model_at, shape, centre=False)[0][0]
-
-
 def jackknife_std(values):
     """The jackknife's standard deviation of an estimate from its ``values`` with each group left out."""
     v = np.asarray(values, dtype=np.float64)

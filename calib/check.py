@@ -427,8 +427,7 @@ class FlightCheck:
                 "frames_sampled": self.sampled, "frames_with_lines": self.with_lines,
                 "near_duplicates_skipped": self.duplicates, "seconds": round(self.seconds, 3),
                 "frames_per_s": round(self.sampled / max(self.seconds, 1e-9), 2), "warnings": self.warnings,
-                "centre": self.centre.to_dict() if self.centre is not None and math.isfinite(self.centre.t2)
-                else None}
+                "centre": self.centre.to_dict() if self.centre is not None and self.centre.measured else None}
 
 
 def _thumb(image):
@@ -620,7 +619,7 @@ def table(check):
     """The check as a small table (lines of text)."""
     return [f"{check.name}: {check.sampled} frames sampled ({check.duplicates} near-duplicates skipped), "
             f"{check.with_lines} with lines; verdict {check.verdict.upper()}"] + band_rows(check.bands) \
-        + ([centre_row(check.centre)] if check.to_dict()["centre"] else [])
+        + ([centre_row(check.centre)] if check.centre is not None and check.centre.measured else [])
 
 
 def centre_row(c):

@@ -336,6 +336,11 @@ class CentreFit:
     t2: float = math.nan
     moved: bool = False
 
+    @property
+    def measured(self):
+        """Whether the views measured it at all (a flight with viewed bands and the centre sought)."""
+        return math.isfinite(self.t2)
+
     def to_dict(self):
         return {"moved": self.moved, "px": [round(float(v), 3) for v in self.px],
                 "std_px": [round(float(v), 3) for v in self.std_px], "t2": round(float(self.t2), 2)}

@@ -48,8 +48,8 @@ from .metrics import after_difference, model_difference
 from .observe import _reduced
 from .refine import group_points
 from .search import DEFAULT_CONFIG
-from .views import (CENTRE_T2, JACKKNIFE_GROUPS, CentreFit, corrected_at, features, flight_views, jackknife_std,
-                    track_pairs)
+from .views import (CENTRE_MIN_PX, CENTRE_T2, JACKKNIFE_GROUPS, CentreFit, corrected_at, features, flight_views,
+                    jackknife_std, track_pairs)
 
 #: A confident band whose residual exceeds this (px at the frames' size) has drifted.
 DRIFT_PX = 0.4
@@ -625,8 +625,11 @@ def table(check):
 def centre_row(c):
     """A line saying what the views found of the centre (:class:`~zoomcorr.calib.views.CentreFit`)."""
     move = f"({c.px[0]:+.2f}, {c.px[1]:+.2f}) +- ({c.std_px[0]:.2f}, {c.std_px[1]:.2f}) px"
-    return (f"  centre moved by {move}: every band measured with it" if c.moved else
-            f"  centre held: its move {move} is not determined (T^2 {c.t2:.1f} < {CENTRE_T2:g})")
+    if c.moved:
+        return f"  centre moved by {move}: every band measured with it"
+    why = f"not determined (T^2 {c.t2:.1f} < {CENTRE_T2:g})" if c.t2 < CENTRE_T2 else \
+        f"too small to matter (it changes the correction by {c.effect_px:.3f} px < {CENTRE_MIN_PX:g})"
+    return f"  centre held: its move {move} is {why}"
 
 
 def plot(checks, calibration, path, drift_px=DRIFT_PX):

@@ -334,6 +334,7 @@ class CentreFit:
     px: tuple = (0.0, 0.0)
     std_px: tuple = (math.nan, math.nan)
     t2: float = math.nan
+    effect_px: float = math.nan   # the most the move alone changes a band's correction (px over the frame)
     moved: bool = False
 
     @property
@@ -343,13 +344,18 @@ class CentreFit:
 
     def to_dict(self):
         return {"moved": self.moved, "px": [round(float(v), 3) for v in self.px],
-                "std_px": [round(float(v), 3) for v in self.std_px], "t2": round(float(self.t2), 2)}
+                "std_px": [round(float(v), 3) for v in self.std_px], "t2": round(float(self.t2), 2),
+                "effect_px": round(float(self.effect_px), 4)}
 
 
 #: The centre's move is jackknifed over this many groups of frames, and counts as moved where it lies
 #: this far from none in its jackknife covariance (Hotelling's T^2, two dimensions: a centre that did not
 #: move lies beyond 19.5 once in a hundred flights where the groups are independent; they are not quite).
 CENTRE_GROUPS, CENTRE_T2 = 10, 30.0
+#: ... and where the move alone changes some band's correction by this much (px over the frame): a
+#: smaller one is not worth the two terms, and a scene's texture can bias a move of a fraction of a pixel
+#: past CENTRE_T2.
+CENTRE_MIN_PX = 0.1
 #: Gauss-Newton iterations of the centre's move with every band's terms.
 CENTRE_ITERATIONS = 2
 
@@ -414,8 +420,11 @@ def flight_views(groups, model_at, shape, centre=True):
         dc, spread = joint[0][4:], np.array(vals) - np.mean(vals, axis=0)
         cov = (len(vals) - 1) / len(vals) * spread.T @ spread
         t2 = float(dc @ np.linalg.solve(cov + 1e-12 * np.eye(2), dc))
+        effect = max(model_difference(added(model_at(fit.x_median), t, radius),
+                                      added(model_at(fit.x_median), t[:4], radius), w, h)
+                     for (fit, _, _), t in zip(joint_bands, joint))
         moved = CentreFit(tuple(float(v) for v in dc), tuple(float(v) for v in np.sqrt(np.diag(cov))), t2,
-                          t2 >= CENTRE_T2)
+                          effect, t2 >= CENTRE_T2 and effect >= CENTRE_MIN_PX)
         if moved.moved:                        # else each band as its own terms left it
             live, ts, shares = joint_bands, joint, shares_c
     groups_steps = [_steps(shares, keep, centre=moved.moved) for keep in keeps]

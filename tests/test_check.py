@@ -96,6 +96,7 @@ def test_the_right_calibration_is_ok_and_a_wrong_one_drifts(flight, tmp_path):
     assert report["bands"][0]["focal_mm"][0] == pytest.approx(4.1)
     assert (tmp_path / "right.png").stat().st_size > 1000
     assert "verdict OK" in r.stdout
+    assert not report["centre"]["moved"] and "centre held" in r.stdout, report["centre"]
 
     r = run("check", flight / "flight.mp4", "--calib", flight / "wrong.json", "--focal-log", flight / "flight.csv",
             "--bands", "4", "--json", "-q", "--plot", tmp_path / "wrong.png", "--refine", "-o", tmp_path / "new.json")

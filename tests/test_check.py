@@ -124,7 +124,7 @@ def test_a_moved_centre_is_found_by_the_views_of_every_band_and_refined():
     """A centre moved by 3 % and 2.5 % of the frame: most of what it changes a homography absorbs, which
     neither one band's lines nor its views tell apart; every band's views together find the move, the
     check says drift and --refine moves the law's centre back. (At 360x288 the same flight leaves the
-    move undetermined, +- 8 px: a frame of 720x576 it is, as the benchmark's.)"""
+    move undetermined, +- 8 px, so this one flies at 720x576, as the benchmark does.)"""
     size = (720, 576)
     true = Calibration.paper_camera()
     view = true.frames(size)

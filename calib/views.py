@@ -287,14 +287,18 @@ def _moved(pairs, shares, dt):
         p.hom = p.hom + np.append(dh, 0.0).reshape(3, 3)
 
 
-def _iterate(pairs, t, radius, iterations):
-    """Gauss-Newton in a band's own terms and every pair's homography."""
-    for _ in range(iterations):
-        shares, _ = _normal(pairs, t, radius)
-        dt = _steps([shares])[0]
-        _moved(pairs, shares, dt)
-        t = t + dt
-    return t
+def _iterate(bands, ts, radius, iterations, centre=False, shares=None):
+    """Gauss-Newton from the terms ``ts`` of ``bands`` (each a list of pairs, whose homographies move with
+    the terms): each band's own four, and with ``centre`` the move they share; ``shares``: the pairs'
+    shares at ``ts`` where known. The terms after ``iterations`` steps."""
+    ts = list(ts)
+    for it in range(iterations):
+        if it or shares is None:
+            shares = [_normal(pairs, t, radius)[0] for pairs, t in zip(bands, ts)]
+        for k, (pairs, sh, dt) in enumerate(zip(bands, shares, _steps(shares, centre=centre))):
+            _moved(pairs, sh, dt)
+            ts[k] = ts[k] + dt
+    return ts
 
 
 def _start(tracks, t, radius, threshold):
@@ -353,8 +357,7 @@ class CentreFit:
 #: move lies beyond 19.5 once in a hundred flights where the groups are independent; they are not quite).
 CENTRE_GROUPS, CENTRE_T2 = 10, 30.0
 #: ... and where the move alone changes some band's correction by this much (px over the frame): a
-#: smaller one is not worth the two terms, and a scene's texture can bias a move of a fraction of a pixel
-#: past CENTRE_T2.
+#: smaller one is not worth the two terms, whatever its T^2.
 CENTRE_MIN_PX = 0.1
 #: Gauss-Newton iterations of the centre's move with every band's terms.
 CENTRE_ITERATIONS = 2
@@ -378,7 +381,7 @@ def _band(frames, model_at, radius):
             pairs = _tightened(pairs, t, radius, threshold)
         if len(pairs) < MIN_PAIRS:
             break
-        t = _iterate(pairs, t, radius, ITERATIONS)
+        t, = _iterate([pairs], [t], radius, ITERATIONS)
     fit.pairs = len(pairs)
     if len(pairs) < MIN_PAIRS:
         fit.reason = f"{len(pairs)} frame pairs tracked (need {MIN_PAIRS})"
@@ -417,8 +420,7 @@ def flight_views(groups, model_at, shape, centre=True):
         shares_c = [_normal(pairs, t, radius)[0] for (_, pairs, _), t in zip(joint_bands, joint)]
         vals = [joint[0][4:] + _steps(shares_c, keep, centre=True)[0][4:]
                 for keep in _groups(joint_bands, CENTRE_GROUPS)]
-        dc, spread = joint[0][4:], np.array(vals) - np.mean(vals, axis=0)
-        cov = (len(vals) - 1) / len(vals) * spread.T @ spread
+        dc, cov = joint[0][4:], jackknife_cov(vals)
         t2 = float(dc @ np.linalg.solve(cov + 1e-12 * np.eye(2), dc))
         effect = max(model_difference(added(model_at(fit.x_median), t, radius),
                                       added(model_at(fit.x_median), t[:4], radius), w, h)
@@ -440,21 +442,21 @@ def flight_views(groups, model_at, shape, centre=True):
 
 
 def _joint(bands, ts, shares, radius):
-    """``bands`` ((fit, pairs, terms)) after CENTRE_ITERATIONS Gauss-Newton steps of every band's four terms
-    and the centre's move together from the terms ``ts`` (``shares``: the pairs' shares there, or None):
-    the bands with copies of their pairs, each homography moved with the terms, and the terms."""
-    ts = list(ts)
+    """``bands`` ((fit, pairs, terms)) after CENTRE_ITERATIONS steps of :func:`_iterate` with the centre
+    from the terms ``ts`` (``shares``: the pairs' shares there): the bands with copies of their pairs (the
+    bands' own homographies are kept for the centre held), and the terms."""
     bands = [(fit, [_Pair(p.pa, p.pb, p.a, p.b, p.i, p.j, p.hom) for p in pairs], t) for fit, pairs, t in bands]
-    for it in range(CENTRE_ITERATIONS):
-        if it or shares is None:
-            shares = [_normal(pairs, t, radius)[0] for (_, pairs, _), t in zip(bands, ts)]
-        for k, ((_, pairs, _), sh, dt) in enumerate(zip(bands, shares, _steps(shares, centre=True))):
-            _moved(pairs, sh, dt)
-            ts[k] = ts[k] + dt
-    return bands, ts
+    return bands, _iterate([pairs for _, pairs, _ in bands], ts, radius, CENTRE_ITERATIONS, True, shares)
+
+
+def jackknife_cov(values):
+    """The jackknife's covariance of an estimate from its ``values`` with each group left out (one row a
+    group)."""
+    v = np.asarray(values, dtype=np.float64)
+    d = v - v.mean(axis=0)
+    return (len(v) - 1) / len(v) * (d.T @ d)
 
 
 def jackknife_std(values):
-    """The jackknife's standard deviation of an estimate from its ``values`` with each group left out."""
-    v = np.asarray(values, dtype=np.float64)
-    return float(np.sqrt((len(v) - 1) / len(v) * np.sum((v - v.mean()) ** 2)))
+    """The jackknife's standard deviation of a scalar estimate from its ``values``, as :func:`jackknife_cov`."""
+    return float(np.sqrt(jackknife_cov(values)))

@@ -35,7 +35,9 @@
  *     (most of a frame);
  *   - otherwise (the frame's border): clamped addresses, masked neighbours.
  * Each path computes what the twin, which has one path only, computes for
- * its lanes.
+ * its lanes. In the middle path, BGR uint8 on AVX2 cuts the neighbours of a run
+ * whose lanes lie on at most two source rows, within 8 pixels, out of 32-byte
+ * row segments instead of gathering them (USE_SEGMENTS): the same bytes.
  *
  * Argument order: source (pointer, row step, width, height), destination
  * (pointer, row step, width, height), the radial table, then per-frame
@@ -128,8 +130,8 @@
 #if ZC_X86_BUILTINS
 typedef VP __attribute__((aligned(1))) vp_unaligned;
 typedef uint __attribute__((aligned(1))) uint_unaligned;
-typedef ushort __attribute__((aligned(1))) ushort_unaligned;
 typedef VU __attribute__((aligned(1))) vu_unaligned;
+typedef const VU __attribute__((aligned(1))) vu_unaligned_c;
 #define STORE_RUN(p, ptr) (*(__global vp_unaligned *)(ptr) = (p))
 #else
 #define STORE_RUN(p, ptr) CAT(vstore, RUN)((p), 0, (ptr))
@@ -228,6 +230,64 @@ typedef ulong __attribute__((aligned(1))) zc_ulong_u;
         (lo_) = __builtin_convertvector(w_, VU); (hi_) = __builtin_convertvector(w_ >> (VL)32, VU); } while (0)
 #endif
 
+/* BGR on AVX2: a run's neighbour pairs cut from whole rows of the source. Where
+ * the run's lanes lie on two rows (iy - base in {0, 1}) and within 8 pixels of
+ * its first lane in x, the three rows from base are read as 32-byte segments
+ * at the first lane's pixel, and each lane's 8 bytes are cut out of them (two
+ * dword permutes and variable shifts): the same words as WORDS64 reads, with
+ * no gather (slow on AMD Zen 3). SEGMENT_X_OK and segment_words() say whether
+ * a run qualifies; segment_words() gives both rows' words, as WORDS64 does. */
+#if USE_WORDS && CN == 3 && RUN == 8 && ZC_GATHER_ISA == 256
+#define USE_SEGMENTS 1
+typedef int zc_v8si_s __attribute__((vector_size(32)));
+#define V8SI(v) __builtin_bit_cast(zc_v8si_s, (v))
+#define PERMD(v, i) __builtin_bit_cast(VU, __builtin_ia32_permvarsi256(V8SI(v), V8SI(i)))
+/* shifts by 0..32 bits (32 gives 0, where OpenCL's << and >> take the count modulo 32) */
+#define SRLV(v, n) __builtin_bit_cast(VU, __builtin_ia32_psrlv8si(V8SI(v), V8SI(n)))
+#define SLLV(v, n) __builtin_bit_cast(VU, __builtin_ia32_psllv8si(V8SI(v), V8SI(n)))
+#define SEGMENT_OFF(ix) (((ix) - (VI)(ix).s0) * (VI)CN)
+/* Every lane interior: its rows are < h - 2, so 32 bytes from the first lane in rows base to
+ * base + 2 stay in the buffer wherever a row holds 32 bytes (src_w * CN >= 32). */
+#define SEGMENT_X_OK(ix, src_w) (((src_w) * CN >= 32) & LANES_AND(SEGMENT_OFF(ix) >= (VI)0 \
+                                                              & SEGMENT_OFF(ix) <= (VI)(32 - 8)))
+/* the 8 bytes at byte offset off (0 to 24) of each lane in the 32 bytes of seg, as words lo, hi */
+#define SEGMENT_CUT(seg, d, sh, back, lo, hi) do { \
+        const VU w0_ = PERMD(seg, d), w1_ = PERMD(seg, (d) + (VI)1), w2_ = PERMD(seg, (d) + (VI)2); \
+        (lo) = SRLV(w0_, sh) | SLLV(w1_, back); (hi) = SRLV(w1_, sh) | SLLV(w2_, back); } while (0)
+/* Both rows' words of a run whose lanes all lie in x within a segment (SEGMENT_X_OK): where they
+ * lie on rows iy.s0 (most runs) or on two rows from base (iy - base in {0, 1}); returns 0 elsewhere. */
+INLINE int segment_words(__global const uchar *src, int src_step, const VI *ix, const VI *iy, VU *words)
+{
+    const VI off = SEGMENT_OFF(*ix), d = off >> (VI)2;
+    const VU sh = AS_U((off & (VI)3) << (VI)3), back = (VU)32 - sh;
+    if (LANES_AND(*iy == (VI)(*iy).s0)) {
+        __global const uchar *p = src + (size_t)(*iy).s0 * src_step + (size_t)(*ix).s0 * CN;
+        const VU r0 = *(__global vu_unaligned_c *)p, r1 = *(__global vu_unaligned_c *)(p + src_step);
+        SEGMENT_CUT(r0, d, sh, back, words[0], words[1]);
+        SEGMENT_CUT(r1, d, sh, back, words[2], words[3]);
+        return 1;
+    }
+    const int base = (*iy).s0 < (*iy).s7 ? (*iy).s0 : (*iy).s7;
+    const VI lower = *iy != (VI)base;
+    if (!LANES_AND(((*iy - (VI)base) & (VI)~1) == (VI)0))
+        return 0;
+    __global const uchar *p = src + (size_t)base * src_step + (size_t)(*ix).s0 * CN;
+    const VU r0 = *(__global vu_unaligned_c *)p, r1 = *(__global vu_unaligned_c *)(p + src_step);
+    const VU r2 = *(__global vu_unaligned_c *)(p + 2 * (size_t)src_step);
+    VU a[4], b[2];
+    SEGMENT_CUT(r0, d, sh, back, a[0], a[1]);
+    SEGMENT_CUT(r1, d, sh, back, a[2], a[3]);
+    SEGMENT_CUT(r2, d, sh, back, b[0], b[1]);
+    words[0] = lower ? a[2] : a[0];
+    words[1] = lower ? a[3] : a[1];
+    words[2] = lower ? b[0] : a[2];
+    words[3] = lower ? b[1] : a[3];
+    return 1;
+}
+#else
+#define USE_SEGMENTS 0
+#endif
+
 /* Integer results: round to nearest, ties to even. For 0 <= v < 2^22, v +
  * 1.5 * 2^23 is rounded so, and its low mantissa bits hold the integer; the
  * convert to uchar / ushort keeps just those bits (modulo, as C). A blend of
@@ -266,6 +326,36 @@ INLINE void store_plane(__global PIXEL_T *out, int c, const VP *p, int count)
 typedef char zc_v64qi __attribute__((vector_size(64)));
 #define BYTE_F(v, i) CVT_F(((v) >> (uint)(8 * (i))) & (VU)0xff)
 
+/* STORE_PACKED3(out, w): the first three bytes of each of the RUN words of w, one pixel after
+ * another (3 * RUN bytes): one byte shuffle drops every fourth byte, then whole 16- and 8-byte stores. */
+typedef uchar16 __attribute__((aligned(1))) uchar16_unaligned;
+typedef ulong __attribute__((aligned(1))) ulong_unaligned;
+#define PACK3_0_15 0, 1, 2, 4, 5, 6, 8, 9, 10, 12, 13, 14, 16, 17, 18, 20
+#if RUN == 4
+#define STORE_PACKED3(out, w) do { const uchar16 b_ = as_uchar16(w); \
+        const uchar16 c_ = __builtin_shufflevector(b_, b_, 0, 1, 2, 4, 5, 6, 8, 9, 10, 12, 13, 14, -1, -1, -1, -1); \
+        *(__global ulong_unaligned *)(out) = as_ulong(c_.s01234567); \
+        *(__global uint_unaligned *)((out) + 8) = as_uint(c_.s89ab); } while (0)
+#elif RUN == 8
+typedef uchar zc_uchar32 __attribute__((ext_vector_type(32)));
+#define STORE_PACKED3(out, w) do { const zc_uchar32 b_ = __builtin_bit_cast(zc_uchar32, (w)); \
+        const uchar16 c0_ = __builtin_shufflevector(b_, b_, PACK3_0_15); \
+        const uchar8 c1_ = __builtin_shufflevector(b_, b_, 21, 22, 24, 25, 26, 28, 29, 30); \
+        *(__global uchar16_unaligned *)(out) = c0_; \
+        *(__global ulong_unaligned *)((out) + 16) = as_ulong(c1_); } while (0)
+#else
+typedef uchar zc_uchar64 __attribute__((ext_vector_type(64)));
+#define STORE_PACKED3(out, w) do { const zc_uchar64 b_ = __builtin_bit_cast(zc_uchar64, (w)); \
+        const uchar16 c0_ = __builtin_shufflevector(b_, b_, PACK3_0_15); \
+        const uchar16 c1_ = __builtin_shufflevector(b_, b_, 21, 22, 24, 25, 26, 28, 29, 30, 32, 33, 34, 36, 37, 38, \
+                                                    40, 41); \
+        const uchar16 c2_ = __builtin_shufflevector(b_, b_, 42, 44, 45, 46, 48, 49, 50, 52, 53, 54, 56, 57, 58, 60, \
+                                                    61, 62); \
+        *(__global uchar16_unaligned *)(out) = c0_; \
+        *(__global uchar16_unaligned *)((out) + 16) = c1_; \
+        *(__global uchar16_unaligned *)((out) + 32) = c2_; } while (0)
+#endif
+
 /* Store the packed uchar pixels of a run (channel c in byte c of each lane's word). */
 INLINE void store_packed(__global uchar *out, const VU *bits, int count)
 {
@@ -295,14 +385,7 @@ INLINE void store_packed(__global uchar *out, const VU *bits, int count)
 #if CN == 4
     *(__global vu_unaligned *)out = packed;
 #else
-    /* overlapping 4-byte stores in order, the last pixel in 2 + 1 bytes */
-    uint lanes[RUN] __attribute__((aligned(64)));
-    *(VU *)lanes = packed;
-#pragma unroll
-    for (int k = 0; k < RUN - 1; ++k)
-        *(__global uint_unaligned *)(out + 3 * k) = lanes[k];
-    *(__global ushort_unaligned *)(out + 3 * (RUN - 1)) = (ushort)lanes[RUN - 1];
-    out[3 * RUN - 1] = (uchar)(lanes[RUN - 1] >> 16);
+    STORE_PACKED3(out, packed);
 #endif
 }
 #endif
@@ -375,7 +458,7 @@ INLINE void source_of_run(run_source *s, int X0, int Y, __global const float *ra
 /* A run whose lanes are interior where *use is set, and take the fill
  * elsewhere (-1 everywhere: the common case; the selects then fold away). */
 INLINE void sample_interior(const run_source *s, const VI *use_, __global const PIXEL_T *src, int src_step,
-                            __global PIXEL_T *out, int count, float4 fill)
+                            int src_w, __global PIXEL_T *out, int count, float4 fill)
 {
     const VI use = *use_;
     /* xd, yd >= 0: floor is truncation; lanes not used read pixel (0, 0) */
@@ -395,8 +478,19 @@ INLINE void sample_interior(const run_source *s, const VI *use_, __global const 
 #else
     /* each row's neighbour pair from one 8-byte read: byte c of the left pixel, CN + c of the right */
     VU lo0, hi0, lo1, hi1;
-    WORDS64(src, a00, lo0, hi0);
-    WORDS64(src, a00 + (VI)src_step, lo1, hi1);
+#if USE_SEGMENTS
+    VU words[4];
+    if (LANES_AND(use) && SEGMENT_X_OK(ix, src_w) && segment_words(src, src_step, &ix, &iy, words)) {
+        lo0 = words[0];
+        hi0 = words[1];
+        lo1 = words[2];
+        hi1 = words[3];
+    } else
+#endif
+    {
+        WORDS64(src, a00, lo0, hi0);
+        WORDS64(src, a00 + (VI)src_step, lo1, hi1);
+    }
 #define BYTE8_F(lo, hi, i) ((i) < 4 ? BYTE_F(lo, i) : BYTE_F(hi, (i) - 4))
     VU bits[CN];   /* per channel: the result in each word's low byte */
 #pragma unroll
@@ -431,7 +525,7 @@ INLINE void sample_run(const run_source *s, __global const PIXEL_T *src, int src
     /* every lane interior, or without a source (as at the edge of a pincushion's canvas) */
     const VI interior = INTERIOR_LANES(*s, src_w, src_h);
     if (LANES_AND(interior | ~valid)) {
-        sample_interior(s, &interior, src, src_step, out, count, fill);
+        sample_interior(s, &interior, src, src_step, src_w, out, count, fill);
         return;
     }
 
@@ -497,7 +591,7 @@ INLINE void undistort_item(__global const PIXEL_T *src, int src_step, int src_w,
             /* the common case, in one block */
 #pragma unroll
             for (int r = 0; r < RUNS; ++r)
-                sample_interior(&s[r], &all, src, src_step, row + (size_t)(X0 + r * RUN) * CN, RUN, fill);
+                sample_interior(&s[r], &all, src, src_step, src_w, row + (size_t)(X0 + r * RUN) * CN, RUN, fill);
             return;
         }
 #if USE_WORDS
@@ -509,7 +603,7 @@ INLINE void undistort_item(__global const PIXEL_T *src, int src_step, int src_w,
         if (LANES_AND(ok)) {
 #pragma unroll
             for (int r = 0; r < RUNS; ++r)
-                sample_interior(&s[r], &interior[r], src, src_step, row + (size_t)(X0 + r * RUN) * CN, RUN, fill);
+                sample_interior(&s[r], &interior[r], src, src_step, src_w, row + (size_t)(X0 + r * RUN) * CN, RUN, fill);
             return;
         }
 #endif

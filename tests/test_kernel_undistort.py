@@ -276,6 +276,24 @@ def test_paths_agree_exactly_between_load_modes(monkeypatch):
     np.testing.assert_array_equal(a, b)
 
 
+
+@pytest.mark.parametrize("shape", [(64, 10, 3), (64, 11, 3), (96, 203, 3)], ids=["10-wide", "11-wide", "wide"])
+@pytest.mark.parametrize("fit", ["same", "full"])
+def test_bgr_row_segments_match_twin(shape, fit):
+    """uint8 BGR on AVX2 cuts a run's neighbours out of 32-byte row segments where its lanes
+    lie on one row pair or two, within 8 pixels, and gathers elsewhere: rows that curve across
+    source rows (strong barrel, off centre), runs wider than 8 pixels (the full canvas of a
+    pincushion), a frame too narrow for a segment (10 px) and one just wide enough (11 px).
+    Every shape the tuner may time agrees with the twin."""
+    frame = textured(shape, np.uint8, seed=7)
+    _, queue = default_context()
+    for config in KernelConfig.candidates(queue.device, np.uint8):
+        corr = Corrector(shape, np.uint8, fit=fit, fill=[4, 5, 6], config=config)
+        for frac, shift in [(-0.9 if fit == "same" else -0.5, (0.4, 0.3)), (-0.3, (0.0, 0.0)), (0.8, (1.0, -2.0))]:
+            m = model_for(shape, frac, shift)
+            want = undistort_reference(frame, m, corr.geometry(m), fill=corr.fill)
+            assert_close(corr(frame, m), want, np.uint8, f"{config.short()} {fit} frac {frac}")
+
 GUARDED = r'''
 import ctypes, mmap, sys
 import numpy as np

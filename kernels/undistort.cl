@@ -390,10 +390,12 @@ INLINE void store_packed(__global uchar *out, const VU *bits, int count)
 }
 #endif
 
-/* Source positions of a run of RUN output pixels of row Y from X0. */
+/* Source positions of a run of RUN output pixels of row Y from X0: NaN where a
+ * pixel has no source (k1 > 0 leaves none beyond a radius), so that such a lane
+ * fails every comparison of VALID_LANES and INTERIOR_LANES, as the twin's t = -2
+ * fails its. */
 typedef struct {
     VF xd, yd;   /* distorted source position (x, y), px */
-    VI has;      /* has a source (k1 > 0 leaves none beyond a radius) */
 } run_source;
 
 /* The radial table at RUN indices: gathered where the compiler targets
@@ -424,35 +426,32 @@ INLINE void source_of_run(run_source *s, int X0, int Y, __global const float *ra
     const VF ru2 = dx * dx + (VF)(dy * dy);
     /* inverse_displacement() of division.h, in vectors */
     VF t;
-    VI has_source;
     if (k2 == 0.f) {
+        /* the square root of 1 - q < 0 is NaN, and so is t: no source */
         const VF q = (VF)(4.f * k1) * ru2;
-        const VF disc = (VF)1.f - q;
-        has_source = disc >= (VF)0.f;
-        const VF root = (VF)1.f + SQRTF(has_source ? disc : (VF)0.f);
-        t = has_source ? ZC_CLOSED_T(q, root) : (VF)-2.f;
+        const VF root = (VF)1.f + SQRTF((VF)1.f - q);
+        t = ZC_CLOSED_T(q, root);
     } else {
         const VF pos = ru2 * (VF)ru2_scale;
-        has_source = pos <= (VF)(float)(RADIAL_N - 1);
+        const VI has_source = pos <= (VF)(float)(RADIAL_N - 1);
         VI i = CVT_I(has_source ? pos : (VF)0.f);
         i = i < (VI)(RADIAL_N - 2) ? i : (VI)(RADIAL_N - 2);
         const VF fr = pos - CVT_F(i);
         const VF t0 = ZC_TABLE_T(TABLE_AT(radial, i), TABLE_AT(radial + 1, i), fr);
         const VF a = (VF)k1 * ru2, b = (VF)k2 * ru2 * ru2;
-        t = has_source ? ZC_NEWTON_T(t0, a, b) : (VF)-2.f;
+        t = has_source ? ZC_NEWTON_T(t0, a, b) : (VF)NAN;
     }
     s->xd = xu + t * dx;
     s->yd = (VF)yu + t * (VF)dy;
-    s->has = has_source;
 }
 
 /* Lanes of run_source s with a source and at least one neighbour in the frame (the others take the fill). */
-#define VALID_LANES(s, src_w, src_h) ((s).has & ((s).xd > (VF)-1.f) & ((s).yd > (VF)-1.f) \
+#define VALID_LANES(s, src_w, src_h) (((s).xd > (VF)-1.f) & ((s).yd > (VF)-1.f) \
         & ((s).xd < (VF)(float)(src_w)) & ((s).yd < (VF)(float)(src_h)))
 
 /* Lanes whose four neighbours lie inside the frame, in rows < h - 2:
  * 0 <= ix <= w - 2 and 0 <= iy <= h - 3 (a word read there stays in the buffer). */
-#define INTERIOR_LANES(s, src_w, src_h) ((s).has & ((s).xd >= (VF)0.f) & ((s).yd >= (VF)0.f) \
+#define INTERIOR_LANES(s, src_w, src_h) (((s).xd >= (VF)0.f) & ((s).yd >= (VF)0.f) \
         & ((s).xd < (VF)(float)((src_w) - 1)) & ((s).yd < (VF)(float)((src_h) - 2)))
 
 /* A run whose lanes are interior where *use is set, and take the fill

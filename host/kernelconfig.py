@@ -97,7 +97,8 @@ class KernelConfig:
         """The shape that follows from the device alone (no tuning).
 
         Runs as wide as the device's native float vectors; four runs per
-        work-item for uint8 (whose word reads make short code), two for
+        work-item for uint8 (whose word reads make short code; eight run
+        faster on some CPUs, but their build makes a cold start slower), two for
         uint16 / float32; gathers requested for uint8 (``ZOOMCORR_GATHER=0``:
         off).
         """
@@ -129,9 +130,9 @@ class KernelConfig:
     def candidates(cls, device, dtype):
         """The tuned kernel's shapes the autotuner times, the device's default first.
 
-        Runs per work-item of 1, 2 and 4; for uint8 the word reads gathered
-        and lane by lane; runs of half the native width. None wider than the
-        device's native vectors.
+        For uint8 four and eight runs per work-item, the word reads gathered
+        and lane by lane; otherwise two, four and one; runs of half the native
+        width. None wider than the device's native vectors.
         """
         base = cls.default_for(device, dtype, "tuned")
         out = [base]
@@ -141,10 +142,12 @@ class KernelConfig:
             if c not in out:
                 out.append(c)
 
-        add(runs=2 if base.runs != 2 else 4)
+        add(runs=8 if base.runs == 4 else 4)
         if base.gather:
             add(gather=False)
-        add(runs=1)
+            add(gather=False, runs=8)
+        else:
+            add(runs=1)
         if base.run > RUN_WIDTHS[0]:
             add(run=base.run // 2, runs=min(8, base.runs * 2))
         return out

@@ -455,11 +455,13 @@ INLINE void source_of_run(run_source *s, int X0, int Y, __global const float *ra
         & ((s).xd < (VF)(float)((src_w) - 1)) & ((s).yd < (VF)(float)((src_h) - 2)))
 
 /* A run whose lanes are interior where *use is set, and take the fill
- * elsewhere (-1 everywhere: the common case; the selects then fold away). */
+ * elsewhere; use_ NULL: every lane interior (the common case: the selects fold
+ * away, and only there BGR runs may be cut from row segments, which keeps the
+ * code to build smaller). */
 INLINE void sample_interior(const run_source *s, const VI *use_, __global const PIXEL_T *src, int src_step,
                             int src_w, __global PIXEL_T *out, int count, float4 fill)
 {
-    const VI use = *use_;
+    const VI use = use_ ? *use_ : (VI)-1;
     /* xd, yd >= 0: floor is truncation; lanes not used read pixel (0, 0) */
     const VF xs = use ? s->xd : (VF)0.f, ys = use ? s->yd : (VF)0.f;
     const VI ix = CVT_I(xs), iy = CVT_I(ys);
@@ -479,7 +481,7 @@ INLINE void sample_interior(const run_source *s, const VI *use_, __global const 
     VU lo0, hi0, lo1, hi1;
 #if USE_SEGMENTS
     VU words[4];
-    if (LANES_AND(use) && SEGMENT_X_OK(ix, src_w) && segment_words(src, src_step, &ix, &iy, words)) {
+    if (!use_ && SEGMENT_X_OK(ix, src_w) && segment_words(src, src_step, &ix, &iy, words)) {
         lo0 = words[0];
         hi0 = words[1];
         lo1 = words[2];
@@ -590,7 +592,7 @@ INLINE void undistort_item(__global const PIXEL_T *src, int src_step, int src_w,
             /* the common case, in one block */
 #pragma unroll
             for (int r = 0; r < RUNS; ++r)
-                sample_interior(&s[r], &all, src, src_step, src_w, row + (size_t)(X0 + r * RUN) * CN, RUN, fill);
+                sample_interior(&s[r], 0, src, src_step, src_w, row + (size_t)(X0 + r * RUN) * CN, RUN, fill);
             return;
         }
 #if USE_WORDS

@@ -237,14 +237,20 @@ typedef ulong __attribute__((aligned(1))) zc_ulong_u;
  * dword permutes and variable shifts): the same words as WORDS64 reads, with
  * no gather (slow on AMD Zen 3). SEGMENT_X_OK and segment_words() say whether
  * a run qualifies; segment_words() gives both rows' words, as WORDS64 does. */
-#if USE_WORDS && CN == 3 && RUN == 8 && ZC_GATHER_ISA == 256
-#define USE_SEGMENTS 1
+#if ZC_GATHER_ISA == 256 && RUN == 8
+/* AVX2's dword permute across the 8 lanes: lane k of PERMD(v, i) is lane i.sk of v */
+#define USE_PERMD 1
 typedef int zc_v8si_s __attribute__((vector_size(32)));
 #define V8SI(v) __builtin_bit_cast(zc_v8si_s, (v))
 #define PERMD(v, i) __builtin_bit_cast(VU, __builtin_ia32_permvarsi256(V8SI(v), V8SI(i)))
 /* shifts by 0..32 bits (32 gives 0, where OpenCL's << and >> take the count modulo 32) */
 #define SRLV(v, n) __builtin_bit_cast(VU, __builtin_ia32_psrlv8si(V8SI(v), V8SI(n)))
 #define SLLV(v, n) __builtin_bit_cast(VU, __builtin_ia32_psllv8si(V8SI(v), V8SI(n)))
+#else
+#define USE_PERMD 0
+#endif
+#if USE_WORDS && CN == 3 && USE_PERMD
+#define USE_SEGMENTS 1
 #define SEGMENT_OFF(ix) (((ix) - (VI)(ix).s0) * (VI)CN)
 /* Every lane interior: its rows are < h - 2, so 32 bytes from the first lane in rows base to
  * base + 2 stay in the buffer wherever a row holds 32 bytes (src_w * CN >= 32). */
@@ -405,6 +411,20 @@ typedef struct {
 #else
 #define TABLE_AT(radial, i) LOADF(radial, i)
 #endif
+/* TABLE_PAIR(radial, i, t0, t1): the table at i and i + 1. On AVX2, where a run's
+ * indices lie within 6 of the smaller end's (most runs: r_u^2 changes little along
+ * 8 pixels), both from one 8-entry read and two permutes instead of two gathers. */
+#if USE_PERMD
+#define TABLE_PAIR(radial, i, t0, t1) do { \
+        const int i0_ = (i).s0 < (i).s7 ? (i).s0 : (i).s7; \
+        const VI di_ = (i) - (VI)i0_; \
+        if (LANES_AND((di_ >= (VI)0) & (di_ <= (VI)6)) & (i0_ <= RADIAL_N - 8)) { \
+            const VU seg_ = *(__global vu_unaligned_c *)((radial) + i0_); \
+            (t0) = AS_F(PERMD(seg_, di_)); (t1) = AS_F(PERMD(seg_, di_ + (VI)1)); \
+        } else { (t0) = TABLE_AT(radial, i); (t1) = TABLE_AT((radial) + 1, i); } } while (0)
+#else
+#define TABLE_PAIR(radial, i, t0, t1) do { (t0) = TABLE_AT(radial, i); (t1) = TABLE_AT((radial) + 1, i); } while (0)
+#endif
 
 /* The run's source positions into *s. k2 is the same for the whole frame,
  * so the branch below goes the same way for every run of a launch. */
@@ -437,7 +457,9 @@ INLINE void source_of_run(run_source *s, int X0, int Y, __global const float *ra
         VI i = CVT_I(has_source ? pos : (VF)0.f);
         i = i < (VI)(RADIAL_N - 2) ? i : (VI)(RADIAL_N - 2);
         const VF fr = pos - CVT_F(i);
-        const VF t0 = ZC_TABLE_T(TABLE_AT(radial, i), TABLE_AT(radial + 1, i), fr);
+        VF ta, tb;
+        TABLE_PAIR(radial, i, ta, tb);
+        const VF t0 = ZC_TABLE_T(ta, tb, fr);
         const VF a = (VF)k1 * ru2, b = (VF)k2 * ru2 * ru2;
         t = has_source ? ZC_NEWTON_T(t0, a, b) : (VF)NAN;
     }

@@ -294,6 +294,23 @@ def test_bgr_row_segments_match_twin(shape, fit):
             want = undistort_reference(frame, m, corr.geometry(m), fill=corr.fill)
             assert_close(corr(frame, m), want, np.uint8, f"{config.short()} {fit} frac {frac}")
 
+
+@pytest.mark.parametrize("dtype", [np.uint8, np.float32])
+@pytest.mark.parametrize("shape", [(288, 720, 3), (576, 720)], ids=["bgr", "gray"])
+def test_k2_table_read_in_segments_matches_twin(shape, dtype):
+    """With k2, where a run's radial-table indices lie within 6 of each other (frames of a few
+    hundred pixels and more: the squared radius changes little along 8 pixels) the tuned kernel
+    reads the table once per run and permutes it (AVX2), elsewhere it gathers: both agree with the
+    twin, for every shape the tuner may time, barrel and pincushion, the centre off the middle."""
+    frame = textured(shape, dtype, seed=11)
+    _, queue = default_context()
+    for config in KernelConfig.candidates(queue.device, dtype):
+        corr = Corrector(shape, dtype, fill=3, config=config)
+        for a, b in [(-0.5, 0.2), (0.4, -0.3)]:
+            m = model_k1k2(shape, a, b, (7.0, -5.0))
+            assert_close(corr(frame, m), undistort_reference(frame, m, fill=3), dtype,
+                         f"{config.short()} k2 {m}")
+
 GUARDED = r'''
 import ctypes, mmap, sys
 import numpy as np

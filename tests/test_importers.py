@@ -59,6 +59,22 @@ def test_import_lensfun(tmp_path):
     assert Calibration.load(tmp_path / "lens.json").frame_size == (720, 576)
 
 
+
+def test_import_lensfun_takes_the_spline_through_many_exact_samples(tmp_path):
+    """lensfun's profiles are exact calibrations: with 7 focal lengths (where 'auto' would take a
+    leave-one-out form for estimated samples) the imported law is the spline through all of them."""
+    focals = (4, 6, 9, 14, 21, 32, 48)
+    db = tmp_path / "db.xml"
+    db.write_text(lensfun_xml(*(("poly3", f, {"k1": -0.03 + 0.0008 * f + 0.0002 * (f % 5)}) for f in focals)))
+    cal = import_lensfun("testar zoomar", 720, 576, db=str(db))
+    assert "spline" in cal.law.choices["k1"], cal.law.choices
+    for s in cal.samples:
+        m = cal.law.at(s["focal_mm"])
+        assert m.k1 == pytest.approx(s["k1"], rel=1e-9, abs=1e-15)
+        assert m.k2 == pytest.approx(s["k2"], rel=1e-9, abs=1e-20)
+    table = import_lensfun("testar zoomar", 720, 576, db=str(db), kind="table")
+    assert table.law.choices["k1"] == "table"
+
 def test_import_opencv(tmp_path):
     p = tmp_path / "cam.yaml"
     fs = cv2.FileStorage(str(p), cv2.FILE_STORAGE_WRITE)

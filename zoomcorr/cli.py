@@ -719,7 +719,8 @@ def build_parser():
     p = sub.add_parser("import-lensfun", help="a calibration from lensfun's database",
                        description="Convert a zoom lens of lensfun's database (Debian's liblensfun-data-v1, "
                                    "or --db PATH) to the division model at a frame size, per focal length, "
-                                   "and fit the zoom law.")
+                                   "and fit the zoom law (--law auto: the spline through k1 and k2, "
+                                   "lensfun's profiles being exact).")
     p.add_argument("lens", metavar='"MAKER MODEL"', help="words that the lens's maker and model contain")
     p.add_argument("--size", type=_size, required=True, metavar="WxH", help="frame size, e.g. 720x576")
     p.add_argument("--db", help="lensfun XML file or folder")

@@ -35,9 +35,10 @@
  *     (most of a frame);
  *   - otherwise (the frame's border): clamped addresses, masked neighbours.
  * Each path computes what the twin, which has one path only, computes for
- * its lanes. In the middle path, BGR uint8 on AVX2 cuts the neighbours of a run
- * whose lanes lie on at most two source rows, within 8 pixels, out of 32-byte
- * row segments instead of gathering them (USE_SEGMENTS): the same bytes.
+ * its lanes. In the block (all runs interior), BGR uint8 on AVX2 cuts the
+ * neighbours of a run whose lanes lie on at most two source rows, within 8
+ * pixels, out of 32-byte row segments instead of gathering them
+ * (USE_SEGMENTS): the same bytes.
  *
  * Argument order: source (pointer, row step, width, height), destination
  * (pointer, row step, width, height), the radial table, then per-frame

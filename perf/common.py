@@ -52,7 +52,11 @@ def interleaved_times(fns, rounds=20, warmup=3):
         name -> ``(fn, frames)``: ``fn()`` processes ``frames`` frames per call.
     rounds : int
         Timed calls of each function; each round calls every function once,
-        in an order rotated from round to round.
+        in an order shuffled from round to round (seeded: the same orders on
+        every run), so that no function always follows the same one. (In a
+        fixed or rotated order the function after a single-threaded one always
+        found the OpenCL device's worker threads asleep, and paid their
+        waking on every call.)
     warmup : int
         Untimed calls of each function first.
 
@@ -67,8 +71,9 @@ def interleaved_times(fns, rounds=20, warmup=3):
         for _ in range(warmup):
             fns[name][0]()
     times = {name: [] for name in names}
-    for r in range(rounds):
-        for name in names[r % len(names):] + names[:r % len(names)]:
+    rng = np.random.default_rng(0)
+    for _ in range(rounds):
+        for name in [names[i] for i in rng.permutation(len(names))]:
             fn, frames = fns[name]
             t0 = time.perf_counter()
             fn()

@@ -395,8 +395,8 @@ def plot_law(calibration, path, reference=None, shots=()):
         order = np.argsort(f)
         label = (law.choices or {}).get(name)
         fitter = dict(candidates(len(f), name, True, key != "zoom")).get(label)
-        if label and label.startswith("spline"):
-            fitter = spline_fitter(label[7:-1])
+        if label and label.startswith("spline("):   # the spline's residuals (of a halfway one too)
+            fitter = spline_fitter(label[len("spline("):label.index(")")])
         if fitter is not None and len(f) >= 3:
             res = leave_one_out(f[order], v[order], fitter)
             axes[1, j].stem(f[order][1:-1], res)

@@ -26,10 +26,13 @@ kinds as k1; a law whose samples all have k2 = 0 keeps k2 = 0):
     samples, k1 and k2 take the spline: on lensfun's zoom lenses it predicts
     held-out focal lengths from three to five samples much better than the
     form leave-one-out picks (``perf/lensfun_bench.py``), as leave-one-out
-    on so few samples is itself noise. With more, estimated samples are
-    better served by a smooth form, which averages their noise out
-    (``perf/zoom_calib_bench.py``: the spline through 8-10 estimated
-    templates lowered the median error but raised the worst).
+    on so few samples is itself noise. With more, the spline passes halfway
+    between each sample and that form (HALFWAY): the smooth form alone
+    averages estimated samples' noise out (``perf/zoom_calib_bench.py``: the
+    spline through 8-10 estimated templates lowered the median error but
+    raised the worst), the spline alone follows the lens where the form
+    cannot; halfway, held-out focal lengths of lensfun's lenses come closer
+    than by either.
 """
 
 from __future__ import annotations
@@ -167,6 +170,16 @@ def spline_by_default(n, with_table):
     return with_table and n <= SPLINE_MAX_SAMPLES
 
 
+#: From more samples than SPLINE_MAX_SAMPLES, inside the sampled range, 'auto' passes k1's and k2's
+#: spline through points this far from each sample toward the form of smallest leave-one-out error.
+HALFWAY = 0.5
+
+
+def halfway(f, v, form):
+    """The samples ``v`` moved HALFWAY toward ``form``'s values at their focal lengths ``f``."""
+    return (1 - HALFWAY) * np.asarray(v, dtype=np.float64) + HALFWAY * np.asarray(form(f), dtype=np.float64)
+
+
 def spline_fitter(variable="1/f"):
     """A fitter (f, v, w) -> :class:`Spline` in ``variable`` (weights ignored: it passes through the samples)."""
     return lambda f, v, w=None: Spline(tuple(map(float, f)), tuple(map(float, v)), variable)
@@ -234,7 +247,11 @@ def _fit_one(name, f, v, kind, with_table, w=None, inverse=True):
         return poly(f, v, min(deg, len(f) - 1), "1/f", w), f"poly{deg}(1/f)"
     if kind == "rational":
         return (_rational(f, v), "rational") if coefficient else (poly(f, v, 1, "f", w), "line")
-    return loo_form(name, f, v, with_table, w, inverse)
+    form, label = loo_form(name, f, v, with_table, w, inverse)
+    if coefficient and with_table:   # 'auto' past SPLINE_MAX_SAMPLES
+        var = "1/f" if inverse else "f"
+        return spline_fitter(var)(f, halfway(f, v, form)), f"spline({var}) halfway to {label}"
+    return form, label
 
 
 def loo_form(name, f, v, with_table, w=None, inverse=True):
@@ -433,8 +450,15 @@ def fit_zoom_law(focal_mm, k1, xc, yc, kind="auto", focal_range_mm=None, centre_
         curves["k1"], curves["k2"] = CorrectionSpline.fit(f, vals[0], vals[3], correction_radii(frame_size), var)
         choices["k1"] = choices["k2"] = f"correction spline({var})"
     elif with_k2 and k1_kind == k2_kind == "auto":
-        (curves["k1"], choices["k1"]), (curves["k2"], choices["k2"]) = \
-            joint_loo_forms(f, vals[0], vals[3], with_table, math.hypot(*frame_size) / 2, inverse)
+        (c1, label), (c2, _) = joint_loo_forms(f, vals[0], vals[3], with_table, math.hypot(*frame_size) / 2,
+                                               inverse)
+        if with_table:   # past SPLINE_MAX_SAMPLES: the correction's spline, halfway to the form
+            var = "1/f" if inverse else "f"
+            c1, c2 = CorrectionSpline.fit(f, halfway(f, vals[0], c1), halfway(f, vals[3], c2),
+                                          correction_radii(frame_size), var)
+            label = f"correction spline({var}) halfway to {label}"
+        curves["k1"], curves["k2"] = c1, c2
+        choices["k1"] = choices["k2"] = label
     for name, v in zip(("k1", "xc", "yc", "k2"), vals):
         if name not in curves:
             curves[name], choices[name] = _fit_one(name, f, v, kinds.get(name, kinds.get("k1", "auto"))

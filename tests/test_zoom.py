@@ -39,6 +39,34 @@ def test_fit_reproduces_samples_or_the_law(kind):
         assert abs(law.at(fm).k1 - PAPER_LAW.at(fm).k1) < 3e-8
 
 
+def test_auto_from_many_samples_is_the_spline_halfway_to_the_smooth_form():
+    """Past SPLINE_MAX_SAMPLES, inside their range: the spline through points halfway between each
+    sample and the form leave-one-out picks, for k1 alone and for k1 with k2 (correction spline)."""
+    from zoomcorr.calib.zoomfit import SPLINE_MAX_SAMPLES, joint_loo_forms, loo_form
+
+    f, k, x, y = paper_samples()
+    assert len(f) > SPLINE_MAX_SAMPLES
+    k = np.array(k) * (1 + 0.2 * np.sin(np.arange(len(f))))   # samples off any smooth form
+    form, label = loo_form("k1", f, k, True)
+    law = fit_zoom_law(f, k, x, y)
+    assert law.choices["k1"] == f"spline(1/f) halfway to {label}"
+    for fi, ki in zip(f, k):
+        assert law.at(fi).k1 == pytest.approx((ki + float(form(fi))) / 2, rel=1e-9)
+    assert law.at(f[3]).k1 != pytest.approx(k[3], rel=1e-3)   # neither the samples ...
+    assert law.at(f[3]).k1 != pytest.approx(float(form(f[3])), rel=1e-3)   # ... nor the form
+
+    k2 = -0.02 * np.array(k) ** 2
+    law2 = fit_zoom_law(f, k, x, y, k2=k2, frame_size=(720, 576))
+    (c1, label2), (c2, _) = joint_loo_forms(f, k, k2, True, np.hypot(720, 576) / 2)
+    assert law2.choices["k1"] == law2.choices["k2"] == f"correction spline(1/f) halfway to {label2}"
+    for fi, ki, k2i in zip(f, k, k2):   # the correction spline passes through its points' corrections
+        m = law2.at(fi)
+        assert m.k1 == pytest.approx((ki + float(c1(fi))) / 2, rel=1e-6, abs=1e-14)
+        assert m.k2 == pytest.approx((k2i + float(c2(fi))) / 2, rel=1e-6, abs=1e-20)
+    # outside the samples' range the smooth form alone (a spline cannot extrapolate)
+    assert not fit_zoom_law(f, k, x, y, focal_range_mm=(3.0, 50.0)).choices["k1"].startswith("spline")
+
+
 def test_table_is_monotone_between_samples():
     f, k, x, y = paper_samples()
     law = fit_zoom_law(f, k, x, y, kind="table")

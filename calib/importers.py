@@ -360,21 +360,12 @@ def _law_from_samples(samples, kind, frame_size):
                         kind=kind, k2=[s.get("k2", 0.0) for s in samples], frame_size=frame_size)
 
 
-#: lensfun's profiles are each a calibration of its own, with no noise for a law to average out: for
-#: them 'auto' is the spline through k1 and k2 at any count (for estimated samples, from 7 on, 'auto'
-#: takes the form of smallest leave-one-out error instead). Each interior focal length of lensfun's
-#: lenses left out in turn, the spline is 0.40 / 1.38 px from it (median / p90 at 720x576) against
-#: 0.42 / 1.42 for 'auto' (`python -m zoomcorr.perf.lensfun_bench`, "all but one").
-EXACT_SAMPLES_KIND = {"k1": "spline", "k2": "spline"}
-
-
 def import_lensfun(name, width, height, db=None, kind="auto", parameters="best"):
     """A :class:`Calibration` for a lensfun lens at a frame size (the law fitted to its focal lengths).
 
     The model is chosen for the whole lens (:func:`lens_models`). Each sample
     records ``fit_residual_px``, the conversion's largest error in corrected
-    radius over the frame. ``kind="auto"`` takes the spline for k1 and k2
-    (``EXACT_SAMPLES_KIND``) and chooses the centre's curves as ``auto`` does.
+    radius over the frame. ``kind`` as :func:`~zoomcorr.calib.zoomfit.fit_zoom_law`'s.
     """
     lens = find_lens(name, db)
     samples = []
@@ -385,7 +376,7 @@ def import_lensfun(name, width, height, db=None, kind="auto", parameters="best")
     if len(samples) < 3:
         raise InputError(f"{lens['maker']} {lens['model']} has {len(samples)} calibrated focal lengths; "
                          "a zoom law needs at least 3")
-    law = _law_from_samples(samples, EXACT_SAMPLES_KIND if kind == "auto" else kind, (width, height))
+    law = _law_from_samples(samples, kind, (width, height))
     return Calibration((width, height), law, samples,
                        {"source": "lensfun", "lens": f"{lens['maker']} {lens['model']}", "law_kind": kind,
                         "model": parameters})

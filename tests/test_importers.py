@@ -60,20 +60,27 @@ def test_import_lensfun(tmp_path):
 
 
 
-def test_import_lensfun_takes_the_spline_through_many_exact_samples(tmp_path):
-    """lensfun's profiles are exact calibrations: with 7 focal lengths (where 'auto' would take a
-    leave-one-out form for estimated samples) the imported law is the spline through all of them."""
+def test_import_lensfun_with_many_focal_lengths_takes_the_spline_halfway_to_the_form(tmp_path):
+    """With 7 focal lengths the imported law is fit_zoom_law's auto: the correction spline through
+    points halfway between each profile's (k1, k2) and the form leave-one-out picks (on lensfun's lenses,
+    all but one given, as close as the spline through the profiles at the median and closer at p90)."""
+    from zoomcorr.calib.zoomfit import joint_loo_forms
+
     focals = (4, 6, 9, 14, 21, 32, 48)
     db = tmp_path / "db.xml"
     db.write_text(lensfun_xml(*(("poly3", f, {"k1": -0.03 + 0.0008 * f + 0.0002 * (f % 5)}) for f in focals)))
     cal = import_lensfun("testar zoomar", 720, 576, db=str(db))
-    assert "spline" in cal.law.choices["k1"], cal.law.choices
-    for s in cal.samples:
-        m = cal.law.at(s["focal_mm"])
-        assert m.k1 == pytest.approx(s["k1"], rel=1e-9, abs=1e-15)
-        assert m.k2 == pytest.approx(s["k2"], rel=1e-9, abs=1e-20)
+    assert cal.law.choices["k1"].startswith("correction spline(1/f) halfway to "), cal.law.choices
+    f = np.array([s["focal_mm"] for s in cal.samples])
+    k1, k2 = (np.array([s[k] for s in cal.samples]) for k in ("k1", "k2"))
+    (c1, _), (c2, _) = joint_loo_forms(f, k1, k2, True, np.hypot(720, 576) / 2)
+    for fi, a, b in zip(f, k1, k2):
+        m = cal.law.at(fi)
+        assert m.k1 == pytest.approx((a + float(c1(fi))) / 2, rel=1e-6, abs=1e-15)
+        assert m.k2 == pytest.approx((b + float(c2(fi))) / 2, rel=1e-6, abs=1e-20)
     table = import_lensfun("testar zoomar", 720, 576, db=str(db), kind="table")
     assert table.law.choices["k1"] == "table"
+
 
 def test_import_opencv(tmp_path):
     p = tmp_path / "cam.yaml"

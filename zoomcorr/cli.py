@@ -317,8 +317,8 @@ def _add_law(p):
 
     p.add_argument("--law", default="auto", choices=("auto", *(k for k in KINDS if k != "auto")),
                    help="zoom law kind (default auto: for k1 and k2 the spline where the law stays inside "
-                        "the templates' range and they are at most 6, else the forms with the smallest "
-                        "leave-one-out error; "
+                        "the templates' range and they are at most 6, from 7 the spline halfway to the form "
+                        "with the smallest leave-one-out error, beyond the range that form; "
                         "table: linear between the samples; spline: shape-preserving cubic in 1/f; paper: "
                         "eqs. 15-17; inverse: polynomials in 1/f; rational: a / (f + b)^2 + c)")
 
@@ -719,8 +719,7 @@ def build_parser():
     p = sub.add_parser("import-lensfun", help="a calibration from lensfun's database",
                        description="Convert a zoom lens of lensfun's database (Debian's liblensfun-data-v1, "
                                    "or --db PATH) to the division model at a frame size, per focal length, "
-                                   "and fit the zoom law (--law auto: the spline through k1 and k2, "
-                                   "lensfun's profiles being exact).")
+                                   "and fit the zoom law (--law, as calibrate's).")
     p.add_argument("lens", metavar='"MAKER MODEL"', help="words that the lens's maker and model contain")
     p.add_argument("--size", type=_size, required=True, metavar="WxH", help="frame size, e.g. 720x576")
     p.add_argument("--db", help="lensfun XML file or folder")

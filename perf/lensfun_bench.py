@@ -8,12 +8,12 @@ it fits better; ``--model k1``: the one-parameter model). Two protocols:
 to the others; "N given" (lenses with at least 6) gives the law only N of
 them, both ends and those nearest a geometric spacing (for three: the
 widest, the longest and the nearest their geometric mean), and predicts the
-rest. k1 and k2 are fitted with the same kind; ``auto`` is
-``fit_zoom_law``'s default (the spline up to 6 samples, from 7 the spline halfway to
-``loo_choice``), ``loo_choice`` the form of smallest leave-one-out error (the default before the spline). The error is measured against
-the lens itself: the largest difference over the frame between the radius
-the law's model corrects to and the true undistorted radius of the left-out
-profile (px), up to a uniform scale (which changes no line's straightness).
+rest. k1 and k2 are fitted with the same kind; ``auto`` is ``fit_zoom_law``'s
+default (the spline up to 6 samples, from 7 the spline halfway to
+``loo_choice``), ``loo_choice`` the form of smallest leave-one-out error (the
+default before the spline). The error is measured against the lens itself:
+the largest difference over the frame between the radius the law's model
+corrects to and the true undistorted radius of the left-out profile (px), up to a uniform scale (which changes no line's straightness).
 ``lensfun`` is lensfun's own way, scored the same: its profile's
 coefficients interpolated from the other focal lengths (a cubic Hermite
 spline through coefficient * f), where all of a lens's profiles are of one

@@ -13,7 +13,8 @@ default (the spline up to 6 samples, from 7 the spline halfway to
 ``loo_choice``), ``loo_choice`` the form of smallest leave-one-out error (the
 default before the spline). The error is measured against the lens itself:
 the largest difference over the frame between the radius the law's model
-corrects to and the true undistorted radius of the left-out profile (px), up to a uniform scale (which changes no line's straightness).
+corrects to and the true undistorted radius of the left-out profile (px), up
+to a uniform scale (which changes no line's straightness).
 ``lensfun`` is lensfun's own way, scored the same: its profile's
 coefficients interpolated from the other focal lengths (a cubic Hermite
 spline through coefficient * f), where all of a lens's profiles are of one

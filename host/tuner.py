@@ -174,14 +174,17 @@ def _planned(config, shape, dtype, context, queue, frames, models, out):
 
 def interleaved_ms(correctors, frames, models, out, calls=15):
     """Median ms per frame of each Corrector over a zoom sweep, timed in interleaved rounds (each round
-    calls each once), so that a shared machine's drift hits every candidate alike."""
+    calls each once, in a seeded shuffled order), so that a shared machine's drift hits every candidate
+    alike, and so does reading a round's frame from memory first (the later calls of a round find it in
+    the cache)."""
     times = [[] for _ in correctors]
+    rng = np.random.default_rng(0)
     for i in range(calls):
         f, m = frames[i % len(frames)], models[i % len(models)]
-        for t, corr in zip(times, correctors):
+        for j in rng.permutation(len(correctors)):
             a = time.perf_counter()
-            corr(f, m, out=out)
-            t.append(time.perf_counter() - a)
+            correctors[j](f, m, out=out)
+            times[j].append(time.perf_counter() - a)
     return [float(np.median(t)) * 1e3 for t in times]
 
 

@@ -247,11 +247,7 @@ def _fit_one(name, f, v, kind, with_table, w=None, inverse=True):
         return poly(f, v, min(deg, len(f) - 1), "1/f", w), f"poly{deg}(1/f)"
     if kind == "rational":
         return (_rational(f, v), "rational") if coefficient else (poly(f, v, 1, "f", w), "line")
-    form, label = loo_form(name, f, v, with_table, w, inverse)
-    if coefficient and with_table:   # 'auto' past SPLINE_MAX_SAMPLES
-        var = "1/f" if inverse else "f"
-        return spline_fitter(var)(f, halfway(f, v, form)), f"spline({var}) halfway to {label}"
-    return form, label
+    return loo_form(name, f, v, with_table, w, inverse)
 
 
 def loo_form(name, f, v, with_table, w=None, inverse=True):
@@ -443,6 +439,26 @@ def fit_zoom_law(focal_mm, k1, xc, yc, kind="auto", focal_range_mm=None, centre_
     curves, choices = {}, {}
     k1_kind, k2_kind = kinds.get("k1", "auto"), kinds.get("k2", kinds.get("k1", "auto"))
     with_k2 = frame_size is not None and bool(np.any(vals[3]))
+    def joint_forms():   # one form for k1 and k2, chosen by the correction's leave-one-out error
+        return joint_loo_forms(f, vals[0], vals[3], with_table, math.hypot(*frame_size) / 2, inverse)
+
+    halfway_to = {}
+    if with_table and not spline_by_default(len(f), with_table):
+        # 'auto' past SPLINE_MAX_SAMPLES inside the range: the spline (below) through the samples
+        # moved HALFWAY to the form of smallest leave-one-out error
+        if with_k2 and k1_kind == k2_kind == "auto":
+            (c1, label), (c2, _) = joint_forms()
+            forms = {"k1": (c1, label), "k2": (c2, label)}
+        else:
+            forms = {name: loo_form(name, f, vals[i], with_table, None, inverse)
+                     for name, i, k in (("k1", 0, k1_kind), ("k2", 3, k2_kind))
+                     if k == "auto" and (name == "k1" or np.any(vals[i]))}
+        for name, (form, label) in forms.items():
+            i = 0 if name == "k1" else 3
+            vals[i] = halfway(f, vals[i], form)
+            halfway_to[name] = f" halfway to {label}"
+        kinds = {"k2": k2_kind, **kinds, **dict.fromkeys(forms, "spline")}
+        k1_kind, k2_kind = kinds.get("k1", "auto"), kinds["k2"]
     pair = with_k2 and (k1_kind == k2_kind == "spline"
                         or (k1_kind == k2_kind == "auto" and spline_by_default(len(f), with_table)))
     if pair:   # k1 and k2 together: splines of the correction at two radii
@@ -450,18 +466,12 @@ def fit_zoom_law(focal_mm, k1, xc, yc, kind="auto", focal_range_mm=None, centre_
         curves["k1"], curves["k2"] = CorrectionSpline.fit(f, vals[0], vals[3], correction_radii(frame_size), var)
         choices["k1"] = choices["k2"] = f"correction spline({var})"
     elif with_k2 and k1_kind == k2_kind == "auto":
-        (c1, label), (c2, _) = joint_loo_forms(f, vals[0], vals[3], with_table, math.hypot(*frame_size) / 2,
-                                               inverse)
-        if with_table:   # past SPLINE_MAX_SAMPLES: the correction's spline, halfway to the form
-            var = "1/f" if inverse else "f"
-            c1, c2 = CorrectionSpline.fit(f, halfway(f, vals[0], c1), halfway(f, vals[3], c2),
-                                          correction_radii(frame_size), var)
-            label = f"correction spline({var}) halfway to {label}"
-        curves["k1"], curves["k2"] = c1, c2
-        choices["k1"] = choices["k2"] = label
+        (curves["k1"], choices["k1"]), (curves["k2"], choices["k2"]) = joint_forms()
     for name, v in zip(("k1", "xc", "yc", "k2"), vals):
         if name not in curves:
             curves[name], choices[name] = _fit_one(name, f, v, kinds.get(name, kinds.get("k1", "auto"))
                                                    if name == "k2" else kinds.get(name, "auto"), with_table,
                                                    None if name in COEFFICIENTS else w_c, inverse)
+    for name, tail in halfway_to.items():
+        choices[name] += tail
     return ZoomLaw(focal_range_mm=(lo, hi), choices=choices, key=key, **curves)

@@ -172,16 +172,24 @@ def _planned(config, shape, dtype, context, queue, frames, models, out):
     return corr, build_s
 
 
+def round_orders(n, rounds):
+    """The order of each of ``rounds`` interleaved timing rounds over ``n`` contenders: shuffled per
+    round (seeded: the same orders on every run), so that none always comes first in a round (reading
+    the round's frame from memory, the later ones finding it in the cache) or after the same other (one
+    after a single-threaded contender finds the OpenCL device's worker threads asleep). The tuner's
+    and the benchmarks' rounds."""
+    rng = np.random.default_rng(0)
+    return [rng.permutation(n) for _ in range(rounds)]
+
+
 def interleaved_ms(correctors, frames, models, out, calls=15):
     """Median ms per frame of each Corrector over a zoom sweep, timed in interleaved rounds (each round
-    calls each once, in a seeded shuffled order), so that a shared machine's drift hits every candidate
-    alike, and so does reading a round's frame from memory first (the later calls of a round find it in
-    the cache)."""
+    calls each once, in the order of :func:`round_orders`), so that a shared machine's drift hits every
+    candidate alike."""
     times = [[] for _ in correctors]
-    rng = np.random.default_rng(0)
-    for i in range(calls):
+    for i, order in enumerate(round_orders(len(correctors), calls)):
         f, m = frames[i % len(frames)], models[i % len(models)]
-        for j in rng.permutation(len(correctors)):
+        for j in order:
             a = time.perf_counter()
             correctors[j](f, m, out=out)
             times[j].append(time.perf_counter() - a)

@@ -11,6 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..host.tuner import round_orders
+
 #: Where results go by default: $ZOOMCORR_RESULTS, else perf/results of the checkout the
 #: command runs in, else ./zoomcorr-results (``-o DIR`` chooses another folder).
 RESULTS = Path(os.environ.get("ZOOMCORR_RESULTS") or (
@@ -52,11 +54,8 @@ def interleaved_times(fns, rounds=20, warmup=3):
         name -> ``(fn, frames)``: ``fn()`` processes ``frames`` frames per call.
     rounds : int
         Timed calls of each function; each round calls every function once,
-        in an order shuffled from round to round (seeded: the same orders on
-        every run), so that no function always follows the same one. (In a
-        fixed or rotated order the function after a single-threaded one always
-        found the OpenCL device's worker threads asleep, and paid their
-        waking on every call.)
+        in an order shuffled from round to round
+        (:func:`zoomcorr.host.tuner.round_orders`).
     warmup : int
         Untimed calls of each function first.
 
@@ -71,9 +70,8 @@ def interleaved_times(fns, rounds=20, warmup=3):
         for _ in range(warmup):
             fns[name][0]()
     times = {name: [] for name in names}
-    rng = np.random.default_rng(0)
-    for _ in range(rounds):
-        for name in [names[i] for i in rng.permutation(len(names))]:
+    for order in round_orders(len(names), rounds):
+        for name in (names[i] for i in order):
             fn, frames = fns[name]
             t0 = time.perf_counter()
             fn()

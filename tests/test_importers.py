@@ -59,7 +59,6 @@ def test_import_lensfun(tmp_path):
     assert Calibration.load(tmp_path / "lens.json").frame_size == (720, 576)
 
 
-
 def test_import_lensfun_with_many_focal_lengths_takes_the_spline_halfway_to_the_form(tmp_path):
     """With 7 focal lengths the imported law is fit_zoom_law's auto: the correction spline through
     points halfway between each profile's (k1, k2) and the form leave-one-out picks (on lensfun's lenses,

@@ -4,6 +4,8 @@ path), and run on the device zoomcorr chooses: PoCL here, a GPU where one is
 present, or whatever ``ZOOMCORR_DEVICE`` names.
 """
 
+import fcntl
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -30,6 +32,19 @@ def pytest_report_header(config):
 def _installed_package():
     assert "site-packages" in zoomcorr.__file__ or "dist-packages" in zoomcorr.__file__, \
         f"tests must import the installed package, got {zoomcorr.__file__}"
+
+
+@pytest.fixture
+def ray_alone():
+    """One test at a time, machine-wide, with Ray running: the test processes of ``make test -n 2`` and
+    any other run here. A test that runs ``ray stop --force`` or kills Ray's workers by name would
+    otherwise stop another test's Ray."""
+    with open(Path(tempfile.gettempdir()) / "zoomcorr-tests-ray.lock", "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
 
 
 def assert_close(actual, expected, dtype, where=""):

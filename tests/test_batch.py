@@ -16,6 +16,7 @@ from zoomcorr.perf.clips import write_video
 from zoomcorr.perf.video_bench import flight_frames
 
 ray = pytest.importorskip("ray", reason="Ray is the optional extra zoomcorr[cluster] (pip install ray)")
+pytestmark = pytest.mark.usefixtures("ray_alone")
 EXE = shutil.which("zoomcorr", path=str(Path(sys.executable).parent))
 W, H = 320, 256
 
@@ -194,6 +195,7 @@ def test_bad_arguments_are_one_line(flights, tmp_path, args, message):
 
 
 def test_a_cluster_started_with_ray_start_works_the_same(flights, tmp_path):
+    """``--address`` joins it; a batch without ``--address`` starts a Ray of its own beside it."""
     ray_exe = str(Path(sys.executable).parent / "ray")
     port = 6390 + os.getpid() % 100
     start = subprocess.run([ray_exe, "start", "--head", f"--port={port}", "--num-cpus=2", "--include-dashboard=false",
@@ -202,11 +204,16 @@ def test_a_cluster_started_with_ray_start_works_the_same(flights, tmp_path):
     try:
         r = run("batch", flights / "flight0.mp4", flights / "flight2.mp4", "-o", tmp_path / "out", "--calib",
                 flights / "lens.json", "--address", f"127.0.0.1:{port}", "-q")
+        # without --address, a Ray of its own beside the running one, whatever RAY_ADDRESS says
+        alone = run("batch", flights / "flight0.mp4", "-o", tmp_path / "alone", "--calib", flights / "lens.json",
+                    "-q", "--workers", "1", env={"RAY_ADDRESS": f"127.0.0.1:{port}"})
     finally:
         subprocess.run([ray_exe, "stop", "--force"], capture_output=True, timeout=120, check=False)
     assert r.returncode == 0, r.stderr
     summary = json.loads((tmp_path / "out" / "zoomcorr-batch.json").read_text())
     assert summary["done"] == 2 and summary["frames"] == 80
+    assert alone.returncode == 0, alone.stderr
+    assert json.loads((tmp_path / "alone" / "zoomcorr-batch.json").read_text())["done"] == 1
 
 
 def test_a_local_batch_listens_on_loopback_only(flights, tmp_path):

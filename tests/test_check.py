@@ -288,7 +288,7 @@ def test_a_law_from_frames_whose_distortion_changes_sign():
     assert max(errors) < 0.5, (errors, "\n".join(scene.table()))
 
 
-def test_an_archive_checked_on_ray_is_the_check_in_one_process(flight, tmp_path):
+def test_an_archive_checked_on_ray_is_the_check_in_one_process(flight, tmp_path, ray_alone):
     """``--workers 2``: the flights on a local Ray, one per task; a broken video fails alone (exit 3)."""
     pytest.importorskip("ray", reason="Ray is the optional extra zoomcorr[cluster] (pip install ray)")
     logs = tmp_path / "logs"

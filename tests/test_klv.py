@@ -196,7 +196,7 @@ def test_klv_needs_a_klv_stream_and_a_way_to_convert(flight, tmp_path):
     assert r.returncode == 2 and "give exactly one of" in r.stderr
 
 
-def test_batch_takes_the_klv(flight, tmp_path):
+def test_batch_takes_the_klv(flight, tmp_path, ray_alone):
     r = run("batch", flight / "flight.ts", "-o", tmp_path / "out", "--calib", flight / "lens.json",
             "--focal-source", "klv", "--crf", "0", "-q", "--workers", "1")
     assert r.returncode == 0, r.stdout + r.stderr

@@ -359,7 +359,9 @@ def _start_ray(address, cpus, workdir):
                 ray.init(address=address, **kwargs)
             else:
                 _loopback_only()
-                ray.init(num_cpus=cpus, _node_ip_address="127.0.0.1", **kwargs)
+                # "local": a Ray of its own, never one that RAY_ADDRESS, a `ray start` on this machine or
+                # another local batch has running (Ray's default would join it)
+                ray.init(address="local", num_cpus=cpus, _node_ip_address="127.0.0.1", **kwargs)
         except (ConnectionError, RuntimeError, ValueError) as exc:
             raise InputError(f"cannot start or join Ray{f' at {address}' if address else ''}: "
                              f"{str(exc).splitlines()[0]}") from None

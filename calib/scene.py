@@ -156,7 +156,7 @@ def calibrate_frames(frames, size, key="focal_mm", bands=SCENE_BANDS, centre="fi
     w, h = size
     shape = (h, w)
     # the samples are values of one fitted curve, not each an estimate with its own noise: "auto" takes
-    # the spline through them (from 7 samples it would take a smooth form, which averages noise)
+    # the spline through them (from 6 samples it would lean to a smooth form, which averages noise)
     kind = "spline" if kind == "auto" else kind
     found = map_frames(_held, frames, workers, progress)
     if not found:

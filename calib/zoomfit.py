@@ -163,7 +163,7 @@ def candidates(n, name, with_table, inverse=True):
 #: Up to this many samples 'auto' takes the spline for k1 and k2 where the law stays inside their range
 #: (leave-one-out on so few is itself noise); from there on the form of smallest leave-one-out error,
 #: which averages the samples' noise out where the spline would follow it.
-SPLINE_MAX_SAMPLES = 6
+SPLINE_MAX_SAMPLES = 5
 
 
 def spline_by_default(n, with_table):

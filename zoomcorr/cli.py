@@ -317,7 +317,7 @@ def _add_law(p):
 
     p.add_argument("--law", default="auto", choices=("auto", *(k for k in KINDS if k != "auto")),
                    help="zoom law kind (default auto: for k1 and k2 the spline where the law stays inside "
-                        "the templates' range and they are at most 6, from 7 the spline halfway to the form "
+                        "the templates' range and they are at most 5, from 6 the spline halfway to the form "
                         "with the smallest leave-one-out error, beyond the range that form; "
                         "table: linear between the samples; spline: shape-preserving cubic in 1/f; paper: "
                         "eqs. 15-17; inverse: polynomials in 1/f; rational: a / (f + b)^2 + c)")

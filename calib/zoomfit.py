@@ -161,8 +161,9 @@ def candidates(n, name, with_table, inverse=True):
 
 
 #: Up to this many samples 'auto' takes the spline for k1 and k2 where the law stays inside their range
-#: (leave-one-out on so few is itself noise); from there on the form of smallest leave-one-out error,
-#: which averages the samples' noise out where the spline would follow it.
+#: (leave-one-out on so few is itself noise); past it the spline leans to the form of smallest
+#: leave-one-out error (HALFWAY), which averages the samples' noise out where the spline would follow
+#: it. 5: with 6 given, lensfun's lenses came closer halfway than by the spline alone, with 4 or 5 not.
 SPLINE_MAX_SAMPLES = 5
 
 

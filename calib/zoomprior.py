@@ -20,8 +20,8 @@ The prior is a mean and a low-rank covariance on ``GRID`` points of ``u`` for
 each radius (``zoomcorr/data/zoom_prior.json``, built by
 ``python -m zoomcorr.calib.zoomprior``). The band a calibration prints
 (:class:`Uncertainty`) adds the posterior spread, the law's disagreement with
-the posterior mean and a floor, with three constants chosen by lens-level
-cross-validation when the prior is built, so that the band holds the true
+the posterior mean, its departure from a smooth form through the samples and
+a floor, with four constants chosen by lens-level cross-validation when the prior is built, so that the band holds the true
 error at COVERAGE of held-out focal lengths; px of the calibration's frame.
 """
 
@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import functools
+import itertools
 import json
 import math
 import re
@@ -50,6 +51,7 @@ from ..host.zoomlaw import (
     half_diagonal,
 )
 from .metrics import radius_difference
+from .zoomfit import poly
 
 #: Radii of the normalised correction, fractions of the half-diagonal.
 RADII = CORRECTION_RADII
@@ -121,27 +123,45 @@ def lens_curve(f, k1, k2, frame_size):
     return c / max(float(np.max(np.abs(c))), 1e-12)
 
 
-def band_value(constants, sd, disagreement):
-    """The band (px) from its constants (alpha, beta, floor px): ``alpha`` standard deviations of the
-    corner's correction plus ``beta`` times the law's distance from the posterior mean, plus the floor."""
-    alpha, beta, floor = constants
-    return alpha * sd + beta * disagreement + floor
+#: The band's constants per case: (alpha, beta, gamma, floor).
+BAND_CONSTANTS = 4
+
+
+def band_value(constants, sd, disagreement, departure):
+    """The band (px) from its constants (alpha, beta, gamma, floor px): ``alpha`` standard deviations of
+    the corner's correction plus ``beta`` times the law's distance from the posterior mean, plus
+    ``gamma`` times its distance from the smooth form through its samples (:func:`smooth_form`), plus
+    the floor."""
+    alpha, beta, gamma, floor = constants
+    return alpha * sd + beta * disagreement + gamma * departure + floor
+
+
+def smooth_form(x, k1, k2, inverse=True):
+    """k1 and k2 as quadratics (lines from two samples) in 1/x, or in x for zoom positions, fitted to
+    the samples by least squares: where the law (through every sample) departs from them, the samples
+    bend, and interpolants part."""
+    x = np.asarray(x, np.float64)
+    degree, var = min(2, len(x) - 1), "1/f" if inverse else "f"
+    if degree < 1:
+        return lambda _: (float(k1[0]), float(k2[0]))
+    c1, c2 = poly(x, np.asarray(k1, np.float64), degree, var), poly(x, np.asarray(k2, np.float64), degree, var)
+    return lambda v: (c1(v), c2(v))
 
 
 @dataclass
 class Prior:
     """Mean and covariance (``factor @ factor.T``) of the normalised curves, and the band's calibration:
     ``bands``, per case of :data:`CASES` (how many samples a law has), the band's constants (alpha,
-    beta, floor relative to the half-diagonal)."""
+    beta, gamma, floor relative to the half-diagonal)."""
 
     mean: np.ndarray
     factor: np.ndarray
-    bands: dict = field(default_factory=lambda: {c: (1.0, 0.0, 0.0) for c in CASES})
+    bands: dict = field(default_factory=lambda: {c: (1.0, 0.0, 0.0, 0.0) for c in CASES})
     lenses: int = 0
     source: str = ""
 
     def constants(self, count):
-        """(alpha, beta, floor) of the band of a law from ``count`` samples: those of its case (fewer
+        """(alpha, beta, gamma, floor) of the band of a law from ``count`` samples: those of its case (fewer
         than the sparse cases: the fewest's; more: "all but one", the cross-validation's dense case)."""
         case = str(min(max(int(count), SPARSE_COUNTS[0]), SPARSE_COUNTS[-1] + 1))
         return self.bands[case if case in self.bands else "all but one"]
@@ -176,9 +196,10 @@ class Prior:
                     or not (np.all(np.isfinite(mean)) and np.all(np.isfinite(factor))):
                 raise ValueError("mean or factor of the wrong shape or not finite")
             bands = {str(c): tuple(float(v) for v in b) for c, b in d["bands"].items()}
-            if set(bands) != set(CASES) or not all(len(b) == 3 and all(map(math.isfinite, b)) and min(b) >= 0
-                                                   for b in bands.values()):
-                raise ValueError(f"band constants for the cases {list(CASES)} (three finite, >= 0, each) expected")
+            if set(bands) != set(CASES) or not all(len(b) == BAND_CONSTANTS and all(map(math.isfinite, b))
+                                                   and min(b) >= 0 for b in bands.values()):
+                raise ValueError(f"band constants for the cases {list(CASES)} ({BAND_CONSTANTS} finite, >= 0, "
+                                 f"each) expected")
             return cls(mean, factor, bands, int(d["lenses"]), str(d["source"]))
         except (AttributeError, KeyError, TypeError, ValueError) as exc:
             raise InputError(f"{where} is not a zoomcorr zoom prior ({exc})") from None
@@ -223,8 +244,9 @@ class Uncertainty:
     The band at a focal length is ``alpha`` posterior standard deviations of
     the corner's correction, plus ``beta`` times the law's distance there from
     the posterior mean (where the data and the prior disagree, the law is less
-    sure), plus ``floor``: three constants of the prior for the law's count of samples
-    (:meth:`Prior.constants`).
+    sure), plus ``gamma`` times its distance from the smooth form through the samples (where the
+    samples bend, interpolants part), plus ``floor``: four constants of the prior for the law's count
+    of samples (:meth:`Prior.constants`).
 
     Parameters
     ----------
@@ -260,13 +282,15 @@ class Uncertainty:
         self.mean, self.cov = self.prior.posterior(self.u, delta / self.scale, self.noise)
         self.grid_x = variable(np.linspace(0, 1, GRID), *self.span, inverse)
         self.sd_px = self.sd(self.cov)
-        self.disagreement_px = np.zeros(GRID)
+        self.disagreement_px, self.departure_px = np.zeros(GRID), np.zeros(GRID)
         if law is not None:
             mean = self.mean.reshape(len(RADII), GRID).T * self.scale
+            smooth = smooth_form(self.x, k1, k2, inverse)
             for i, xg in enumerate(self.grid_x):
                 m = law.held(xg)
                 k1m, k2m = coefficients(mean[i], frame_size)
                 self.disagreement_px[i] = law_error(m.k1, m.k2, k1m, k2m, frame_size)
+                self.departure_px[i] = law_error(m.k1, m.k2, *smooth(xg), frame_size)
 
     def sd(self, cov):
         """One posterior standard deviation of the corner's correction on the grid, px."""
@@ -274,14 +298,15 @@ class Uncertainty:
 
     def band_px(self, cov=None):
         """The band on the grid (px); with ``cov``, after the samples that leave that covariance (the
-        disagreement shrinks as the standard deviation does). The constants are those of the
+        disagreement and the departure shrink as the standard deviation does). The constants are those of the
         calibration's own count of samples, also after more: so that a sample never widens the band
         (the next count's constants would weigh the terms otherwise, and a second suggested shot
         could then seem to undo the first)."""
-        alpha, beta, floor = self.prior.constants(len(self.x))
+        alpha, beta, gamma, floor = self.prior.constants(len(self.x))
         sd = self.sd_px if cov is None else self.sd(cov)
         shrink = sd / np.maximum(self.sd_px, 1e-12)
-        return band_value((alpha, beta, floor * self.R), sd, self.disagreement_px * shrink)
+        return band_value((alpha, beta, gamma, floor * self.R), sd, self.disagreement_px * shrink,
+                          self.departure_px * shrink)
 
     def _on_grid(self, px):
         return ErrorBand(self.grid_x, px, self.frame_size, "1/f" if self.inverse else "f")
@@ -290,8 +315,9 @@ class Uncertainty:
         return self._on_grid(self.band_px())
 
     def terms(self, x):
-        """(standard deviation, disagreement) px at the law variable ``x``: the band's two variable terms."""
-        return tuple(self._on_grid(v).at(x) for v in (self.sd_px, self.disagreement_px))
+        """(standard deviation, disagreement, departure) px at the law variable ``x``: the band's three
+        variable terms."""
+        return tuple(self._on_grid(v).at(x) for v in (self.sd_px, self.disagreement_px, self.departure_px))
 
     def after(self, x, cov=None):
         """The covariance after one more sample at the law variable ``x`` (of the samples' median noise),
@@ -432,8 +458,8 @@ def cross_validate(lenses, prior_of, cases=CASES):
     """Held-out errors of the default law (``fit_zoom_law``) and the band's terms, lens by lens.
 
     ``lenses``: :func:`lensfun_zoom_lenses`'s tuples; ``prior_of(group)``: the prior that may judge a lens
-    of that group (learned without it). Returns rows (case, error, standard deviation, disagreement), px
-    at REFERENCE_FRAME: the band there is ``alpha * sd + beta * disagreement + floor``.
+    of that group (learned without it). Returns rows (case, error, standard deviation, disagreement,
+    departure), px at REFERENCE_FRAME: the band there is :func:`band_value` of the last three.
     """
     from .zoomfit import fit_zoom_law
 
@@ -460,25 +486,36 @@ def cross_validate(lenses, prior_of, cases=CASES):
 COVERAGE = 0.9
 
 
+#: The grids calibrate_band searches: alpha's (the smallest that covers is taken), beta's and gamma's,
+#: the floor's (px).
+ALPHAS = np.geomspace(0.05, 20, 121)
+WEIGHTS = np.concatenate([[0.0], np.geomspace(0.1, 10, 25)])
+FLOORS = np.arange(0.0, 0.51, 0.025)
+
+
 def calibrate_band(rows):
-    """Per case, (alpha, beta, floor px) of the band from :func:`cross_validate`'s rows: at least
+    """Per case, (alpha, beta, gamma, floor px) of the band from :func:`cross_validate`'s rows: at least
     COVERAGE of the case's held-out focal lengths covered, and the band as tight as that allows (its
     smallest median ratio to the true error). A law knows how many samples it has, so each count has
     its own constants: one set for all of them left the band 4x the error where 3x does. A row whose
     band terms are not finite (a degenerate held-out law) is left out."""
     out = {}
     for case in sorted({r[0] for r in rows}):
-        e, sd, dis = np.array([r[1:] for r in rows if r[0] == case and np.isfinite(r[2:]).all()]).T
+        e, sd, dis, dep = np.array([r[1:] for r in rows if r[0] == case and np.isfinite(r[2:]).all()]).T
+        k = math.ceil(COVERAGE * len(e))     # the rows the band must hold
         best = None
-        for floor in np.arange(0.0, 0.51, 0.025):
-            for beta in np.concatenate([[0.0], np.geomspace(0.1, 10, 25)]):
-                for alpha in np.geomspace(0.05, 20, 121):
-                    band = band_value((alpha, beta, floor), sd, dis)
-                    if np.mean(e <= band) >= COVERAGE:   # the smallest alpha that covers: larger ones widen
-                        ratio = float(np.median(band / np.maximum(e, 1e-3)))
-                        if best is None or ratio < best[0]:
-                            best = (ratio, float(alpha), float(beta), float(floor))
-                        break
+        for floor, beta, gamma in itertools.product(FLOORS, WEIGHTS, WEIGHTS):
+            rest = band_value((0.0, beta, gamma, floor), sd, dis, dep)
+            # the smallest alpha on the grid that covers k rows: larger ones only widen the band
+            need = np.sort((e - rest) / np.maximum(sd, 1e-12))[k - 1]
+            j = int(np.searchsorted(ALPHAS, need))
+            while j < len(ALPHAS) and np.sum(e <= ALPHAS[j] * sd + rest) < k:   # rounding at the edge
+                j += 1
+            if j == len(ALPHAS):
+                continue
+            ratio = float(np.median((ALPHAS[j] * sd + rest) / np.maximum(e, 1e-3)))
+            if best is None or ratio < best[0]:
+                best = (ratio, float(ALPHAS[j]), float(beta), float(gamma), float(floor))
         if best is None:
             raise InputError(f"no band calibration reaches the coverage for case {case}")
         out[case] = best[1:]
@@ -531,16 +568,17 @@ def main(argv=None):
     rows = cross_validate(lenses, prior_of)
     constants = calibrate_band(rows)
     R = half_diagonal(REFERENCE_FRAME)
-    scaled = [(c, e, band_value(constants[c], sd, dis)) for c, e, sd, dis in rows]
+    scaled = [(c, e, band_value(constants[c], *terms)) for c, e, *terms in rows]
     import importlib.metadata
-    prior = learn_prior(lenses, bands={c: (a, b, fl / R) for c, (a, b, fl) in constants.items()})
+    prior = learn_prior(lenses, bands={c: (a, b, g, fl / R) for c, (a, b, g, fl) in constants.items()})
     prior.source = (f"lensfun database (CC BY-SA 3.0): {prior.lenses} rectilinear zoom lenses with >= "
                     f"{MIN_PRIOR_SAMPLES} focal lengths shape it, of {len(lenses)} with >= 3 read; built by "
                     f"python -m zoomcorr.calib.zoomprior, zoomcorr {importlib.metadata.version('zoomcorr')}")
     d = prior.to_dict()
     d["validation"] = {"protocol": "10 folds by (maker, model); the default law (fit_zoom_law, kind auto); "
                                    "error and band px at 720x576",
-                       "constants": {c: {"alpha": a, "beta": b, "floor_px": fl} for c, (a, b, fl) in constants.items()},
+                       "constants": {c: {"alpha": a, "beta": b, "gamma": g, "floor_px": fl}
+                                     for c, (a, b, g, fl) in constants.items()},
                        "cases": band_summary(scaled)}
     with output_file(args.output, suffixes=(".json",)) as tmp:
         Path(tmp).write_text(json.dumps(d, separators=(",", ":")) + "\n")

@@ -126,6 +126,24 @@ def test_the_band_is_narrow_at_the_samples_and_wide_between_them(prior):
         assert zp.law_error(m.k1, m.k2, t.k1, t.k2, (720, 576)) <= band.at(x)
 
 
+def test_the_departure_term_follows_where_the_samples_bend(prior):
+    """The law's distance from the smooth form through its samples: none where the samples lie on a
+    line in 1/f (the spline is that line), px where one sample bends off it, the largest near it."""
+    f = np.geomspace(4, 40, 5)
+    k1 = -1e-7 + 1.2e-6 / f
+    c, z = np.full(5, 359.5), np.zeros(5)
+    straight = fit_zoom_law(f, k1, c, c, frame_size=(720, 576))
+    unc = zp.Uncertainty(f, k1, z, None, (720, 576), straight.focal_range_mm, straight, prior=prior)
+    assert unc.departure_px.max() < 1e-6
+    k1[2] += 2e-8
+    bent = fit_zoom_law(f, k1, c, c, frame_size=(720, 576))
+    unc = zp.Uncertainty(f, k1, z, None, (720, 576), bent.focal_range_mm, bent, prior=prior)
+    dep = unc.departure_px
+    assert dep.max() > 0.1
+    assert abs(np.log(unc.grid_x[np.argmax(dep)] / f[2])) < abs(np.log(f[1] / f[2]))
+    assert unc.terms(f[2])[2] == pytest.approx(dep.max(), rel=0.3)
+
+
 def test_the_suggested_focal_length_shrinks_the_worst_band(prior):
     focals = [4.1, 13.2, 50.0]
     _, unc = paper_uncertainty(focals, prior)
@@ -149,8 +167,7 @@ def test_cross_validation_and_the_band_calibration_on_a_few_lenses(prior):
     assert {r[0] for r in rows} == {"3", "all but one"} and all(np.isfinite(r[1]) for r in rows)
     constants = zp.calibrate_band(rows)
     assert set(constants) == {"3", "all but one"}
-    summary = zp.band_summary([(c, e, constants[c][0] * s + constants[c][1] * d + constants[c][2])
-                               for c, e, s, d in rows])
+    summary = zp.band_summary([(c, e, zp.band_value(constants[c], *terms)) for c, e, *terms in rows])
     assert all(v["coverage"] >= zp.COVERAGE for v in summary.values())
     parts = zp.folds(lenses, 4)
     assert sum(len(p) for p in parts) == 12 and not set.intersection(*parts)
@@ -212,7 +229,11 @@ def test_a_prior_without_band_constants_per_case_is_refused(tmp_path, prior):
     (tmp_path / "p.json").write_text(json.dumps(d))
     with pytest.raises(InputError, match="not a zoomcorr zoom prior"):
         zp.Prior.load(tmp_path / "p.json")
-    d["bands"] = {c: [1.0, 0.0, -0.1] for c in zp.CASES}
+    d["bands"] = {c: [1.0, 0.0, 0.0, -0.1] for c in zp.CASES}
     (tmp_path / "p.json").write_text(json.dumps(d))
-    with pytest.raises(InputError, match="three finite, >= 0"):
+    with pytest.raises(InputError, match="4 finite, >= 0"):
+        zp.Prior.load(tmp_path / "p.json")
+    d["bands"] = {c: [1.0, 0.0, 0.1] for c in zp.CASES}     # three, as a prior had before the departure
+    (tmp_path / "p.json").write_text(json.dumps(d))
+    with pytest.raises(InputError, match="4 finite, >= 0"):
         zp.Prior.load(tmp_path / "p.json")

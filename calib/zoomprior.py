@@ -21,8 +21,9 @@ each radius (``zoomcorr/data/zoom_prior.json``, built by
 ``python -m zoomcorr.calib.zoomprior``). The band a calibration prints
 (:class:`Uncertainty`) adds the posterior spread, the law's disagreement with
 the posterior mean, its departure from a smooth form through the samples and
-a floor, with four constants chosen by lens-level cross-validation when the prior is built, so that the band holds the true
-error at COVERAGE of held-out focal lengths; px of the calibration's frame.
+a floor, with four constants chosen by lens-level cross-validation when the
+prior is built, so that the band holds the true error at COVERAGE of held-out
+focal lengths; px of the calibration's frame.
 """
 
 from __future__ import annotations
@@ -161,8 +162,9 @@ class Prior:
     source: str = ""
 
     def constants(self, count):
-        """(alpha, beta, gamma, floor) of the band of a law from ``count`` samples: those of its case (fewer
-        than the sparse cases: the fewest's; more: "all but one", the cross-validation's dense case)."""
+        """(alpha, beta, gamma, floor) of the band of a law from ``count`` samples: those of its case
+        (fewer than the sparse cases: the fewest's; more: "all but one", the cross-validation's dense
+        case)."""
         case = str(min(max(int(count), SPARSE_COUNTS[0]), SPARSE_COUNTS[-1] + 1))
         return self.bands[case if case in self.bands else "all but one"]
 
@@ -298,8 +300,8 @@ class Uncertainty:
 
     def band_px(self, cov=None):
         """The band on the grid (px); with ``cov``, after the samples that leave that covariance (the
-        disagreement and the departure shrink as the standard deviation does). The constants are those of the
-        calibration's own count of samples, also after more: so that a sample never widens the band
+        disagreement and the departure shrink as the standard deviation does). The constants are those
+        of the calibration's own count of samples, also after more: so that a sample never widens the band
         (the next count's constants would weigh the terms otherwise, and a second suggested shot
         could then seem to undo the first)."""
         alpha, beta, gamma, floor = self.prior.constants(len(self.x))

@@ -163,7 +163,7 @@ def candidates(n, name, with_table, inverse=True):
 #: Up to this many samples 'auto' takes the spline for k1 and k2 where the law stays inside their range
 #: (leave-one-out on so few is itself noise); past it the spline leans to the form of smallest
 #: leave-one-out error (HALFWAY), which averages the samples' noise out where the spline would follow
-#: it. 5: with 6 given, lensfun's lenses came closer halfway than by the spline alone, with 4 or 5 not.
+#: it. 5: lensfun's lenses, all but one given, come closer so than with 6 (``perf/lensfun_bench.py``).
 SPLINE_MAX_SAMPLES = 5
 
 

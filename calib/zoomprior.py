@@ -138,14 +138,12 @@ def band_value(constants, sd, disagreement, departure):
 
 
 def smooth_form(x, k1, k2, inverse=True):
-    """k1 and k2 as quadratics (lines from two samples) in 1/x, or in x for zoom positions, fitted to
-    the samples by least squares: where the law (through every sample) departs from them, the samples
-    bend, and interpolants part."""
+    """k1 and k2 as quadratics (lines from two samples, constants from one) in 1/x, or in x for zoom
+    positions, fitted to the samples by least squares: where the law (through every sample) departs
+    from them, the samples bend, and interpolants part."""
     x = np.asarray(x, np.float64)
     degree, var = min(2, len(x) - 1), "1/f" if inverse else "f"
-    if degree < 1:
-        return lambda _: (float(k1[0]), float(k2[0]))
-    c1, c2 = poly(x, np.asarray(k1, np.float64), degree, var), poly(x, np.asarray(k2, np.float64), degree, var)
+    c1, c2 = (poly(x, np.asarray(v, np.float64), degree, var) for v in (k1, k2))
     return lambda v: (c1(v), c2(v))
 
 

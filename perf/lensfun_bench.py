@@ -9,7 +9,7 @@ to the others; "N given" (lenses with at least 6) gives the law only N of
 them, both ends and those nearest a geometric spacing (for three: the
 widest, the longest and the nearest their geometric mean), and predicts the
 rest. k1 and k2 are fitted with the same kind; ``auto`` is ``fit_zoom_law``'s
-default (the spline up to 6 samples, from 7 the spline halfway to
+default (the spline up to 5 samples, from 6 the spline halfway to
 ``loo_choice``), ``loo_choice`` the form of smallest leave-one-out error (the
 default before the spline). The error is measured against the lens itself:
 the largest difference over the frame between the radius the law's model

@@ -87,27 +87,43 @@ def find_chessboard(image, pattern=None):
     """
     gray = np.clip(to_gray_float(image), 0, 255).astype(np.uint8)
     h, w = gray.shape
-    if max(h, w) >= GATE_SIDE and not _seen_at_half_size(gray, pattern):
-        return None
-    # OpenCV's plain detection decides whether a board is there, and mostly finds the whole
-    # board; its CALIB_CB_ACCURACY detection places the corners better but now and then
-    # returns part of the board or mixes two columns on strongly distorted frames, so it runs
-    # only where the plain one found a board. A detection's lines (wrong ones pruned, see
-    # prune_lines) must be at least MIN_GRID_LINES in two directions, straight to
-    # GRID_MAX_RMS_PX under a first fit (a grid of thin lines can pass for a board, its
-    # crossings for corners, and come out torn); of the two, the straighter is kept, unless it
-    # has under half the other's lines. OpenCV's detector draws random numbers: seeded, one
-    # image always gives one answer.
+    # OpenCV's plain detection decides whether a board is there; its CALIB_CB_ACCURACY
+    # detection places the corners better. Each now and then returns part of the board (or
+    # mixes two columns on strongly distorted frames), so both run, and from GATE_SIDE up both
+    # on the frame at half size (on a frame without a board a full-size search costs several
+    # times as much for nothing, and the accurate one at full size takes five times the plain
+    # one's time; at half size it places the corners as well, the frame's noise averaged),
+    # with the plain one at full size as a third (it finds more of the board there). A
+    # detection's lines (wrong ones pruned, see prune_lines) must be at least MIN_GRID_LINES in
+    # two directions, straight to GRID_MAX_RMS_PX under a first fit (a grid of thin lines can
+    # pass for a board, its crossings for corners, and come out torn); the detection with the
+    # most lines is kept, the straightest of those with as many. OpenCV's detector draws
+    # random numbers: seeded, one image always gives one answer.
+    steps = [(gray, False), (gray, True)]
+    if max(h, w) >= GATE_SIDE:
+        half = _half_size(gray)
+        steps = [(half, False), (half, True), (gray, False)]
     found = []
-    for accurate in (False, True):
-        got = _detect(gray, pattern, accurate)
-        lines = _board_lines(*got, (h, w)) if got is not None else None
+    for n, (g, accurate) in enumerate(steps):
+        got = _detect(g, pattern, accurate)
+        lines = None if got is None else _board_lines(_to_frame(got[0], g.shape, (h, w)), *got[1:], (h, w))
         if lines is not None:
             found.append(lines)
-        elif not found:
+        elif n == 0:
             return None
-    most = max(g.lines for g in found)
-    return min((g for g in found if g.lines >= most / 2), key=lambda g: g.rms)
+    return max(found, key=lambda g: (g.lines, -g.rms))
+
+
+def _half_size(gray):
+    import cv2
+
+    return cv2.resize(gray, (gray.shape[1] // 2, gray.shape[0] // 2), interpolation=cv2.INTER_AREA)
+
+
+def _to_frame(corners, shape, frame):
+    """Corners found on an image of ``shape`` (an area-reduced copy of the frame, or the frame) in the
+    frame's pixels."""
+    return (np.asarray(corners, np.float64) + 0.5) * (frame[1] / shape[1], frame[0] / shape[0]) - 0.5
 
 
 def _detect(gray, pattern, accurate=False):
@@ -124,15 +140,6 @@ def _detect(gray, pattern, accurate=False):
         cols, rows = pattern
         ok, corners = cv2.findChessboardCornersSB(gray, (cols, rows), flags=flags)
     return (corners, rows, cols) if ok and min(rows, cols) >= MIN_LINE_POINTS else None
-
-
-def _seen_at_half_size(gray, pattern):
-    """Whether the plain detection finds a board on the frame at half size: on a frame without
-    one, the full-size search costs several times as much for nothing."""
-    import cv2
-
-    half = cv2.resize(gray, (gray.shape[1] // 2, gray.shape[0] // 2), interpolation=cv2.INTER_AREA)
-    return _detect(half, pattern) is not None
 
 
 def _board_lines(corners, rows, cols, shape):

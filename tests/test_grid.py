@@ -85,20 +85,53 @@ def test_estimate_by_corners_is_faster_and_as_good_as_by_edges(board_image):
     assert checkpoint_rmse(TRUE, a.model, W, H) < 0.3 and checkpoint_rmse(TRUE, b.model, W, H) < 0.3
 
 
-def test_large_frames_are_first_searched_at_half_size(monkeypatch):
-    """From GATE_SIDE up, a board must be seen at half size before the full-size search runs."""
+def test_large_frames_are_searched_at_half_size_first(monkeypatch):
+    """From GATE_SIDE up, the plain detection must see a board at half size before anything else runs;
+    then the accurate one runs at half size and the plain one at full size. Below it, both at full size."""
     import zoomcorr.calib.grid as grid_mod
 
     big = render_distorted(lambda x, y: chessboard(x, y, square=90, origin=(11, 7), angle_deg=1.5),
                            DivisionModel(-3e-7, 810.0, 590.0), 1600, 1200, supersample=1, noise=1.0)
     calls = []
-    real = grid_mod._seen_at_half_size
-    monkeypatch.setattr(grid_mod, "_seen_at_half_size", lambda g, p: calls.append(g.shape) or real(g, p))
+    real = grid_mod._detect
+    monkeypatch.setattr(grid_mod, "_detect", lambda g, p, accurate=False: calls.append((g.shape, accurate))
+                        or real(g, p, accurate))
     g = find_chessboard(big)
-    assert calls == [(1200, 1600)] and g is not None and g.lines >= 20
+    assert calls == [((600, 800), False), ((600, 800), True), ((1200, 1600), False)]
+    assert g is not None and g.lines >= 20
     rng = np.random.default_rng(1)
     texture = (rng.random((1200, 1600)) * 255).astype(np.uint8)
-    assert find_chessboard(texture) is None and len(calls) == 2
+    calls.clear()
+    assert find_chessboard(texture) is None and calls == [((600, 800), False)]
     small = render_distorted(lambda x, y: chessboard(x, y, square=50, origin=(7, 3), angle_deg=1.5),
                              DivisionModel(-1e-6, 400.0, 300.0), 800, 600, supersample=1, noise=1.0)
-    assert find_chessboard(small) is not None and len(calls) == 2   # under GATE_SIDE: no gate
+    calls.clear()
+    assert find_chessboard(small) is not None and calls == [((600, 800), False), ((600, 800), True)]
+
+
+def test_half_size_corners_land_on_the_full_size_ones_and_the_fullest_board_is_kept(monkeypatch):
+    """Corners found at half size, in the frame's pixels, are the full-size detection's (a wrong
+    scale or a half-pixel shift would show); of detections that differ, the one with the most lines
+    is kept."""
+    import zoomcorr.calib.grid as grid_mod
+
+    lens = DivisionModel(-3e-7, 810.0, 590.0)
+    big = render_distorted(lambda x, y: chessboard(x, y, square=90, origin=(11, 7), angle_deg=1.5), lens,
+                           1600, 1200, supersample=2, noise=1.0)
+    full = grid_mod._detect(big, None)
+    half = grid_mod._half_size(big)
+    got = grid_mod._detect(half, None, True)
+    a = grid_mod._to_frame(got[0], half.shape, big.shape).reshape(-1, 2)
+    b = np.asarray(full[0], np.float64).reshape(-1, 2)
+    d = np.hypot(*(a[:, None] - b[None]).transpose(2, 0, 1)).min(axis=1)
+    assert np.median(d) < 0.15
+    real = grid_mod._detect
+
+    def partial(g, p, accurate=False):   # every detection but the full-size one sees 5 x 5 corners
+        corners, rows, cols = real(g, p, accurate)
+        if g.shape == big.shape:
+            return corners, rows, cols
+        return np.asarray(corners).reshape(rows, cols, 1, 2)[:5, :5].reshape(-1, 1, 2), 5, 5
+    monkeypatch.setattr(grid_mod, "_detect", partial)
+    g = find_chessboard(big)
+    assert g.lines == grid_mod._board_lines(full[0], full[1], full[2], big.shape).lines > 10

@@ -22,7 +22,7 @@ from .edges import to_gray_float
 #: whole board it finds (CALIB_CB_LARGER).
 MIN_PATTERN = (4, 4)
 RNG_SEED = 20150
-#: Frames with a side this long are first searched at half size for a board.
+#: Frames with a side this long are searched for a board at half size first (see find_chessboard).
 GATE_SIDE = 1280
 #: A row or column of the grid is used as a line with at least this many corners.
 MIN_LINE_POINTS = 4

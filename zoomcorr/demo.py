@@ -37,7 +37,8 @@ FLIGHT_FRAMES = 96
 FLIGHT_FOCALS_MM = (3.6, 50.0)
 #: The templates: seven focal lengths even in log f over the flight's range (distortion changes fastest
 #: at the wide end, and the ends are calibrated rather than reached by the law). The paper's nine
-#: (``PAPER_TEMPLATE_FOCALS_MM``, 4.1-50 mm) left the law 0.28 px off over 3.6-50 mm; these, 0.09-0.18 px (README).
+#: (``PAPER_TEMPLATE_FOCALS_MM``, 4.1-50 mm) left the law 0.28 px off over 3.6-50 mm; these, 0.18 px
+#: (0.09 px before a chessboard's detection with the most lines was kept: README).
 TEMPLATE_FOCALS_MM = tuple(round(float(f), 2) for f in np.geomspace(*FLIGHT_FOCALS_MM, 7))
 
 

@@ -42,7 +42,7 @@ from ..host.errors import DomainError, InputError
 from ..host.model import DivisionModel
 from ..host.zoomkey import describe_range, from_law, spread, to_law
 from .confidence import _orientation_spread_deg
-from .edges import detect_edges
+from .edges import detect_edges, to_frame_px
 from .linefit import fit_lines
 from .metrics import after_difference, model_difference
 from .observe import _reduced
@@ -100,7 +100,7 @@ def edge_lines(edges, scale, model, index=0, x=0.0, config=DEFAULT_CONFIG, raw=F
         return FrameLines(index, x, np.zeros((0, 2)), np.zeros(0, int), 0)
     groups = group_points(edges, model.scaled(1 / sx, 1 / sy), config)
     sel = groups >= 0
-    pts = (edges.points[sel] + 0.5) * [sx, sy] - 0.5
+    pts = to_frame_px(edges.points[sel], sx, sy)
     grp = np.unique(groups[sel], return_inverse=True)[1].ravel() if sel.any() else np.zeros(0, int)
     out = model.undistort_points(pts) if len(pts) and not raw else pts
     return FrameLines(index, x, out, grp, int(grp.max()) + 1 if len(grp) else 0, pts)

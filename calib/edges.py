@@ -56,6 +56,20 @@ class Edges:
                      self.coherence[index], self.shape)
 
 
+def area_reduced(image, factor):
+    """``image`` reduced by the integer ``factor`` (area average, the size rounded down)."""
+    import cv2
+
+    h, w = image.shape[:2]
+    return cv2.resize(image, (w // factor, h // factor), interpolation=cv2.INTER_AREA)
+
+
+def to_frame_px(points, sx, sy):
+    """(x, y) px found on a copy of a frame resampled by ``1 / sx``, ``1 / sy``, in the frame's pixels:
+    pixel centres map as ``x + 0.5 = s (x' + 0.5)``."""
+    return (np.asarray(points, np.float64) + 0.5) * [sx, sy] - 0.5
+
+
 def to_gray_float(image):
     """A float32 gray image from a uint8/uint16/float image, gray or BGR(A)."""
     import cv2

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..host.errors import InputError
-from .edges import to_gray_float
+from .edges import area_reduced, to_frame_px, to_gray_float
 
 #: The smallest board looked for when the pattern size is not given: OpenCV grows it to the
 #: whole board it finds (CALIB_CB_LARGER).
@@ -91,9 +91,8 @@ def find_chessboard(image, pattern=None):
     # detection places the corners better. Each now and then returns part of the board (or
     # mixes two columns on strongly distorted frames), so both run, and from GATE_SIDE up both
     # on the frame at half size (on a frame without a board a full-size search costs several
-    # times as much for nothing, and the accurate one at full size takes five times the plain
-    # one's time; at half size it places the corners as well, the frame's noise averaged),
-    # with the plain one at full size as a third (it finds more of the board there). A
+    # times as much for nothing, and the accurate one at full size was most of a chessboard's
+    # estimate), with the plain one at full size as a third (it finds more of the board). A
     # detection's lines (wrong ones pruned, see prune_lines) must be at least MIN_GRID_LINES in
     # two directions, straight to GRID_MAX_RMS_PX under a first fit (a grid of thin lines can
     # pass for a board, its crossings for corners, and come out torn); the detection with the
@@ -101,29 +100,18 @@ def find_chessboard(image, pattern=None):
     # random numbers: seeded, one image always gives one answer.
     steps = [(gray, False), (gray, True)]
     if max(h, w) >= GATE_SIDE:
-        half = _half_size(gray)
+        half = area_reduced(gray, 2)
         steps = [(half, False), (half, True), (gray, False)]
     found = []
     for n, (g, accurate) in enumerate(steps):
         got = _detect(g, pattern, accurate)
-        lines = None if got is None else _board_lines(_to_frame(got[0], g.shape, (h, w)), *got[1:], (h, w))
+        lines = None if got is None else \
+            _board_lines(to_frame_px(got[0].reshape(-1, 2), w / g.shape[1], h / g.shape[0]), *got[1:], (h, w))
         if lines is not None:
             found.append(lines)
         elif n == 0:
             return None
     return max(found, key=lambda g: (g.lines, -g.rms))
-
-
-def _half_size(gray):
-    import cv2
-
-    return cv2.resize(gray, (gray.shape[1] // 2, gray.shape[0] // 2), interpolation=cv2.INTER_AREA)
-
-
-def _to_frame(corners, shape, frame):
-    """Corners found on an image of ``shape`` (an area-reduced copy of the frame, or the frame) in the
-    frame's pixels."""
-    return (np.asarray(corners, np.float64) + 0.5) * (frame[1] / shape[1], frame[0] / shape[0]) - 0.5
 
 
 def _detect(gray, pattern, accurate=False):

@@ -19,7 +19,7 @@ import numpy as np
 from ..host.errors import InputError
 from ..host.imageio import read_image
 from ..host.model import DivisionModel
-from .edges import Edges, detect_edges
+from .edges import Edges, area_reduced, detect_edges, to_frame_px
 from .grid import find_chessboard
 from .linefit import CENTRE_WINDOW, at_edge
 from .refine import group_points, refine, straightness_residuals
@@ -88,7 +88,7 @@ class Observation:
     def set_edge_groups(self, groups):
         """Points and lines from the corners (if any) and the edge points grouped as ``groups``."""
         sel = groups >= 0
-        pts = (self.edges.points[sel] + 0.5) * [self.sx, self.sy] - 0.5
+        pts = to_frame_px(self.edges.points[sel], self.sx, self.sy)
         grp = groups[sel]
         if self.corners is not None:
             cp, cg = self.corners
@@ -113,13 +113,8 @@ def _reduced(image):
     tolerance of the search were set at that size; at full 4K the percentile threshold falls into
     the sensor noise (and OpenCV's chessboard detector takes four times as long).
     """
-    import cv2
-
-    h0, w0 = image.shape[:2]
-    factor = -(-max(h0, w0) // MAX_SIDE)
-    if factor == 1:
-        return image, 1
-    return cv2.resize(image, (w0 // factor, h0 // factor), interpolation=cv2.INTER_AREA), factor
+    factor = -(-max(image.shape[:2]) // MAX_SIDE)
+    return (image, 1) if factor == 1 else (area_reduced(image, factor), factor)
 
 
 def search_edges(edges, centre="auto", config: SearchConfig = DEFAULT_CONFIG, engine=OpenCLVoteEngine,
@@ -183,7 +178,7 @@ def observe(image, name="", centre="auto", config: SearchConfig = DEFAULT_CONFIG
                     config=config)
     if grid is not None:
         o.pattern = grid.pattern
-        o.corners = ((grid.points + 0.5) * [sx, sy] - 0.5, grid.groups)
+        o.corners = (to_frame_px(grid.points, sx, sy), grid.groups)
         # the first fit's model (k1, the centre held) groups the edges; the fit itself comes later
         o.start = grid.model.scaled(sx, sy)
         o.regroup(o.start)

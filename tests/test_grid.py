@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from zoomcorr.calib.edges import area_reduced, to_frame_px
 from zoomcorr.calib.estimate import estimate
 from zoomcorr.calib.grid import (
     find_chessboard,
@@ -119,9 +120,9 @@ def test_half_size_corners_land_on_the_full_size_ones_and_the_fullest_board_is_k
     big = render_distorted(lambda x, y: chessboard(x, y, square=90, origin=(11, 7), angle_deg=1.5), lens,
                            1600, 1200, supersample=2, noise=1.0)
     full = grid_mod._detect(big, None)
-    half = grid_mod._half_size(big)
+    half = area_reduced(big, 2)
     got = grid_mod._detect(half, None, True)
-    a = grid_mod._to_frame(got[0], half.shape, big.shape).reshape(-1, 2)
+    a = to_frame_px(got[0].reshape(-1, 2), big.shape[1] / half.shape[1], big.shape[0] / half.shape[0])
     b = np.asarray(full[0], np.float64).reshape(-1, 2)
     d = np.hypot(*(a[:, None] - b[None]).transpose(2, 0, 1)).min(axis=1)
     assert np.median(d) < 0.15

@@ -35,10 +35,10 @@
  *     (most of a frame);
  *   - otherwise (the frame's border): clamped addresses, masked neighbours.
  * Each path computes what the twin, which has one path only, computes for
- * its lanes. In the block (all runs interior), BGR uint8 on AVX2 cuts the
- * neighbours of a run whose lanes lie on at most two source rows, within 8
- * pixels, out of 32-byte row segments instead of gathering them
- * (USE_SEGMENTS): the same bytes.
+ * its lanes. In the block (all runs interior), uint8 on AVX2 cuts the
+ * neighbours of a run out of 16-byte row segments, one per half run, where
+ * each half's lanes lie close together on at most two source rows, instead
+ * of gathering them (USE_SEGMENTS): the same bytes.
  *
  * Argument order: source (pointer, row step, width, height), destination
  * (pointer, row step, width, height), the radial table, then per-frame
@@ -231,60 +231,72 @@ typedef ulong __attribute__((aligned(1))) zc_ulong_u;
         (lo_) = __builtin_convertvector(w_, VU); (hi_) = __builtin_convertvector(w_ >> (VL)32, VU); } while (0)
 #endif
 
-/* BGR on AVX2: a run's neighbour pairs cut from whole rows of the source. Where
- * the run's lanes lie on two rows (iy - base in {0, 1}) and within 8 pixels of
- * its first lane in x, the three rows from base are read as 32-byte segments
- * at the first lane's pixel, and each lane's 8 bytes are cut out of them (two
- * dword permutes and variable shifts): the same words as WORDS64 reads, with
- * no gather (slow on AMD Zen 3). SEGMENT_X_OK and segment_words() say whether
- * a run qualifies; segment_words() gives both rows' words, as WORDS64 does. */
+/* AVX2, runs of 8: lane k of PERMD(v, i) is lane i.sk of v (the dword permute across the 8
+ * lanes), for the radial table below. */
 #if ZC_GATHER_ISA == 256 && RUN == 8
-/* AVX2's dword permute across the 8 lanes: lane k of PERMD(v, i) is lane i.sk of v */
 #define USE_PERMD 1
 typedef int zc_v8si_s __attribute__((vector_size(32)));
 #define V8SI(v) __builtin_bit_cast(zc_v8si_s, (v))
 #define PERMD(v, i) __builtin_bit_cast(VU, __builtin_ia32_permvarsi256(V8SI(v), V8SI(i)))
-/* shifts by 0..32 bits (32 gives 0, where OpenCL's << and >> take the count modulo 32) */
-#define SRLV(v, n) __builtin_bit_cast(VU, __builtin_ia32_psrlv8si(V8SI(v), V8SI(n)))
-#define SLLV(v, n) __builtin_bit_cast(VU, __builtin_ia32_psllv8si(V8SI(v), V8SI(n)))
 #else
 #define USE_PERMD 0
 #endif
-#if USE_WORDS && CN == 3 && USE_PERMD
+
+/* uint8 on AVX2, runs of 8: a run's neighbour words cut from row segments instead of gathered
+ * (gathers are slow on AMD Zen 3). Each half of the run (lanes 0-3, 4-7) reads 16 bytes of a
+ * row at its first lane's pixel, the two halves in one 32-byte vector, and one in-lane byte
+ * shuffle (vpshufb) picks every lane's 4-byte word out of it; the second word of BGR and BGRA
+ * (a pixel pair is 8 bytes) comes the same way from the 16 bytes 4 further on. A run qualifies
+ * (segment_words() returns 1) where in each half the lanes lie at most 12 bytes right of the
+ * half's first lane (BGR: 4 pixels within 5 source pixels, so a correction that magnifies
+ * qualifies, and one that shrinks by up to 5/4) and on two rows from the half's upper row;
+ * elsewhere the words are gathered (WORDS32, WORDS64). The same bytes either way. */
+#if USE_WORDS && USE_PERMD
 #define USE_SEGMENTS 1
-#define SEGMENT_OFF(ix) (((ix) - (VI)(ix).s0) * (VI)CN)
-/* Every lane interior: its rows are < h - 2, so 32 bytes from the first lane in rows base to
- * base + 2 stay in the buffer wherever a row holds 32 bytes (src_w * CN >= 32). */
-#define SEGMENT_X_OK(ix, src_w) (((src_w) * CN >= 32) & LANES_AND(SEGMENT_OFF(ix) >= (VI)0 \
-                                                              & SEGMENT_OFF(ix) <= (VI)(32 - 8)))
-/* the 8 bytes at byte offset off (0 to 24) of each lane in the 32 bytes of seg, as words lo, hi */
-#define SEGMENT_CUT(seg, d, sh, back, lo, hi) do { \
-        const VU w0_ = PERMD(seg, d), w1_ = PERMD(seg, (d) + (VI)1), w2_ = PERMD(seg, (d) + (VI)2); \
-        (lo) = SRLV(w0_, sh) | SLLV(w1_, back); (hi) = SRLV(w1_, sh) | SLLV(w2_, back); } while (0)
-/* Both rows' words of a run whose lanes all lie in x within a segment (SEGMENT_X_OK): where they
- * lie on rows iy.s0 (most runs) or on two rows from base (iy - base in {0, 1}); returns 0 elsewhere. */
+typedef char zc_v32qi_s __attribute__((vector_size(32)));
+typedef uchar zc_uchar32_s __attribute__((ext_vector_type(32)));
+typedef uchar16 __attribute__((aligned(1))) zc_uchar16_u;
+/* the 16 bytes at pa (lanes 0-3) and at pb (lanes 4-7) */
+#define HALF_ROWS(pa, pb) __builtin_shufflevector(*(__global const zc_uchar16_u *)(pa), \
+        *(__global const zc_uchar16_u *)(pb), 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, \
+        16, 17, 18, 19, 20, 21, 22, 23, 24, 25, 26, 27, 28, 29, 30, 31)
+#define PSHUFB(r, ctrl) __builtin_bit_cast(VU, __builtin_ia32_pshufb256(__builtin_bit_cast(zc_v32qi_s, (r)), \
+        __builtin_bit_cast(zc_v32qi_s, (ctrl))))
+/* a row's words at rows pa, pb: the first (lo) and, for CN > 1, the second (hi) of each lane */
+#if CN == 1
+#define SEGMENT_CUT(pa, pb, ctrl, lo, hi) do { (lo) = PSHUFB(HALF_ROWS(pa, pb), ctrl); (hi) = (lo); } while (0)
+#else
+#define SEGMENT_CUT(pa, pb, ctrl, lo, hi) do { (lo) = PSHUFB(HALF_ROWS(pa, pb), ctrl); \
+        (hi) = PSHUFB(HALF_ROWS((pa) + 4, (pb) + 4), ctrl); } while (0)
+#endif
+/* Rows of 16 bytes and more only (src_w * CN >= 16). Every lane interior (rows < h - 2), so the
+ * rows read, up to the upper row + 2 < h - 1, each have a row after them, and 20 bytes from a
+ * pixel left of a row's last stay in the buffer. words: upper row lo, hi, lower row lo, hi. */
 INLINE int segment_words(__global const uchar *src, int src_step, const VI *ix, const VI *iy, VU *words)
 {
-    const VI off = SEGMENT_OFF(*ix), d = off >> (VI)2;
-    const VU sh = AS_U((off & (VI)3) << (VI)3), back = (VU)32 - sh;
-    if (LANES_AND(*iy == (VI)(*iy).s0)) {
-        __global const uchar *p = src + (size_t)(*iy).s0 * src_step + (size_t)(*ix).s0 * CN;
-        const VU r0 = *(__global vu_unaligned_c *)p, r1 = *(__global vu_unaligned_c *)(p + src_step);
-        SEGMENT_CUT(r0, d, sh, back, words[0], words[1]);
-        SEGMENT_CUT(r1, d, sh, back, words[2], words[3]);
+    const VI off = (*ix - __builtin_shufflevector(*ix, *ix, 0, 0, 0, 0, 4, 4, 4, 4)) * (VI)CN;
+    const VI first = __builtin_shufflevector(*iy, *iy, 0, 0, 0, 0, 4, 4, 4, 4);
+    const VI last = __builtin_shufflevector(*iy, *iy, 3, 3, 3, 3, 7, 7, 7, 7);
+    const VI base = first < last ? first : last;
+    const VI lower = *iy != base;
+    if (!LANES_AND((off >= (VI)0) & (off <= (VI)12) & (((*iy - base) & (VI)~1) == (VI)0)))
+        return 0;
+    /* lane k's byte j (of 4) is byte off_k + j of its half */
+    const VU ctrl = AS_U(off) * (VU)0x01010101u + (VU)0x03020100u;
+    __global const uchar *pa = src + (size_t)base.s0 * src_step + (size_t)(*ix).s0 * CN;
+    __global const uchar *pb = src + (size_t)base.s4 * src_step + (size_t)(*ix).s4 * CN;
+    VU a[4];
+    SEGMENT_CUT(pa, pb, ctrl, a[0], a[1]);
+    SEGMENT_CUT(pa + src_step, pb + src_step, ctrl, a[2], a[3]);
+    if (!LANES_OR(lower)) {
+        words[0] = a[0];
+        words[1] = a[1];
+        words[2] = a[2];
+        words[3] = a[3];
         return 1;
     }
-    const int base = (*iy).s0 < (*iy).s7 ? (*iy).s0 : (*iy).s7;
-    const VI lower = *iy != (VI)base;
-    if (!LANES_AND(((*iy - (VI)base) & (VI)~1) == (VI)0))
-        return 0;
-    __global const uchar *p = src + (size_t)base * src_step + (size_t)(*ix).s0 * CN;
-    const VU r0 = *(__global vu_unaligned_c *)p, r1 = *(__global vu_unaligned_c *)(p + src_step);
-    const VU r2 = *(__global vu_unaligned_c *)(p + 2 * (size_t)src_step);
-    VU a[4], b[2];
-    SEGMENT_CUT(r0, d, sh, back, a[0], a[1]);
-    SEGMENT_CUT(r1, d, sh, back, a[2], a[3]);
-    SEGMENT_CUT(r2, d, sh, back, b[0], b[1]);
+    VU b[2];
+    SEGMENT_CUT(pa + 2 * (size_t)src_step, pb + 2 * (size_t)src_step, ctrl, b[0], b[1]);
     words[0] = lower ? a[2] : a[0];
     words[1] = lower ? a[3] : a[1];
     words[2] = lower ? b[0] : a[2];
@@ -293,6 +305,10 @@ INLINE int segment_words(__global const uchar *src, int src_step, const VI *ix, 
 }
 #else
 #define USE_SEGMENTS 0
+INLINE int segment_words(__global const uchar *src, int src_step, const VI *ix, const VI *iy, VU *words)
+{
+    return 0;
+}
 #endif
 
 /* Integer results: round to nearest, ties to even. For 0 <= v < 2^22, v +
@@ -493,34 +509,30 @@ INLINE void sample_interior(const run_source *s, const VI *use_, __global const 
     const VF w10 = ((VF)1.f - ax) * ay, w11 = ax * ay;
     const VI a00 = iy * (VI)src_step + ix * (VI)CN;
 #if USE_WORDS
-    /* 32-bit words from each neighbour's first byte: rows < h - 1 keep them in the buffer */
+    /* Each row's neighbour pair as 32-bit words from the left neighbour's first byte (rows < h - 1
+     * keep them in the buffer): gray one word (bytes 0, 1), BGR and BGRA two (lo: bytes 0-3 of the
+     * pair, hi: 4-7). w: the upper row's lo, hi, the lower row's lo, hi. */
+    VU w[4];
+    if (use_ || src_w * CN < 16 || !segment_words(src, src_step, &ix, &iy, w)) {
 #if CN == 1
-    /* both horizontal neighbours from one word */
-    const VU top = WORDS32(src, a00), bot = WORDS32(src, a00 + (VI)src_step);
-    const VF v = w00 * BYTE_F(top, 0) + w01 * BYTE_F(top, 1) + w10 * BYTE_F(bot, 0) + w11 * BYTE_F(bot, 1);
+        w[0] = w[1] = WORDS32(src, a00);
+        w[2] = w[3] = WORDS32(src, a00 + (VI)src_step);
+#else
+        WORDS64(src, a00, w[0], w[1]);
+        WORDS64(src, a00 + (VI)src_step, w[2], w[3]);
+#endif
+    }
+#if CN == 1
+    const VF v = w00 * BYTE_F(w[0], 0) + w01 * BYTE_F(w[0], 1) + w10 * BYTE_F(w[2], 0) + w11 * BYTE_F(w[2], 1);
     STORE_PLANE(out, 0, TO_PIXELS(use ? v : (VF)fill.x), count);
 #else
-    /* each row's neighbour pair from one 8-byte read: byte c of the left pixel, CN + c of the right */
-    VU lo0, hi0, lo1, hi1;
-#if USE_SEGMENTS
-    VU words[4];
-    if (!use_ && SEGMENT_X_OK(ix, src_w) && segment_words(src, src_step, &ix, &iy, words)) {
-        lo0 = words[0];
-        hi0 = words[1];
-        lo1 = words[2];
-        hi1 = words[3];
-    } else
-#endif
-    {
-        WORDS64(src, a00, lo0, hi0);
-        WORDS64(src, a00 + (VI)src_step, lo1, hi1);
-    }
+    /* byte c of the left pixel, CN + c of the right */
 #define BYTE8_F(lo, hi, i) ((i) < 4 ? BYTE_F(lo, i) : BYTE_F(hi, (i) - 4))
     VU bits[CN];   /* per channel: the result in each word's low byte */
 #pragma unroll
     for (int c = 0; c < CN; ++c)
-        bits[c] = ROUND_BITS(use ? w00 * BYTE8_F(lo0, hi0, c) + w01 * BYTE8_F(lo0, hi0, CN + c)
-                                   + w10 * BYTE8_F(lo1, hi1, c) + w11 * BYTE8_F(lo1, hi1, CN + c)
+        bits[c] = ROUND_BITS(use ? w00 * BYTE8_F(w[0], w[1], c) + w01 * BYTE8_F(w[0], w[1], CN + c)
+                                   + w10 * BYTE8_F(w[2], w[3], c) + w11 * BYTE8_F(w[2], w[3], CN + c)
                                  : (VF)FILL_C(c));
     store_packed(out, bits, count);
 #endif

@@ -277,18 +277,21 @@ def test_paths_agree_exactly_between_load_modes(monkeypatch):
 
 
 
-@pytest.mark.parametrize("shape", [(64, 10, 3), (64, 11, 3), (96, 203, 3)], ids=["10-wide", "11-wide", "wide"])
+@pytest.mark.parametrize("shape", [(64, 5, 3), (64, 6, 3), (96, 203, 3), (96, 203), (96, 203, 4)],
+                         ids=["5-wide", "6-wide", "bgr", "gray", "bgra"])
 @pytest.mark.parametrize("fit", ["same", "full"])
-def test_bgr_row_segments_match_twin(shape, fit):
-    """uint8 BGR on AVX2 cuts a run's neighbours out of 32-byte row segments where its lanes
-    lie on one row pair or two, within 8 pixels, and gathers elsewhere: rows that curve across
-    source rows (strong barrel, off centre), runs wider than 8 pixels (the full canvas of a
-    pincushion), a frame too narrow for a segment (10 px) and one just wide enough (11 px).
-    Every shape the tuner may time agrees with the twin."""
+def test_row_segments_match_twin(shape, fit):
+    """uint8 on AVX2 cuts a run's neighbour words out of 16-byte row segments, one per half run,
+    where each half's lanes lie on one row pair or two and within 12 bytes of its first lane, and
+    gathers elsewhere: rows that curve across source rows (strong barrel, off centre), halves
+    wider than that (a pincushion's magnified edges), a BGR frame too narrow for a segment (5 px,
+    15 bytes a row) and one just wide enough (6 px). Every shape the tuner may time agrees with
+    the twin."""
     frame = textured(shape, np.uint8, seed=7)
+    fill = [4, 5, 6, 7][:shape[2] if len(shape) == 3 else 1]
     _, queue = default_context()
     for config in KernelConfig.candidates(queue.device, np.uint8):
-        corr = Corrector(shape, np.uint8, fit=fit, fill=[4, 5, 6], config=config)
+        corr = Corrector(shape, np.uint8, fit=fit, fill=fill, config=config)
         for frac, shift in [(-0.9 if fit == "same" else -0.5, (0.4, 0.3)), (-0.3, (0.0, 0.0)), (0.8, (1.0, -2.0))]:
             m = model_for(shape, frac, shift)
             want = undistort_reference(frame, m, corr.geometry(m), fill=corr.fill)

@@ -46,6 +46,7 @@ class OpenCLBackend(Backend):
 
     def __init__(self, height, width, channels, dtype, *, context=None, queue=None, config=None, tune=False):
         import pyopencl as cl
+        from pyopencl import cltypes
 
         super().__init__(height, width, channels, dtype)
         if context is None:
@@ -62,17 +63,20 @@ class OpenCLBackend(Backend):
             raise InputError(f"config must be a KernelConfig, got {type(self.config).__name__}")
         self._build_info = None
         self.program = build_program(context, self.config.source, self.config.defines(dtype, channels))
-        # Kernel objects are kept: each `program.name` lookup makes a new one.
+        # Kernel objects are kept: each `program.name` lookup makes a new one. Every scalar's type
+        # is declared, the fill's too: pyopencl packs declared ones quickly, and sets an undeclared
+        # one through a generic path that cost about 15 us a launch.
         image_args = [None, np.int32, np.int32, np.int32, None, np.int32, np.int32, np.int32]
         self._k_frame = cl.Kernel(self.program, "undistort")
-        self._k_frame.set_scalar_arg_dtypes(image_args + [None] + [np.float32] * len(FRAME_PARAMS) + [None])
+        self._k_frame.set_scalar_arg_dtypes(image_args + [None] + [np.float32] * len(FRAME_PARAMS) + [cltypes.float4])
         self._k_batch = cl.Kernel(self.program, "undistort_batch")
-        self._k_batch.set_scalar_arg_dtypes(image_args + [np.int32, np.int32, None, None, None])
+        self._k_batch.set_scalar_arg_dtypes(image_args + [np.int32, np.int32, None, None, cltypes.float4])
         # the radial table of a k2 = 0 frame is never read
         self._no_table = cl.Buffer(context, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR,
                                    hostbuf=np.zeros(RADIAL_N, np.float32))
         self._frame_elems = height * width * channels
         self._buffers = {}
+        self._fill = (None, None)
         # CPU devices (PoCL) share the host's memory: frames are used in place there
         dev = self.queue.device
         self._host_memory = bool(dev.type & cl.device_type.CPU) and os.environ.get("ZOOMCORR_ZERO_COPY", "1") != "0"
@@ -134,6 +138,15 @@ class OpenCLBackend(Backend):
         cl.enqueue_copy(self.queue, buf, array, is_blocking=True)
         return buf
 
+    def _float4(self, fill4):
+        """The fill's four values as one OpenCL ``float4`` scalar (the last one is kept)."""
+        key = fill4.tobytes()
+        if self._fill[0] != key:
+            from pyopencl import cltypes
+
+            self._fill = (key, np.frombuffer(key, np.float32).view(cltypes.float4)[0])
+        return self._fill[1]
+
     def _global_size(self, geometry, n=None):
         lx, ly = self.config.local_size
         # each work-item writes config.item_pixels consecutive pixels of a row
@@ -142,10 +155,10 @@ class OpenCLBackend(Backend):
 
     def frame(self, frame, result, on_device, geometry, params, table, fill4):
         radial = self._no_table if table is None else self._small_buffer("radial", table)
-        return self._launch(frame, result, on_device, geometry, [radial, *params, fill4])
+        return self._launch(frame, result, on_device, geometry, [radial, *params, self._float4(fill4)])
 
     def batch(self, frames, result, on_device, geometry, params, tables, fill4):
-        scalars = [self._small_buffer("tables", tables), self._small_buffer("params", params), fill4]
+        scalars = [self._small_buffer("tables", tables), self._small_buffer("params", params), self._float4(fill4)]
         return self._launch(frames, result, on_device, geometry, scalars, len(params))
 
     def _launch(self, frames, result, on_device, geometry, scalars, n=None):

@@ -248,13 +248,12 @@ typedef int zc_v8si_s __attribute__((vector_size(32)));
  * shuffle (vpshufb) picks every lane's 4-byte word out of it; the second word of BGR and BGRA
  * (a pixel pair is 8 bytes) comes the same way from the 16 bytes 4 further on. A run qualifies
  * (segment_words() returns 1) where in each half the lanes lie at most 12 bytes right of the
- * half's first lane (BGR: 4 pixels within 5 source pixels, so a correction that magnifies
- * qualifies, and one that shrinks by up to 5/4) and on two rows from the half's upper row;
- * elsewhere the words are gathered (WORDS32, WORDS64). The same bytes either way. */
+ * half's first lane (up to 4/3 source pixels per output pixel for BGR, 1 for BGRA, 4 for gray)
+ * and on two rows from the half's upper row; elsewhere the words are gathered (WORDS32,
+ * WORDS64). The same bytes either way. */
 #if USE_WORDS && USE_PERMD
 #define USE_SEGMENTS 1
 typedef char zc_v32qi_s __attribute__((vector_size(32)));
-typedef uchar zc_uchar32_s __attribute__((ext_vector_type(32)));
 typedef uchar16 __attribute__((aligned(1))) zc_uchar16_u;
 /* the 16 bytes at pa (lanes 0-3) and at pb (lanes 4-7) */
 #define HALF_ROWS(pa, pb) __builtin_shufflevector(*(__global const zc_uchar16_u *)(pa), \
@@ -269,9 +268,10 @@ typedef uchar16 __attribute__((aligned(1))) zc_uchar16_u;
 #define SEGMENT_CUT(pa, pb, ctrl, lo, hi) do { (lo) = PSHUFB(HALF_ROWS(pa, pb), ctrl); \
         (hi) = PSHUFB(HALF_ROWS((pa) + 4, (pb) + 4), ctrl); } while (0)
 #endif
-/* Rows of 16 bytes and more only (src_w * CN >= 16). Every lane interior (rows < h - 2), so the
- * rows read, up to the upper row + 2 < h - 1, each have a row after them, and 20 bytes from a
- * pixel left of a row's last stay in the buffer. words: upper row lo, hi, lower row lo, hi. */
+/* For rows of 16 bytes and more (src_w * CN >= 16) and every lane interior (rows < h - 2): each
+ * row read (the upper one and the next, and the one after where a lane lies on the next) has a
+ * row after it, which holds what the up to 20 bytes read from a pixel left of the row's last
+ * run past its end. words: the upper row's lo, hi, the lower row's lo, hi. */
 INLINE int segment_words(__global const uchar *src, int src_step, const VI *ix, const VI *iy, VU *words)
 {
     const VI off = (*ix - __builtin_shufflevector(*ix, *ix, 0, 0, 0, 0, 4, 4, 4, 4)) * (VI)CN;

@@ -46,7 +46,8 @@ class Corrector:
     fill : float or sequence of float
         Value of output pixels with no source, for all channels or per channel.
     context, queue : pyopencl.Context, pyopencl.CommandQueue, optional
-        Where to run; by default the device :func:`~zoomcorr.host.device.choose_device`
+        Where to run (the queue in order, pyopencl's default: a launch follows the copies
+        before it without waiting for them); by default the device :func:`~zoomcorr.host.device.choose_device`
         picks (a GPU if present, else PoCL; ``ZOOMCORR_DEVICE`` overrides).
     config : KernelConfig, optional
         How to build and launch the OpenCL kernel; by default

@@ -51,6 +51,13 @@ def inverse_radial_scale(k1, ru2):
         return np.where(disc >= 0.0, 2.0 / (1.0 + np.sqrt(np.maximum(disc, 0.0))), np.nan)
 
 
+def _evenly(stop, n):
+    """``np.linspace(0, stop, n)``, the same numbers, without its overhead."""
+    x = np.arange(n, dtype=np.float64) * (stop / (n - 1))
+    x[-1] = stop
+    return x
+
+
 def _first_positive_root(c0, c1, c2):
     """Smallest u > 0 with c0 + c1 u + c2 u^2 = 0 (inf if none); c0 > 0."""
     if c2 == 0:
@@ -397,15 +404,21 @@ class DivisionModel:
         if pole:  # near a pole the corrected radius runs away: stop where D = 1/16 (a 16x magnification)
             r_top = min(r_top, math.sqrt(_first_positive_root(1.0 - 1.0 / MAX_TABLE_MAGNIFICATION, self.k1, self.k2)))
         ru_top = r_top / self.denominator(r_top * r_top)
-        ru2 = np.linspace(0.0, ru_top * ru_top, n)
-        # r_d at the nodes: the forward map sampled densely and inverted by
-        # interpolation (it grows with r_d up to r_top), then Newton steps
-        rd_grid = np.linspace(0.0, r_top, 2 * n)
-        rd = np.interp(np.sqrt(ru2), rd_grid / self.denominator(rd_grid * rd_grid), rd_grid)
+        ru2 = _evenly(ru_top * ru_top, n)
         ru = np.sqrt(ru2)
+        # r_d at the nodes: the forward map sampled densely and inverted by
+        # interpolation (it grows with r_d up to r_top), then Newton steps.
+        # A table is made for every frame whose zoom moves: the steps are
+        # written out (the denominator once, no np.clip), the same numbers as
+        # denominator() and radial_stretch() give, in a third of the time.
+        rd_grid = _evenly(r_top, 2 * n)
+        rd = np.interp(ru, rd_grid / self.denominator(rd_grid * rd_grid), rd_grid)
+        k1, k2 = self.k1, self.k2
         for _ in range(3):
             r2 = rd * rd
-            rd = np.clip(rd - (rd / self.denominator(r2) - ru) / self.radial_stretch(r2), 0.0, r_top)
+            den = 1.0 + k1 * r2 + k2 * r2 * r2
+            stretch = (1.0 - k1 * r2 - 3.0 * k2 * r2 * r2) / den ** 2
+            rd = np.minimum(np.maximum(rd - (rd / den - ru) / stretch, 0.0), r_top)
         s = np.ones(n)
         s[1:] = rd[1:] / ru[1:]
         table = (s - 1.0).astype(np.float32)

@@ -413,3 +413,32 @@ def test_frame_params_order_matches_the_kernel():
         sig = src[src.index("__kernel void undistort("):src.index("{", src.index("__kernel void undistort("))]
         args = [a.split()[-1] for a in sig.split("radial,")[1].split(",") if a.strip().startswith("real_t")]
         assert tuple(args) == FRAME_PARAMS, (name, args)
+
+
+def test_k2_frames_queued_back_to_back_each_read_their_own_table():
+    """Device frames return without waiting, and each k2 frame's radial table is copied into one reused
+    buffer without waiting: in the in-order queue each launch still reads its own frame's table."""
+    shape = (48, 80, 3)
+    frame = textured(shape, np.uint8, seed=3)
+    ctx, queue = default_context()
+    corr = Corrector(shape, np.uint8, context=ctx, queue=queue)
+    models = [model_k1k2(shape, a, b, (1.5, -0.5)) for a, b in [(-0.5, 0.2), (0.4, -0.3), (-0.3, -0.2),
+                                                               (0.1, 0.15), (-0.5, 0.2), (0.4, -0.3)]]
+    dev = cla.to_device(queue, frame)
+    outs = [corr(dev, m) for m in models]        # no wait between them
+    for m, out in zip(models, outs):
+        assert_close(out.get(), undistort_reference(frame, m), np.uint8, f"queued {m}")
+
+
+def test_out_of_order_queue_is_refused():
+    import pyopencl as cl
+
+    from zoomcorr import InputError
+
+    ctx, _ = default_context()
+    try:
+        queue = cl.CommandQueue(ctx, properties=cl.command_queue_properties.OUT_OF_ORDER_EXEC_MODE_ENABLE)
+    except cl.Error as exc:
+        pytest.skip(f"the device has no out-of-order queues: {exc}")
+    with pytest.raises(InputError, match="in order"):
+        Corrector((20, 30), np.uint8, context=ctx, queue=queue)

@@ -54,6 +54,9 @@ class OpenCLBackend(Backend):
             queue = queue or default_queue
         self.context = context
         self.queue = queue or cl.CommandQueue(context)
+        if self.queue.properties & cl.command_queue_properties.OUT_OF_ORDER_EXEC_MODE_ENABLE:
+            raise InputError("the Corrector's queue must run its commands in order (a launch follows the copies "
+                             "before it), got one with OUT_OF_ORDER_EXEC_MODE_ENABLE")
         if tune and config is None:
             from ..tuner import ensure_tuned
 
@@ -131,11 +134,12 @@ class OpenCLBackend(Backend):
         return buf
 
     def _small_buffer(self, key, array):
-        """A reused device buffer holding ``array`` (copied, blocking: it is small)."""
+        """A reused device buffer holding ``array``: copied without waiting (the queue is in order, so
+        the launch after it reads the copy; pyopencl keeps ``array`` alive until the copy is done)."""
         import pyopencl as cl
 
         buf = self._buffer(key, array.nbytes, cl.mem_flags.READ_ONLY)
-        cl.enqueue_copy(self.queue, buf, array, is_blocking=True)
+        cl.enqueue_copy(self.queue, buf, array, is_blocking=False)
         return buf
 
     def _float4(self, fill4):

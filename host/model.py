@@ -134,9 +134,11 @@ class DivisionModel:
         """``D = 1 + k1 r^2 + k2 r^4`` for squared distorted radii ``r2`` (for k2 = 0: ``1 + k1 r^2``)."""
         return 1.0 + self.k1 * r2 + self.k2 * r2 * r2
 
-    def radial_stretch(self, r2):
-        """``d r_u / d r_d = (1 - k1 r^2 - 3 k2 r^4) / D^2``, the map's stretch along the radius."""
-        return (1.0 - self.k1 * r2 - 3.0 * self.k2 * r2 * r2) / self.denominator(r2) ** 2
+    def radial_stretch(self, r2, den=None):
+        """``d r_u / d r_d = (1 - k1 r^2 - 3 k2 r^4) / D^2``, the map's stretch along the radius
+        (``den``: :meth:`denominator` of ``r2`` where the caller has it)."""
+        den = self.denominator(r2) if den is None else den
+        return (1.0 - self.k1 * r2 - 3.0 * self.k2 * r2 * r2) / den ** 2
 
     def _limits(self):
         """(r_lim, pole): :meth:`radial_limit` and whether the pole (D = 0) sets it."""
@@ -408,17 +410,14 @@ class DivisionModel:
         ru = np.sqrt(ru2)
         # r_d at the nodes: the forward map sampled densely and inverted by
         # interpolation (it grows with r_d up to r_top), then Newton steps.
-        # A table is made for every frame whose zoom moves: the steps are
-        # written out (the denominator once, no np.clip), the same numbers as
-        # denominator() and radial_stretch() give, in a third of the time.
+        # A table is made for every frame whose zoom moves: each step takes
+        # the denominator once and no np.clip (a third less time).
         rd_grid = _evenly(r_top, 2 * n)
         rd = np.interp(ru, rd_grid / self.denominator(rd_grid * rd_grid), rd_grid)
-        k1, k2 = self.k1, self.k2
         for _ in range(3):
             r2 = rd * rd
-            den = 1.0 + k1 * r2 + k2 * r2 * r2
-            stretch = (1.0 - k1 * r2 - 3.0 * k2 * r2 * r2) / den ** 2
-            rd = np.minimum(np.maximum(rd - (rd / den - ru) / stretch, 0.0), r_top)
+            den = self.denominator(r2)
+            rd = np.minimum(np.maximum(rd - (rd / den - ru) / self.radial_stretch(r2, den), 0.0), r_top)
         s = np.ones(n)
         s[1:] = rd[1:] / ru[1:]
         table = (s - 1.0).astype(np.float32)

@@ -277,16 +277,17 @@ def test_paths_agree_exactly_between_load_modes(monkeypatch):
 
 
 
-@pytest.mark.parametrize("shape", [(64, 5, 3), (64, 6, 3), (96, 203, 3), (96, 203), (96, 203, 4)],
-                         ids=["5-wide", "6-wide", "bgr", "gray", "bgra"])
+@pytest.mark.parametrize("shape", [(64, 5, 3), (40, 33, 3), (40, 33), (96, 203, 3), (96, 203), (96, 203, 4)],
+                         ids=["5-wide", "33-wide-bgr", "33-wide-gray", "bgr", "gray", "bgra"])
 @pytest.mark.parametrize("fit", ["same", "full"])
 def test_row_segments_match_twin(shape, fit):
     """uint8 on AVX2 cuts a run's neighbour words out of 16-byte row segments, one per half run,
     where each half's lanes lie on one row pair or two and within 12 bytes of its first lane, and
     gathers elsewhere: rows that curve across source rows (strong barrel, off centre), halves
-    wider than that (a pincushion's magnified edges), a BGR frame too narrow for a segment (5 px,
-    15 bytes a row) and one just wide enough (6 px). Every shape the tuner may time agrees with
-    the twin."""
+    wider than that (a pincushion's magnified edges), frames just wide enough for one whole
+    work-item of 32 pixels (33 px: its segments read up to the row's end and into the next row),
+    and one narrower than any work-item (5 px: run by run, no segments). Every shape the tuner may
+    time agrees with the twin."""
     frame = textured(shape, np.uint8, seed=7)
     fill = [4, 5, 6, 7][:shape[2] if len(shape) == 3 else 1]
     _, queue = default_context()

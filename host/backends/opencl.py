@@ -68,7 +68,7 @@ class OpenCLBackend(Backend):
         self.program = build_program(context, self.config.source, self.config.defines(dtype, channels))
         # Kernel objects are kept: each `program.name` lookup makes a new one. Every scalar's type
         # is declared, the fill's too: pyopencl packs declared ones quickly, and sets an undeclared
-        # one through a generic path that cost about 15 us a launch.
+        # one through a generic path, many times slower, on every launch.
         image_args = [None, np.int32, np.int32, np.int32, None, np.int32, np.int32, np.int32]
         self._k_frame = cl.Kernel(self.program, "undistort")
         self._k_frame.set_scalar_arg_dtypes(image_args + [None] + [np.float32] * len(FRAME_PARAMS) + [cltypes.float4])

@@ -116,6 +116,13 @@ class Corrector:
         """The OpenCL kernel's :class:`KernelConfig`; None on the other backends."""
         return self._backend.config
 
+    @property
+    def nodes(self):
+        """Whether the kernel interpolates the inverse map of k2 frames between exact nodes 8
+        columns apart (the CPU-tuned OpenCL kernel, within about 1/256 px of the exact map; see
+        :data:`zoomcorr.host.model.NODE_TOLERANCE`): the twin's ``nodes`` argument that matches."""
+        return self._backend.nodes
+
     def build_info(self):
         """What the backend built: ``backend``, ``device``, ``kernel`` (a line), and its own details.
 

@@ -31,7 +31,7 @@ import numpy as np
 
 from .device import device_kind
 from .errors import InputError
-from .model import RADIAL_N
+from .model import NODE_STEP, NODE_TOLERANCE, RADIAL_N
 from .pixels import PIXEL_TYPES
 
 #: The per-frame scalars of the kernels, in the order of their arguments and
@@ -82,6 +82,9 @@ class KernelConfig:
             raise InputError(f"the tuned kernel's run must be 4, 8 or 16 pixels, got {self.run}")
         if self.strategy == "tuned" and not 1 <= self.runs <= 8:
             raise InputError(f"runs per work-item must be 1..8, got {self.runs}")
+        if self.strategy == "tuned" and self.run * self.runs == 28:
+            raise InputError("runs of 4 pixels take 1-6 or 8 runs per work-item (a work-item's nodes "
+                             "must fit one vector), got 7")
         object.__setattr__(self, "local_size", tuple(int(v) for v in self.local_size))
 
     @classmethod
@@ -167,6 +170,12 @@ class KernelConfig:
         return STRATEGIES[self.strategy]
 
     @property
+    def nodes(self):
+        """Whether the kernel interpolates the inverse map of k2 frames between nodes (the tuned
+        one; see :data:`zoomcorr.host.model.NODE_STEP`), as the twin with ``nodes=True``."""
+        return self.strategy == "tuned"
+
+    @property
     def item_pixels(self):
         """Consecutive pixels of a row that one work-item writes."""
         return self.run * self.runs
@@ -180,7 +189,8 @@ class KernelConfig:
             d["ZC_PORTABLE"] = 1
         else:
             d.update(RUN=self.run, RUNS=self.runs, ZC_GATHER=int(self.gather),
-                     PIXEL_UCHAR=int(np.dtype(dtype) == np.uint8))
+                     PIXEL_UCHAR=int(np.dtype(dtype) == np.uint8), ZC_NODE_STEP=NODE_STEP,
+                     ZC_NODE_TOL2=f"{float(np.float32(NODE_TOLERANCE) ** 2)!r}f")
         return d
 
     def to_dict(self):

@@ -23,6 +23,13 @@ from .pixels import check_finite_number
 #: when k2 != 0 (uniform in r_u^2; see :meth:`DivisionModel.radial_table`).
 #: Handed to the kernels as ``-D RADIAL_N``.
 RADIAL_N = 256
+#: Where k2 != 0, the CPU-tuned kernel computes the inverse map exactly at every NODE_STEP-th
+#: output column, and between by quadratics through three of them where a test
+#: at the interval's middle bounds their error at about NODE_TOLERANCE px (to
+#: first order), exactly elsewhere (``zoomcorr.host.reference.node_displacement``).
+#: Handed to that kernel as ``-D ZC_NODE_STEP`` and ``-D ZC_NODE_TOL2`` (squared).
+NODE_STEP = 8
+NODE_TOLERANCE = 1 / 256
 #: The table stops where the map magnifies more than this (near a pole): its
 #: pixels, far outside any useful output, take the fill.
 MAX_TABLE_MAGNIFICATION = 16.0

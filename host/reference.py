@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from .geometry import Geometry
-from .model import DivisionModel
+from .model import NODE_STEP, NODE_TOLERANCE, DivisionModel
 from .pixels import PIXEL_TYPES, fill_values
 
 
@@ -56,8 +56,64 @@ def displacement(model: DivisionModel, ru2, table=None, dtype=np.float32):
     return np.where(has, t, t_(-2))
 
 
-def source_positions(model: DivisionModel, geometry: Geometry, width, height, dtype=np.float32):
+def _positions_x(geometry, X, dtype):
+    t_ = np.dtype(dtype).type
+    return t_(geometry.x0) + t_(geometry.sx) * X.astype(dtype)
+
+
+def node_displacement(model: DivisionModel, geometry: Geometry, dx, dy2, table, dtype=np.float32):
+    """The displacement of every output pixel as the CPU-tuned kernel computes it.
+
+    Exactly at every ``NODE_STEP``-th column (the nodes); between them, by the quadratic through
+    the three nodes of each group of two intervals (16 columns from a multiple of 16) where the
+    interval passes the test at its middle, else exactly. The test: there the quadratic's ``t``
+    leaves the residual ``F(t) = t - a (1+t)^2 - b (1+t)^4`` (``a = k1 r_u^2``, ``b = k2 r_u^4``),
+    and ``F / F'`` is, to first order, how far ``t`` is off; the interval passes where
+    ``F^2 r_u^2 <= NODE_TOLERANCE^2 F'^2`` and ``F' > 0``. ``dx``: the pixels' ``x_u - x_c``
+    (H_out, W_out); ``dy2``: each row's ``(y_u - y_c)^2`` (H_out, 1). See ``kernels/undistort.cl``.
+    """
+    t_ = np.dtype(dtype).type
+    one, step = t_(1), NODE_STEP
+    w = geometry.width
+    groups = -(-w // (2 * step))
+    Xn = np.arange(2 * groups + 1) * step
+    dxn = _positions_x(geometry, Xn, dtype)[None, :] - t_(model.xc)
+    tn = displacement(model, dxn * dxn + dy2, table, dtype)
+    tn = np.where(tn < -1, t_(np.nan), tn)
+    with np.errstate(invalid="ignore", over="ignore"):
+        t0, t1, t2 = tn[:, 0:-1:2], tn[:, 1::2], tn[:, 2::2]        # per group
+        d1 = (t1 - t0) * t_(1 / step)
+        d2 = ((t2 - t1) * t_(1 / step) - d1) * t_(1 / (2 * step))
+
+        def quadratic(g, j):
+            return t0[:, g] + j * (d1[:, g] + (j - t_(step)) * d2[:, g])
+
+        p = np.arange(2 * groups)                                    # intervals
+        t = quadratic(p // 2, np.where(p % 2, 3 * step // 2, step // 2).astype(dtype))
+        dm = _positions_x(geometry, p * step + step // 2, dtype)[None, :] - t_(model.xc)
+        mid_ru2 = dm * dm + dy2
+        a, b = t_(model.k1) * mid_ru2, t_(model.k2) * mid_ru2 * mid_ru2
+        s = one + t
+        s2 = s * s
+        f = t - a * s2 - b * (s2 * s2)
+        df = one - t_(2) * a * s - t_(4) * b * (s2 * s)
+        passes = (df > 0) & (f * f * mid_ru2 <= np.float32(NODE_TOLERANCE) ** 2 * (df * df))
+        X = np.arange(w)
+        t = quadratic(X // (2 * step), (X % (2 * step)).astype(dtype))
+    use = passes[:, X // step]
+    if use.all():
+        return t
+    exact = displacement(model, dx * dx + dy2, table, dtype)
+    return np.where(use, t, exact)
+
+
+def source_positions(model: DivisionModel, geometry: Geometry, width, height, dtype=np.float32,
+                     nodes=False):
     """Distorted source position of every output pixel, as the kernel computes it.
+
+    ``nodes``: as the CPU-tuned kernel (``undistort.cl``), which interpolates a frame's map
+    between nodes where ``k2 != 0`` (:func:`node_displacement`); else exactly at every pixel,
+    as ``undistort_portable.cl`` and the Vulkan kernel.
 
     Returns
     -------
@@ -68,20 +124,24 @@ def source_positions(model: DivisionModel, geometry: Geometry, width, height, dt
         outside the ``width x height`` input.
     """
     t_ = np.dtype(dtype).type
-    X = np.arange(geometry.width, dtype=dtype)[None, :]
+    X = np.arange(geometry.width)[None, :]
     Y = np.arange(geometry.height, dtype=dtype)[:, None]
-    xu = t_(geometry.x0) + t_(geometry.sx) * X
+    xu = _positions_x(geometry, X, dtype)
     yu = t_(geometry.y0) + t_(geometry.sy) * Y
     dx, dy = xu - t_(model.xc), yu - t_(model.yc)
     table = model.radial_table(width, height) if model.k2 != 0 else None
-    t = displacement(model, dx * dx + dy * dy, table, dtype)
+    if nodes and model.k2 != 0:
+        t = node_displacement(model, geometry, dx, dy * dy, table, dtype)
+    else:
+        t = displacement(model, dx * dx + dy * dy, table, dtype)
     xd, yd = xu + t * dx, yu + t * dy
-    valid = (t > -1) & (xd > -1) & (yd > -1) & (xd < width) & (yd < height)
+    with np.errstate(invalid="ignore"):
+        valid = (t > -1) & (xd > -1) & (yd > -1) & (xd < width) & (yd < height)
     return xd, yd, valid
 
 
 def undistort_reference(frame, model: DivisionModel, geometry: Geometry | None = None,
-                        fill=0, compute_dtype=np.float32):
+                        fill=0, compute_dtype=np.float32, nodes=False):
     """Undistort one frame with NumPy, as the kernel does.
 
     Parameters
@@ -95,6 +155,9 @@ def undistort_reference(frame, model: DivisionModel, geometry: Geometry | None =
         Value of output pixels with no source, per channel or for all.
     compute_dtype : dtype
         Type of the coordinate maths; float32 is the kernel's.
+    nodes : bool
+        The inverse map as the CPU-tuned kernel computes it: where ``k2 != 0``, exact at nodes
+        and by quadratics between (:func:`node_displacement`); False: exact at every pixel.
 
     Returns
     -------
@@ -105,7 +168,7 @@ def undistort_reference(frame, model: DivisionModel, geometry: Geometry | None =
     src = frame.reshape(h, w, -1).astype(np.float32)
     fill = fill_values(fill, src.shape[2], frame.dtype).astype(np.float32)
 
-    xd, yd, valid = source_positions(model, geometry, w, h, compute_dtype)
+    xd, yd, valid = source_positions(model, geometry, w, h, compute_dtype, nodes)
     xd, yd = np.where(valid, xd, 0), np.where(valid, yd, 0)
     fx, fy = np.floor(xd), np.floor(yd)
     ix, iy = fx.astype(np.int64), fy.astype(np.int64)

@@ -21,9 +21,17 @@
  *                                   (default 0: the same words loaded lane
  *                                   by lane)
  *
+ *   -D ZC_NODE_STEP=8, ZC_NODE_TOL2=t  the nodes (below; required)
+ *
  * A neighbour outside the frame takes the fill value (OpenCV's
- * BORDER_CONSTANT). The bilinear weights are float, from the exact source
- * position (as OpenCV 5's remap with float maps; no 1/32 px quantisation).
+ * BORDER_CONSTANT). The bilinear weights are float, from the source position
+ * (as OpenCV 5's remap with float maps; no 1/32 px quantisation). The inverse
+ * radial map is computed exactly at every pixel where k2 = 0 (a square root
+ * and a division); with k2, exactly at every 8th column of each output row and
+ * by quadratics between, where a test at each interval's middle bounds their
+ * error at about 1/256 px (zoomcorr.host.model.NODE_TOLERANCE), and exactly
+ * elsewhere: the table's read and a Newton step per 8 pixels instead of per
+ * pixel (the nodes, below).
  *
  * Each work-item computes RUNS runs of RUN consecutive pixels of one row,
  * with RUN-wide vectors. When all its runs are whole and interior (below),
@@ -443,31 +451,23 @@ typedef struct {
 #define TABLE_PAIR(radial, i, t0, t1) do { (t0) = TABLE_AT(radial, i); (t1) = TABLE_AT((radial) + 1, i); } while (0)
 #endif
 
-/* The run's source positions into *s. k2 is the same for the whole frame,
- * so the branch below goes the same way for every run of a launch. */
-INLINE void source_of_run(run_source *s, int X0, int Y, __global const float *radial,
-                          real_t k1, real_t k2, real_t ru2_scale, real_t xc, real_t yc,
-                          real_t x0, real_t y0, real_t sx, real_t sy)
+/* inverse_displacement() of division.h at RUN squared radii: NaN where a
+ * point has no source. k2 is the same for the whole frame, so the branch goes
+ * the same way for every call of a launch. */
+INLINE void displacement_at(VF *t, const VF *ru2_, __global const float *radial,
+                            real_t k1, real_t k2, real_t ru2_scale)
 {
-    /* The coordinate maths in RUN-wide vectors, the per-row terms once.
-     * Plain operators rather than select/min/max/floor builtins: PoCL calls
+    /* Plain operators rather than select/min/max/floor builtins: PoCL calls
      * those as functions, which costs more than the arithmetic here. No
      * fused multiply-adds: each operation rounds as the twin's does, whatever
      * the compiler would contract. */
 #pragma OPENCL FP_CONTRACT OFF
-    const VF X = (VF)((float)X0) + LANE_STEPS;
-    const VF xu = (VF)x0 + (VF)sx * X;
-    const float yu = y0 + sy * (float)Y;
-    const float dy = yu - yc;
-    const VF dx = xu - (VF)xc;
-    const VF ru2 = dx * dx + (VF)(dy * dy);
-    /* inverse_displacement() of division.h, in vectors */
-    VF t;
+    const VF ru2 = *ru2_;
     if (k2 == 0.f) {
         /* the square root of 1 - q < 0 is NaN, and so is t: no source */
         const VF q = (VF)(4.f * k1) * ru2;
         const VF root = (VF)1.f + SQRTF((VF)1.f - q);
-        t = ZC_CLOSED_T(q, root);
+        *t = ZC_CLOSED_T(q, root);
     } else {
         const VF pos = ru2 * (VF)ru2_scale;
         const VI has_source = pos <= (VF)(float)(RADIAL_N - 1);
@@ -478,7 +478,123 @@ INLINE void source_of_run(run_source *s, int X0, int Y, __global const float *ra
         TABLE_PAIR(radial, i, ta, tb);
         const VF t0 = ZC_TABLE_T(ta, tb, fr);
         const VF a = (VF)k1 * ru2, b = (VF)k2 * ru2 * ru2;
-        t = has_source ? ZC_NEWTON_T(t0, a, b) : (VF)NAN;
+        *t = has_source ? ZC_NEWTON_T(t0, a, b) : (VF)NAN;
+    }
+}
+
+/* Nodes: the displacement t is computed exactly at every ZC_NODE_STEP-th
+ * output column (8) of a row, the nodes, and between them by the quadratic
+ * through the three nodes of each group of two intervals (16 columns from a
+ * multiple of 16), where the interval passes a test at its middle: there the
+ * quadratic's t leaves the residual F(t) = t - a (1+t)^2 - b (1+t)^4 of the
+ * map's equation (division.h), and F / F' is, to first order, how far t is
+ * off, so an interval passes where F^2 r_u^2 <= ZC_NODE_TOL2 F'^2 (F' > 0): the
+ * source position off by at most about ZC_NODE_TOL px (an interval without a
+ * source at one of its group's nodes fails it). The other intervals' pixels are
+ * computed exactly. Nodes and groups are the same columns for every shape, so
+ * every shape computes what the twin computes (zoomcorr.host.reference,
+ * nodes=True). Lane p of the vectors below is interval p of the work-item's
+ * nodes, which start at the multiple of 16 at or left of X0; a run lies in
+ * one group. */
+#if ZC_NODE_STEP != 8
+#error "the tuned kernel interpolates between nodes 8 columns apart (-D ZC_NODE_STEP=8)"
+#endif
+#if RUN == 4 && RUNS == 7
+#error "runs of 4 pixels take 1-6 or 8 runs per work-item (the nodes of 7 fill more than one vector)"
+#endif
+typedef struct {
+    VF t0, d1, d2;   /* interval p's group: t = t0 + j (d1 + (j - 8) d2) at its column j (0..16) */
+    VI passes;       /* interval p passes the test */
+    int p0;          /* the first node's index (column 8 p0) */
+    int exact;       /* some interval of the item fails the test */
+} item_nodes;
+
+#if RUN == 4
+#define SHIFT_IN(v, e) ((VF)((v).s123, (e)))
+#define GROUP_FIRST(v) ((v).s0022)
+#define GROUP_MIDDLE(v) ((v).s1133)
+#elif RUN == 8
+#define SHIFT_IN(v, e) ((VF)((v).s1234, (v).s567, (e)))
+#define GROUP_FIRST(v) ((v).s00224466)
+#define GROUP_MIDDLE(v) ((v).s11335577)
+#else
+#define SHIFT_IN(v, e) ((VF)((v).s12345678, (v).s9abc, (v).sdef, (e)))
+#define GROUP_FIRST(v) ((v).s0022446688aaccee)
+#define GROUP_MIDDLE(v) ((v).s1133557799bbddff)
+#endif
+#define LANE_I(k, P, A) 0x##k
+/* the column of interval k's middle in its group: 4 or 12 */
+#define INTERVAL_MIDDLE(k, P, A) (float)(0x##k & 1 ? 12 : 4)
+#define GROUP_T(t0, d1, d2, j) ((t0) + (j) * ((d1) + ((j) - 8.f) * (d2)))
+
+/* The nodes of the work-item from X0 in a row with (y_u - y_c)^2 = dy2. */
+INLINE void nodes_of_item(item_nodes *n, int X0, float dy2, __global const float *radial,
+                          real_t k1, real_t k2, real_t ru2_scale, real_t xc, real_t x0, real_t sx)
+{
+#pragma OPENCL FP_CONTRACT OFF
+    n->p0 = 2 * (X0 >> 4);
+    const VF X = (VF)((float)(8 * n->p0)) + LANE_STEPS * (VF)8.f;
+    const VF dx = (VF)x0 + (VF)sx * X - (VF)xc;
+    const VF ru2 = dx * dx + (VF)dy2;
+    VF left;
+    displacement_at(&left, &ru2, radial, k1, k2, ru2_scale);
+    const float dx_last = x0 + sx * (float)(8 * (n->p0 + RUN)) - xc;
+    const real_t last = inverse_displacement(k1, k2, radial, ru2_scale, dx_last * dx_last + dy2);
+    const VF right = SHIFT_IN(left, last < -1.f ? NAN : last);
+    n->t0 = GROUP_FIRST(left);
+    const VF t1 = GROUP_MIDDLE(left), t2 = GROUP_MIDDLE(right);
+    n->d1 = (t1 - n->t0) * (VF)0.125f;
+    n->d2 = ((t2 - t1) * (VF)0.125f - n->d1) * (VF)0.0625f;
+    /* the test at the intervals' middles */
+    const VF jm = (VF)(FOR_LANES(INTERVAL_MIDDLE, _, _));
+    const VF t = GROUP_T(n->t0, n->d1, n->d2, jm);
+    const VF dm = (VF)x0 + (VF)sx * (X + (VF)4.f) - (VF)xc;
+    const VF mid_ru2 = dm * dm + (VF)dy2;
+    const VF a = (VF)k1 * mid_ru2, b = (VF)k2 * mid_ru2 * mid_ru2;
+    const VF s = (VF)1.f + t, s2 = s * s;
+    const VF f = t - a * s2 - b * (s2 * s2);
+    const VF df = (VF)1.f - (VF)2.f * a * s - (VF)4.f * b * (s2 * s);
+    n->passes = (df > (VF)0.f) & (f * f * mid_ru2 <= (VF)ZC_NODE_TOL2 * (df * df));
+    const VI beyond = (VI)(FOR_LANES(LANE_I, _, _)) > (VI)(((X0 + RUN * RUNS - 1) >> 3) - n->p0);
+    n->exact = !LANES_AND(n->passes | beyond);
+}
+
+/* How source_of_run() takes t: exactly (k2 = 0), from the nodes (every interval
+ * of the item passes), or from the nodes where the interval passes. */
+#define SOURCE_EXACT 0
+#define SOURCE_NODES 1
+#define SOURCE_CHECKED 2
+
+/* The run's source positions into *s. */
+INLINE void source_of_run(run_source *s, const item_nodes *n, int how, int X0, int Y,
+                          __global const float *radial, real_t k1, real_t k2, real_t ru2_scale,
+                          real_t xc, real_t yc, real_t x0, real_t y0, real_t sx, real_t sy)
+{
+#pragma OPENCL FP_CONTRACT OFF
+    const VF X = (VF)((float)X0) + LANE_STEPS;
+    const VF xu = (VF)x0 + (VF)sx * X;
+    const float yu = y0 + sy * (float)Y;
+    const float dy = yu - yc;
+    const VF dx = xu - (VF)xc;
+    const VF ru2 = dx * dx + (VF)(dy * dy);
+    VF t;
+    if (how == SOURCE_EXACT) {
+        displacement_at(&t, &ru2, radial, k1, k2, ru2_scale);
+    } else {
+        /* the run's first interval, and each lane's column in the group */
+        const int i = (X0 >> 3) - n->p0;
+        const VF j = (VF)(float)(X0 & 15) + LANE_STEPS;
+        t = GROUP_T((VF)n->t0[i], (VF)n->d1[i], (VF)n->d2[i], j);
+#if RUN == 16
+        const VI linear = (VI)((int8)n->passes[i], (int8)n->passes[i + 1]);
+#else
+        const VI linear = (VI)n->passes[i];
+#endif
+        if (how == SOURCE_CHECKED && !LANES_AND(linear)) {
+            VF exact;
+            displacement_at(&exact, &ru2, radial, k1, k2, ru2_scale);
+            t = linear ? t : exact;
+        }
     }
     s->xd = xu + t * dx;
     s->yd = (VF)yu + t * (VF)dy;
@@ -604,9 +720,34 @@ INLINE void undistort_item(__global const PIXEL_T *src, int src_step, int src_w,
     run_source s[RUNS];
     VI interior[RUNS];
     VI inside = (VI)-1;
+    /* the same loop three times, each with its way to t: the branches go the
+     * same way for every run of a work-item (k2 for a whole frame) */
+    item_nodes nodes;
+    if (k2 == 0.f) {
+#pragma unroll
+        for (int r = 0; r < RUNS; ++r)
+            source_of_run(&s[r], &nodes, SOURCE_EXACT, X0 + r * RUN, Y, radial, k1, k2, ru2_scale,
+                          xc, yc, x0, y0, sx, sy);
+    } else {
+        {
+#pragma OPENCL FP_CONTRACT OFF
+            const float dy = (y0 + sy * (float)Y) - yc;
+            nodes_of_item(&nodes, X0, dy * dy, radial, k1, k2, ru2_scale, xc, x0, sx);
+        }
+        if (!nodes.exact) {
+#pragma unroll
+            for (int r = 0; r < RUNS; ++r)
+                source_of_run(&s[r], &nodes, SOURCE_NODES, X0 + r * RUN, Y, radial, k1, k2, ru2_scale,
+                              xc, yc, x0, y0, sx, sy);
+        } else {
+#pragma unroll
+            for (int r = 0; r < RUNS; ++r)
+                source_of_run(&s[r], &nodes, SOURCE_CHECKED, X0 + r * RUN, Y, radial, k1, k2, ru2_scale,
+                              xc, yc, x0, y0, sx, sy);
+        }
+    }
 #pragma unroll
     for (int r = 0; r < RUNS; ++r) {
-        source_of_run(&s[r], X0 + r * RUN, Y, radial, k1, k2, ru2_scale, xc, yc, x0, y0, sx, sy);
         interior[r] = INTERIOR_LANES(s[r], src_w, src_h);
         inside &= interior[r];
     }

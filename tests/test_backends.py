@@ -27,8 +27,11 @@ def test_the_numpy_backend_is_the_twin(shape, dtype):
         corr = Corrector(shape, dtype, fit="full", fill=2, backend="numpy")
         g = corr.geometry(m)
         np.testing.assert_array_equal(corr(frame, m), undistort_reference(frame, m, g, fill=2))
-        assert_close(Corrector(shape, dtype, fit="full", fill=2, backend="opencl")(frame, m),
-                     corr(frame, m), dtype, "opencl vs numpy")
+        ocl = Corrector(shape, dtype, fit="full", fill=2, backend="opencl")
+        assert_close(ocl(frame, m), undistort_reference(frame, m, g, fill=2, nodes=ocl.nodes), dtype,
+                     "opencl vs the twin")
+        if not ocl.nodes:
+            assert_close(ocl(frame, m), corr(frame, m), dtype, "opencl vs numpy")
 
 
 def test_the_numpy_backend_batches_and_refuses_device_arrays():

@@ -44,7 +44,7 @@ def test_kernel_matches_twin_k2(strategy, dtype, shape, ab):
     m = model_k1k2(shape, *ab, (0.7, -0.4))
     _, queue = default_context()
     corr = Corrector(shape, dtype, fill=3, config=KernelConfig.for_device(queue.device, dtype, strategy))
-    assert_close(corr(frame, m), undistort_reference(frame, m, fill=3), dtype,
+    assert_close(corr(frame, m), undistort_reference(frame, m, fill=3, nodes=corr.nodes), dtype,
                  f"{strategy} {dtype.__name__} {shape} {m}")
 
 
@@ -54,10 +54,11 @@ def test_kernel_matches_twin_k2_full_crop(fit, ab):
     shape = (45, 67, 3)
     frame = textured(shape, np.uint16, seed=3)
     m = model_k1k2(shape, *ab, (2.0, 1.5))
-    got = Corrector(shape, np.uint16, fit=fit, fill=[1, 2, 3])(frame, m)
+    corr = Corrector(shape, np.uint16, fit=fit, fill=[1, 2, 3])
+    got = corr(frame, m)
     g = Geometry.full(m, 67, 45) if fit == "full" else Geometry.crop(m, 67, 45)
     assert got.shape[:2] == g.shape
-    assert_close(got, undistort_reference(frame, m, g, fill=[1, 2, 3]), np.uint16, f"{fit} k2")
+    assert_close(got, undistort_reference(frame, m, g, fill=[1, 2, 3], nodes=corr.nodes), np.uint16, f"{fit} k2")
 
 
 def test_batch_mixes_k2_and_k1_only_frames():
@@ -69,7 +70,7 @@ def test_batch_mixes_k2_and_k1_only_frames():
     batch = corr.correct_batch(frames, models)   # a list of frames is taken too
     for i, m in enumerate(models):
         np.testing.assert_array_equal(batch[i], corr(frames[i], m))
-        assert_close(batch[i], undistort_reference(frames[i], m), np.uint8, f"batch {m}")
+        assert_close(batch[i], undistort_reference(frames[i], m, nodes=corr.nodes), np.uint8, f"batch {m}")
 
 
 @pytest.mark.parametrize("size", [(720, 576), (1920, 1080), (3840, 2160)])
@@ -100,6 +101,65 @@ def test_kernel_inverse_accuracy(size):
     assert worst <= 1e-3, f"worst inverse error {worst:.3g} px at {w}x{h}"
 
 
+@pytest.mark.parametrize("size", [(360, 288), (720, 576), (1920, 1080)])
+def test_node_map_accuracy(size):
+    """With k2, the tuned kernel's map (exact at nodes every 8 columns, quadratics between where
+    the test at an interval's middle passes) against the map exact at every pixel, the twin's
+    two ways: within 1/200 px wherever both have a source in the frame, and the same pixels
+    with a source but for a few at its edge, over the same real-lens parameters."""
+    from zoomcorr.host.reference import source_positions
+
+    w, h = size
+    rng = np.random.default_rng(11)
+    worst, edge, n = 0.0, 0, 0
+    while n < 25:
+        a, b = rng.uniform(-0.6, 0.6, 2)
+        c = ((w - 1) / 2 + rng.uniform(-0.05, 0.05) * w, (h - 1) / 2 + rng.uniform(-0.05, 0.05) * h)
+        r = DivisionModel(0, *c).r_max(w, h)
+        m = DivisionModel(a / r ** 2, *c, k2=b / r ** 4)
+        rd = np.linspace(0, r, 3000)
+        if m.denominator(rd * rd).min() < 0.5 or m.radial_stretch(rd * rd).min() < 0.5:
+            continue
+        n += 1
+        g = Geometry.full(m, w, h) if n % 2 else Geometry.same(w, h)
+        x0, y0, v0 = source_positions(m, g, w, h)
+        x1, y1, v1 = source_positions(m, g, w, h, nodes=True)
+        both = v0 & v1
+        worst = max(worst, float(np.hypot(x1 - x0, y1 - y0)[both].max()))
+        edge = max(edge, int((v0 != v1).sum()))
+    assert worst <= 1 / 200, f"the node map {worst:.4f} px from the exact one at {w}x{h}"
+    assert edge <= 2e-5 * w * h + 2, f"{edge} pixels with a source in one map only at {w}x{h}"
+
+
+@pytest.mark.parametrize("dtype", DTYPES)
+@pytest.mark.parametrize("shape", [(70, 203, 3), (41, 150, 1), (45, 97, 4)])
+def test_nodes_checked_and_exact_intervals_match_twin(dtype, shape):
+    """A strong pincushion with k2: near its pole, intervals fail the test and take the exact
+    map, the others the quadratics, in the same work-items; every shape the tuner may time
+    against the twin. The twin itself is checked to have taken both ways."""
+    from zoomcorr.host.reference import displacement, node_displacement
+
+    h, w = shape[:2]
+    m = model_k1k2(shape, 0.45, 0.12, (0.4, -0.3))
+    frame = textured(shape, dtype, seed=8)
+    g = Geometry.same(w, h)
+    t_ = np.float32
+    X = np.arange(w)[None, :].astype(t_)
+    dx = t_(g.x0) + t_(g.sx) * X - t_(m.xc)
+    dy = t_(g.y0) + t_(g.sy) * np.arange(h, dtype=t_)[:, None] - t_(m.yc)
+    nodes = node_displacement(m, g, dx, dy * dy, m.radial_table(w, h))
+    exact = displacement(m, dx * dx + dy * dy, m.radial_table(w, h))
+    off_node = np.arange(w) % 8 != 0
+    same = (nodes == exact)[:, off_node]
+    assert same.any() and not same.all(), "the model should take both ways"
+    _, queue = default_context()
+    for cfg in KernelConfig.candidates(queue.device, dtype):
+        corr = Corrector(shape, dtype, fill=3, config=cfg)
+        assert corr.nodes
+        assert_close(corr(frame, m), undistort_reference(frame, m, fill=3, nodes=True), dtype,
+                     f"{cfg.short()} {shape}")
+
+
 @pytest.mark.parametrize("dtype", DTYPES)
 @pytest.mark.parametrize("shape", SHAPES)
 @pytest.mark.parametrize("frac", [-0.7, -0.2, 0.3, 0.8], ids=["barrel", "mild-barrel", "pin", "strong-pin"])
@@ -107,8 +167,9 @@ def test_kernel_matches_twin_same(dtype, shape, frac):
     frame = textured(shape, dtype)
     m = model_for(shape, frac, (0.7, -0.4))
     fill = 3
-    got = Corrector(shape, dtype, fill=fill)(frame, m)
-    assert_close(got, undistort_reference(frame, m, fill=fill), dtype, f"{dtype.__name__} {shape} k1={m.k1:.3g}")
+    corr = Corrector(shape, dtype, fill=fill)
+    assert_close(corr(frame, m), undistort_reference(frame, m, fill=fill, nodes=corr.nodes), dtype,
+                 f"{dtype.__name__} {shape} k1={m.k1:.3g}")
 
 
 @pytest.mark.parametrize("dtype", DTYPES)
@@ -118,10 +179,12 @@ def test_kernel_matches_twin_full_crop(dtype, fit, frac):
     shape = (45, 67, 3)
     frame = textured(shape, dtype, seed=3)
     m = model_for(shape, frac, (2.0, 1.5))
-    got = Corrector(shape, dtype, fit=fit, fill=[1, 2, 3])(frame, m)
+    corr = Corrector(shape, dtype, fit=fit, fill=[1, 2, 3])
+    got = corr(frame, m)
     g = Geometry.full(m, 67, 45) if fit == "full" else Geometry.crop(m, 67, 45)
     assert got.shape[:2] == g.shape
-    assert_close(got, undistort_reference(frame, m, g, fill=[1, 2, 3]), dtype, f"{fit} {dtype.__name__}")
+    assert_close(got, undistort_reference(frame, m, g, fill=[1, 2, 3], nodes=corr.nodes), dtype,
+                 f"{fit} {dtype.__name__}")
 
 
 def test_identity_when_k1_zero():
@@ -148,7 +211,7 @@ def test_batch_matches_single_frames(dtype):
     corr = Corrector(shape, dtype)
     batch = corr.correct_batch(frames, models)
     for i in range(n):
-        assert_close(batch[i], undistort_reference(frames[i], models[i]), dtype, f"batch frame {i}")
+        assert_close(batch[i], undistort_reference(frames[i], models[i], nodes=corr.nodes), dtype, f"batch frame {i}")
         np.testing.assert_array_equal(batch[i], corr(frames[i], models[i]))
 
 
@@ -156,11 +219,12 @@ def test_batch_full_geometry_is_shared():
     shape = (33, 47)
     frames = np.stack([textured(shape, np.uint8, seed=s) for s in range(3)])
     models = [model_for(shape, f) for f in (-0.5, 0.0, 0.5)]
-    out = Corrector(shape, np.uint8, fit="full").correct_batch(frames, models)
+    corr = Corrector(shape, np.uint8, fit="full")
+    out = corr.correct_batch(frames, models)
     g = Geometry.full(models, 47, 33)
     assert out.shape == (3,) + g.shape
     for i in range(3):
-        assert_close(out[i], undistort_reference(frames[i], models[i], g), np.uint8, f"frame {i}")
+        assert_close(out[i], undistort_reference(frames[i], models[i], g, nodes=corr.nodes), np.uint8, f"frame {i}")
 
 
 def test_device_arrays_stay_on_device():
@@ -186,7 +250,7 @@ def test_out_argument_numpy():
     out = np.empty(shape, np.float32)
     m = model_for(shape, 0.2)
     assert corr(frame, m, out=out) is out
-    assert_close(out, undistort_reference(frame, m), np.float32, "out=")
+    assert_close(out, undistort_reference(frame, m, nodes=corr.nodes), np.float32, "out=")
 
 
 def test_plan_reused_across_changing_parameters():
@@ -197,7 +261,7 @@ def test_plan_reused_across_changing_parameters():
     prg = corr._backend.program
     for frac in np.linspace(-0.8, 0.8, 9):
         m = model_for(shape, frac)
-        assert_close(corr(frame, m), undistort_reference(frame, m), np.uint8, f"frac {frac}")
+        assert_close(corr(frame, m), undistort_reference(frame, m, nodes=corr.nodes), np.uint8, f"frac {frac}")
     assert corr._backend.program is prg
 
 
@@ -210,7 +274,8 @@ def test_read_only_frame_and_copy_path_agree(monkeypatch):
     stack = np.stack([frame, frame[::-1].copy()])
     stack.setflags(write=False)
     models = [m, model_for(shape, 0.4)]
-    a = Corrector(shape, np.uint8)(frame, m)
+    corr = Corrector(shape, np.uint8)
+    a = corr(frame, m)
     a_batch = Corrector(shape, np.uint8).correct_batch(stack, models)
     monkeypatch.setenv("ZOOMCORR_ZERO_COPY", "0")
     b = Corrector(shape, np.uint8)(frame, m)
@@ -218,7 +283,7 @@ def test_read_only_frame_and_copy_path_agree(monkeypatch):
     np.testing.assert_array_equal(a, b)
     np.testing.assert_array_equal(a_batch, b_batch)
     np.testing.assert_array_equal(a_batch[0], a)
-    assert_close(a, undistort_reference(frame, m), np.uint8, "read-only frame")
+    assert_close(a, undistort_reference(frame, m, nodes=corr.nodes), np.uint8, "read-only frame")
 
 
 # -- the kernel's three paths (fill, interior, border) and its two ways of loading ------------
@@ -246,7 +311,7 @@ def test_paths_match_twin(load_mode, dtype, shape, fit):
     for frac, shift in [(-0.6, (0.3, -0.2)), (0.85, (0.0, 0.0)), (-0.2, (w / 5, -h / 6))]:
         m = model_for(shape, frac, shift)
         g = corr.geometry(m)
-        want = undistort_reference(frame, m, g, fill=corr.fill)
+        want = undistort_reference(frame, m, g, fill=corr.fill, nodes=corr.nodes)
         assert_close(corr(frame, m), want, dtype, f"{load_mode} {fit} {shape} frac {frac}")
 
 
@@ -262,7 +327,7 @@ def test_portable_kernel_matches_twin(dtype, shape):
     assert corr.config.source == "undistort_portable.cl" and corr.config.item_pixels == 1
     for a, b in [(-0.6, 0.0), (0.7, 0.0), (-0.5, 0.2), (0.3, -0.25)]:
         m = model_k1k2(shape, a, b, (0.3, -0.2))
-        assert_close(corr(frame, m), undistort_reference(frame, m, fill=2), dtype, f"portable {m}")
+        assert_close(corr(frame, m), undistort_reference(frame, m, fill=2, nodes=corr.nodes), dtype, f"portable {m}")
 
 
 def test_paths_agree_exactly_between_load_modes(monkeypatch):
@@ -270,7 +335,8 @@ def test_paths_agree_exactly_between_load_modes(monkeypatch):
     shape = (70, 203, 3)
     frame = textured(shape, np.uint8, seed=2)
     m = model_for(shape, -0.5, (3.0, 2.0))
-    a = Corrector(shape, np.uint8)(frame, m)
+    corr = Corrector(shape, np.uint8)
+    a = corr(frame, m)
     monkeypatch.setenv("ZOOMCORR_GATHER", "0")
     b = Corrector(shape, np.uint8)(frame, m)
     np.testing.assert_array_equal(a, b)
@@ -295,7 +361,7 @@ def test_row_segments_match_twin(shape, fit):
         corr = Corrector(shape, np.uint8, fit=fit, fill=fill, config=config)
         for frac, shift in [(-0.9 if fit == "same" else -0.5, (0.4, 0.3)), (-0.3, (0.0, 0.0)), (0.8, (1.0, -2.0))]:
             m = model_for(shape, frac, shift)
-            want = undistort_reference(frame, m, corr.geometry(m), fill=corr.fill)
+            want = undistort_reference(frame, m, corr.geometry(m), fill=corr.fill, nodes=corr.nodes)
             assert_close(corr(frame, m), want, np.uint8, f"{config.short()} {fit} frac {frac}")
 
 
@@ -312,7 +378,7 @@ def test_k2_table_read_in_segments_matches_twin(shape, dtype):
         corr = Corrector(shape, dtype, fill=3, config=config)
         for a, b in [(-0.5, 0.2), (0.4, -0.3)]:
             m = model_k1k2(shape, a, b, (7.0, -5.0))
-            assert_close(corr(frame, m), undistort_reference(frame, m, fill=3), dtype,
+            assert_close(corr(frame, m), undistort_reference(frame, m, fill=3, nodes=corr.nodes), dtype,
                          f"{config.short()} k2 {m}")
 
 GUARDED = r'''
@@ -349,7 +415,7 @@ for shape in [(61, 97, 3), (50, 130), (33, 71, 4), (2, 5, 3), (3, 2)]:
             m = DivisionModel(frac * DivisionModel(0, *c).k1_limit(w, h), *c)
             out = guarded(shape, not at_end)
             corr(src, m, out=out)
-            want = undistort_reference(src, m, fill=5)
+            want = undistort_reference(src, m, fill=5, nodes=corr.nodes)
             diff = np.abs(out.astype(int) - want.astype(int)).max()
             assert diff <= 1, (shape, at_end, frac, diff)
 print("ok")
@@ -428,7 +494,7 @@ def test_k2_frames_queued_back_to_back_each_read_their_own_table():
     dev = cla.to_device(queue, frame)
     outs = [corr(dev, m) for m in models]        # no wait between them
     for m, out in zip(models, outs):
-        assert_close(out.get(), undistort_reference(frame, m), np.uint8, f"queued {m}")
+        assert_close(out.get(), undistort_reference(frame, m, nodes=corr.nodes), np.uint8, f"queued {m}")
 
 
 def test_out_of_order_queue_is_refused():

@@ -161,8 +161,9 @@ def test_kernel_matches_twin_property(w, h, cn, dtype, frac, cx, cy, seed):
     frame = (rng.random(shape) * scale).astype(dtype)
     c = (cx * (w - 1), cy * (h - 1))
     m = DivisionModel(frac * DivisionModel(0, *c).k1_limit(w, h), *c)
-    got = Corrector(shape, dtype, fill=1)(frame, m)
-    assert_close(got, undistort_reference(frame, m, fill=1), dtype, f"{dtype.__name__} {shape} {m}")
+    corr = Corrector(shape, dtype, fill=1)
+    assert_close(corr(frame, m), undistort_reference(frame, m, fill=1, nodes=corr.nodes), dtype,
+                 f"{dtype.__name__} {shape} {m}")
 
 
 @settings(max_examples=50, deadline=None)

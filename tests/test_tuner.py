@@ -36,7 +36,18 @@ def test_every_shape_matches_the_twin(run, runs, gather, shape):
     frame = textured(shape, np.uint8, seed=run + runs)
     corr = Corrector(shape, np.uint8, fill=7, config=cfg)
     for m in (_model(shape, -0.45), _model(shape, 0.3), _model(shape, -0.3, 0.15)):
-        assert_close(corr(frame, m), undistort_reference(frame, m, fill=7), np.uint8, f"{cfg.short()} {shape} {m}")
+        assert_close(corr(frame, m), undistort_reference(frame, m, fill=7, nodes=True), np.uint8,
+                     f"{cfg.short()} {shape} {m}")
+
+
+def test_shapes_the_kernel_cannot_build_are_refused_in_one_line():
+    from zoomcorr.host.errors import InputError
+
+    for args, words in [((3, 4), "must be 4, 8 or 16 pixels, got 3"), ((8, 9), "must be 1..8, got 9"),
+                        ((4, 7), "take 1-6 or 8 runs per work-item")]:
+        with pytest.raises(InputError, match=words) as err:
+            KernelConfig("tuned", *args, False, (8, 4))
+        assert "\n" not in str(err.value)
 
 
 @pytest.mark.parametrize("dtype", [np.uint16, np.float32])
@@ -46,7 +57,7 @@ def test_wide_pixel_types_in_every_width(dtype, run):
     frame = textured(shape, dtype, seed=2)
     corr = Corrector(shape, dtype, config=KernelConfig("tuned", run, 2, False, (8, 4)))
     for m in (_model(shape, -0.4), _model(shape, 0.35, -0.1)):
-        assert_close(corr(frame, m), undistort_reference(frame, m), dtype, f"run {run} {dtype.__name__}")
+        assert_close(corr(frame, m), undistort_reference(frame, m, nodes=True), dtype, f"run {run} {dtype.__name__}")
 
 
 @pytest.mark.parametrize("run", [8, 16])

@@ -53,10 +53,14 @@ def test_vulkan_matches_opencl_frame_for_frame(dtype):
               enumerate([(-3e-5, 0), (2e-5, 0), (-2e-5, 1e-10), (1e-5, -4e-10)])]
     vk = Corrector(shape, dtype, backend="vulkan")
     cl = Corrector(shape, dtype, backend="opencl")
+    assert not vk.nodes
     for f, m in zip(frames, models):
-        assert_close(vk(f, m), cl(f, m), dtype, "vulkan vs opencl")
+        if m.k2 == 0 or not cl.nodes:   # else the CPU kernel's map is the quadratics between nodes
+            assert_close(vk(f, m), cl(f, m), dtype, "vulkan vs opencl")
+        assert_close(cl(f, m), undistort_reference(f, m, nodes=cl.nodes), dtype, "opencl vs the twin")
+        assert_close(vk(f, m), undistort_reference(f, m), dtype, "vulkan vs the twin")
     batch = vk.correct_batch(frames, models)
-    assert_close(batch, cl.correct_batch(frames, models), dtype, "batch")
+    assert_close(batch, np.stack([vk(f, m) for f, m in zip(frames, models)]), dtype, "batch")
 
 
 @pytest.mark.parametrize("k1, k2", [(SAMPLE_K1, 0.0), (SAMPLE_K1, 1e-12), (4e-7, -1e-12)])

@@ -47,13 +47,22 @@ def displacement(model: DivisionModel, ru2, table=None, dtype=np.float32):
     i = np.minimum(np.where(has, pos, t_(0)).astype(np.int32), len(radial) - 2)
     fr = pos - i.astype(dtype)
     t0 = radial[i] + fr * (radial[i + 1] - radial[i])
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        f, df = _residual(model, t0, ru2, dtype)
+        t = t0 - f / df
+    return np.where(has, t, t_(-2))
+
+
+def _residual(model, t, ru2, dtype):
+    """``F(t) = t - a (1+t)^2 - b (1+t)^4`` and ``F'(t)`` (``a = k1 r_u^2``, ``b = k2 r_u^4``), the
+    map's equation in displacement form: ``ZC_F`` and ``ZC_DF`` of ``kernels/division.h``."""
+    t_ = np.dtype(dtype).type
+    one = t_(1)
     a = t_(model.k1) * ru2
     b = t_(model.k2) * ru2 * ru2
-    s = one + t0
+    s = one + t
     s2 = s * s
-    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-        t = t0 - (t0 - a * s2 - b * (s2 * s2)) / (one - t_(2) * a * s - t_(4) * b * (s2 * s))
-    return np.where(has, t, t_(-2))
+    return t - a * s2 - b * (s2 * s2), one - t_(2) * a * s - t_(4) * b * (s2 * s)
 
 
 def _positions_x(geometry, X, dtype):
@@ -73,7 +82,7 @@ def node_displacement(model: DivisionModel, geometry: Geometry, dx, dy2, table, 
     (H_out, W_out); ``dy2``: each row's ``(y_u - y_c)^2`` (H_out, 1). See ``kernels/undistort.cl``.
     """
     t_ = np.dtype(dtype).type
-    one, step = t_(1), NODE_STEP
+    step = NODE_STEP
     w = geometry.width
     groups = -(-w // (2 * step))
     Xn = np.arange(2 * groups + 1) * step
@@ -92,11 +101,7 @@ def node_displacement(model: DivisionModel, geometry: Geometry, dx, dy2, table, 
         t = quadratic(p // 2, np.where(p % 2, 3 * step // 2, step // 2).astype(dtype))
         dm = _positions_x(geometry, p * step + step // 2, dtype)[None, :] - t_(model.xc)
         mid_ru2 = dm * dm + dy2
-        a, b = t_(model.k1) * mid_ru2, t_(model.k2) * mid_ru2 * mid_ru2
-        s = one + t
-        s2 = s * s
-        f = t - a * s2 - b * (s2 * s2)
-        df = one - t_(2) * a * s - t_(4) * b * (s2 * s)
+        f, df = _residual(model, t, mid_ru2, dtype)
         passes = (df > 0) & (f * f * mid_ru2 <= np.float32(NODE_TOLERANCE) ** 2 * (df * df))
         X = np.arange(w)
         t = quadratic(X // (2 * step), (X % (2 * step)).astype(dtype))

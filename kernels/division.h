@@ -59,11 +59,13 @@ inline real_t forward_scale(real_t k1, real_t rd2)
  * the displacement form of r_d = r_u (1 + k1 r_d^2 + k2 r_d^4). No source
  * beyond the table's end (such a source lies outside the frame).
  *     ZC_TABLE_T(t0, t1, fr): the table between entries t0, t1 at fraction fr;
+ *     ZC_F(t, a, b), ZC_DF(t, a, b): F and its derivative F' at t;
  *     ZC_NEWTON_T(t, a, b): t after one Newton step. */
 #define ZC_TABLE_T(t0, t1, fr) ((t0) + (fr) * ((t1) - (t0)))
 #define ZC_NEWTON_S2(t) (((real_t)1 + (t)) * ((real_t)1 + (t)))
-#define ZC_NEWTON_T(t, a, b) ((t) - ((t) - (a) * ZC_NEWTON_S2(t) - (b) * (ZC_NEWTON_S2(t) * ZC_NEWTON_S2(t))) \
-    / ((real_t)1 - (real_t)2 * (a) * ((real_t)1 + (t)) - (real_t)4 * (b) * (ZC_NEWTON_S2(t) * ((real_t)1 + (t)))))
+#define ZC_F(t, a, b) ((t) - (a) * ZC_NEWTON_S2(t) - (b) * (ZC_NEWTON_S2(t) * ZC_NEWTON_S2(t)))
+#define ZC_DF(t, a, b) ((real_t)1 - (real_t)2 * (a) * ((real_t)1 + (t)) - (real_t)4 * (b) * (ZC_NEWTON_S2(t) * ((real_t)1 + (t))))
+#define ZC_NEWTON_T(t, a, b) ((t) - ZC_F(t, a, b) / ZC_DF(t, a, b))
 
 /* The displacement t of one pixel (the portable kernel's form; the tuned
  * kernel writes the same in vectors). Returns -2 (t < -1) where the point has

@@ -551,9 +551,7 @@ INLINE void nodes_of_item(item_nodes *n, int X0, float dy2, __global const float
     const VF dm = (VF)x0 + (VF)sx * (X + (VF)4.f) - (VF)xc;
     const VF mid_ru2 = dm * dm + (VF)dy2;
     const VF a = (VF)k1 * mid_ru2, b = (VF)k2 * mid_ru2 * mid_ru2;
-    const VF s = (VF)1.f + t, s2 = s * s;
-    const VF f = t - a * s2 - b * (s2 * s2);
-    const VF df = (VF)1.f - (VF)2.f * a * s - (VF)4.f * b * (s2 * s);
+    const VF f = ZC_F(t, a, b), df = ZC_DF(t, a, b);
     n->passes = (df > (VF)0.f) & (f * f * mid_ru2 <= (VF)ZC_NODE_TOL2 * (df * df));
     const VI beyond = (VI)(FOR_LANES(LANE_I, _, _)) > (VI)(((X0 + RUN * RUNS - 1) >> 3) - n->p0);
     n->exact = !LANES_AND(n->passes | beyond);

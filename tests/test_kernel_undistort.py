@@ -73,6 +73,24 @@ def test_batch_mixes_k2_and_k1_only_frames():
         assert_close(batch[i], undistort_reference(frames[i], m, nodes=corr.nodes), np.uint8, f"batch {m}")
 
 
+def real_lens_models(w, h, count, seed):
+    """``count`` random k1 + k2 models of real lenses' strength for a w x h frame (|k1 R^2|,
+    |k2 R^4| <= 0.6, the centre within 5 % of the frame's, the map's magnification <= 2 and
+    radial stretch >= 0.5 over the frame), each with 3000 distorted radii out to the corner."""
+    rng = np.random.default_rng(seed)
+    n = 0
+    while n < count:
+        a, b = rng.uniform(-0.6, 0.6, 2)
+        c = ((w - 1) / 2 + rng.uniform(-0.05, 0.05) * w, (h - 1) / 2 + rng.uniform(-0.05, 0.05) * h)
+        r = DivisionModel(0, *c).r_max(w, h)
+        m = DivisionModel(a / r ** 2, *c, k2=b / r ** 4)
+        rd = np.linspace(0, r, 3000)
+        if m.denominator(rd * rd).min() < 0.5 or m.radial_stretch(rd * rd).min() < 0.5:
+            continue  # a magnification over 2 or a stretch under 0.5: no real lens
+        n += 1
+        yield m, rd
+
+
 @pytest.mark.parametrize("size", [(720, 576), (1920, 1080), (3840, 2160)])
 def test_kernel_inverse_accuracy(size):
     """The kernels' inverse with k2 (the twin's float32 table + Newton step, which the kernels
@@ -82,17 +100,8 @@ def test_kernel_inverse_accuracy(size):
     from zoomcorr.host.reference import displacement
 
     w, h = size
-    rng = np.random.default_rng(3)
-    worst, n = 0.0, 0
-    while n < 150:
-        a, b = rng.uniform(-0.6, 0.6, 2)
-        c = ((w - 1) / 2 + rng.uniform(-0.05, 0.05) * w, (h - 1) / 2 + rng.uniform(-0.05, 0.05) * h)
-        r = DivisionModel(0, *c).r_max(w, h)
-        m = DivisionModel(a / r ** 2, *c, k2=b / r ** 4)
-        rd = np.linspace(0, r, 3000)
-        if m.denominator(rd * rd).min() < 0.5 or m.radial_stretch(rd * rd).min() < 0.5:
-            continue  # a magnification over 2 or a stretch under 0.5: no real lens
-        n += 1
+    worst = 0.0
+    for m, rd in real_lens_models(w, h, 150, seed=3):
         ru = (rd / m.denominator(rd * rd)).astype(np.float32)
         t = displacement(m, ru * ru, m.radial_table(w, h))
         rd_kernel = ru.astype(np.float64) * (1 + t.astype(np.float64))
@@ -110,17 +119,8 @@ def test_node_map_accuracy(size):
     from zoomcorr.host.reference import source_positions
 
     w, h = size
-    rng = np.random.default_rng(11)
-    worst, edge, n = 0.0, 0, 0
-    while n < 25:
-        a, b = rng.uniform(-0.6, 0.6, 2)
-        c = ((w - 1) / 2 + rng.uniform(-0.05, 0.05) * w, (h - 1) / 2 + rng.uniform(-0.05, 0.05) * h)
-        r = DivisionModel(0, *c).r_max(w, h)
-        m = DivisionModel(a / r ** 2, *c, k2=b / r ** 4)
-        rd = np.linspace(0, r, 3000)
-        if m.denominator(rd * rd).min() < 0.5 or m.radial_stretch(rd * rd).min() < 0.5:
-            continue
-        n += 1
+    worst, edge = 0.0, 0
+    for n, (m, _) in enumerate(real_lens_models(w, h, 25, seed=11)):
         g = Geometry.full(m, w, h) if n % 2 else Geometry.same(w, h)
         x0, y0, v0 = source_positions(m, g, w, h)
         x1, y1, v1 = source_positions(m, g, w, h, nodes=True)

@@ -121,7 +121,7 @@ class Corrector:
         """Whether the kernel interpolates the inverse map of k2 frames between exact nodes 8
         columns apart (the CPU-tuned OpenCL kernel, within about 1/256 px of the exact map; see
         :data:`zoomcorr.host.model.NODE_TOLERANCE`): the twin's ``nodes`` argument that matches."""
-        return self._backend.nodes
+        return self.config is not None and self.config.nodes
 
     def build_info(self):
         """What the backend built: ``backend``, ``device``, ``kernel`` (a line), and its own details.

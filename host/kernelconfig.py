@@ -82,7 +82,7 @@ class KernelConfig:
             raise InputError(f"the tuned kernel's run must be 4, 8 or 16 pixels, got {self.run}")
         if self.strategy == "tuned" and not 1 <= self.runs <= 8:
             raise InputError(f"runs per work-item must be 1..8, got {self.runs}")
-        if self.strategy == "tuned" and self.run * self.runs == 28:
+        if self.strategy == "tuned" and (self.run, self.runs) == (4, 7):
             raise InputError("runs of 4 pixels take 1-6 or 8 runs per work-item (a work-item's nodes "
                              "must fit one vector), got 7")
         object.__setattr__(self, "local_size", tuple(int(v) for v in self.local_size))

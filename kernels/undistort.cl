@@ -489,8 +489,8 @@ INLINE void displacement_at(VF *t, const VF *ru2_, __global const float *radial,
  * quadratic's t leaves the residual F(t) = t - a (1+t)^2 - b (1+t)^4 of the
  * map's equation (division.h), and F / F' is, to first order, how far t is
  * off, so an interval passes where F^2 r_u^2 <= ZC_NODE_TOL2 F'^2 (F' > 0): the
- * source position off by at most about ZC_NODE_TOL px (an interval without a
- * source at one of its group's nodes fails it). The other intervals' pixels are
+ * source position off by at most about the tolerance, sqrt(ZC_NODE_TOL2) px (an
+ * interval without a source at one of its group's nodes fails it). The other intervals' pixels are
  * computed exactly. Nodes and groups are the same columns for every shape, so
  * every shape computes what the twin computes (zoomcorr.host.reference,
  * nodes=True). Lane p of the vectors below is interval p of the work-item's
@@ -584,14 +584,14 @@ INLINE void source_of_run(run_source *s, const item_nodes *n, int how, int X0, i
         const VF j = (VF)(float)(X0 & 15) + LANE_STEPS;
         t = GROUP_T((VF)n->t0[i], (VF)n->d1[i], (VF)n->d2[i], j);
 #if RUN == 16
-        const VI linear = (VI)((int8)n->passes[i], (int8)n->passes[i + 1]);
+        const VI passes = (VI)((int8)n->passes[i], (int8)n->passes[i + 1]);
 #else
-        const VI linear = (VI)n->passes[i];
+        const VI passes = (VI)n->passes[i];
 #endif
-        if (how == SOURCE_CHECKED && !LANES_AND(linear)) {
+        if (how == SOURCE_CHECKED && !LANES_AND(passes)) {
             VF exact;
             displacement_at(&exact, &ru2, radial, k1, k2, ru2_scale);
-            t = linear ? t : exact;
+            t = passes ? t : exact;
         }
     }
     s->xd = xu + t * dx;

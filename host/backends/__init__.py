@@ -43,9 +43,6 @@ class Backend:
     device_arrays = False
     #: OpenCL context, queue and kernel configuration; None for the others.
     context = queue = config = None
-    #: Whether the inverse map of k2 frames is interpolated between nodes (the CPU-tuned OpenCL
-    #: kernel: :func:`zoomcorr.host.reference.node_displacement`); else exact at every pixel.
-    nodes = False
 
     def __init__(self, height, width, channels, dtype):
         self.height, self.width, self.channels, self.dtype = height, width, channels, dtype

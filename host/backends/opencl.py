@@ -64,7 +64,6 @@ class OpenCLBackend(Backend):
         self.config = config or KernelConfig.for_device(self.queue.device, dtype, channels=channels)
         if not isinstance(self.config, KernelConfig):
             raise InputError(f"config must be a KernelConfig, got {type(self.config).__name__}")
-        self.nodes = self.config.nodes
         self._build_info = None
         self.program = build_program(context, self.config.source, self.config.defines(dtype, channels))
         # Kernel objects are kept: each `program.name` lookup makes a new one. Every scalar's type

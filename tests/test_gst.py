@@ -52,6 +52,13 @@ def env(tmp_path):
                 GST_REGISTRY=str(tmp_path / "registry.bin"))
 
 
+# A pipeline that fails on its first buffer ends in two error messages (the element's, then the
+# source's "streaming stopped"); gst-launch-1.0 (1.22) then hung now and then (about 1 run in 30
+# here, beside other work) with the sink waiting to preroll. With `async=false` the sink does not
+# hold the state change (0 hangs in 60 runs): the pipelines that must fail end their sink with it.
+FAILING_SINK = "fakesink async=false"
+
+
 def launch(env, pipeline):
     return subprocess.run(["gst-launch-1.0", "-q", *pipeline.split()], capture_output=True, text=True, env=env,
                           timeout=120, check=False)
@@ -97,7 +104,7 @@ def test_crop_of_the_calibrated_frame(env, tmp_path):
     lens = tmp_path / "lens.json"
     Calibration.paper_camera().save(lens)
     caps = "video/x-raw,format=BGR,width=640,height=360"
-    r = launch(env, f"videotestsrc num-buffers=3 ! {caps} ! zoomcorr calib={lens} focal-mm=5 ! fakesink")
+    r = launch(env, f"videotestsrc num-buffers=3 ! {caps} ! zoomcorr calib={lens} focal-mm=5 ! {FAILING_SINK}")
     assert r.returncode != 0 and "--crop X,Y,W,H or --crop center" in r.stderr
     r = launch(env, f"videotestsrc num-buffers=3 ! {caps} ! zoomcorr calib={lens} focal-mm=5 crop=center "
                     "! fakesink")
@@ -115,7 +122,7 @@ def test_errors_are_posted_as_one_line(env, tmp_path, props, message):
     lens = tmp_path / "lens.json"
     Calibration.paper_camera().save(lens)
     r = launch(env, "videotestsrc num-buffers=3 ! video/x-raw,format=BGR,width=360,height=288 "
-                    f"! zoomcorr {props.format(lens=lens)} ! fakesink")
+                    f"! zoomcorr {props.format(lens=lens)} ! {FAILING_SINK}")
     assert r.returncode != 0
     assert message in r.stderr, r.stderr
     assert "Traceback" not in r.stderr

@@ -5,7 +5,10 @@ first) and the reference the tests compare the kernel against. It mirrors the
 kernel step by step, including its compute type (float32 by default): float
 bilinear weights from the exact source position; integer pixels rounded to
 nearest (ties to even) and saturated; neighbours outside the frame take the
-fill value.
+fill value. The CPU-tuned kernel blends uint8 pixels on x86 in 16-bit fixed
+point (the weights rounded to 2^-14): within 1/32 of a grey level of this
+blend before rounding, so at most one grey level from it after, and that only
+where the blend lies so close to a half (a few values in a thousand).
 """
 
 from __future__ import annotations

@@ -25,7 +25,11 @@
  *
  * A neighbour outside the frame takes the fill value (OpenCV's
  * BORDER_CONSTANT). The bilinear weights are float, from the source position
- * (as OpenCV 5's remap with float maps; no 1/32 px quantisation). The inverse
+ * (as OpenCV 5's remap with float maps; no 1/32 px quantisation). uchar
+ * pixels on x86 are blended in 16-bit fixed point, away from the border: the
+ * float weights rounded to 2^-14, the products summed exactly (pmaddwd) and
+ * rounded half up, within 1/32 of a grey level of the float blend before the
+ * rounding (fewer multiplies and no conversions to float). The inverse
  * radial map is computed exactly at every pixel where k2 = 0 (a square root
  * and a division); with k2, exactly at every 8th column of each output row and
  * by quadratics between, where a test at each interval's middle bounds their
@@ -355,7 +359,40 @@ INLINE void store_plane(__global PIXEL_T *out, int c, const VP *p, int count)
 
 #if USE_WORDS
 typedef char zc_v64qi __attribute__((vector_size(64)));
-#define BYTE_F(v, i) CVT_F(((v) >> (uint)(8 * (i))) & (VU)0xff)
+
+/* The blend of uchar pixels in 16-bit fixed point. PAIR(lo, hi, c): channel c of a lane's pixel
+ * pair (bytes 0-3 in the word lo, 4-7 in hi) as two 16-bit values, the left pixel's low; each
+ * row's pair is then weighted by one multiply-add of 16-bit pairs into 32 bits (PMADDWD: pmaddwd
+ * on x86, the same sums elsewhere), the two weights of the row side by side in each lane. */
+#define PAIR_BYTE(lo, hi, j) ((j) < 4 ? ((lo) >> (VU)(8 * (j))) & (VU)0xff : ((hi) >> (VU)(8 * ((j) - 4))) & (VU)0xff)
+#define PAIR(lo, hi, c) (PAIR_BYTE(lo, hi, c) | (PAIR_BYTE(lo, hi, CN + (c)) << (VU)16))
+typedef short zc_v8hi __attribute__((vector_size(16)));
+typedef short zc_v16hi __attribute__((vector_size(32)));
+#define MADD_(f, T, a, b) __builtin_bit_cast(VU, f(__builtin_bit_cast(T, (a)), __builtin_bit_cast(T, (b))))
+#if RUN == 4
+#define PMADDWD(a, b) MADD_(__builtin_ia32_pmaddwd128, zc_v8hi, a, b)
+#elif RUN == 8 && defined(__AVX2__)
+#define PMADDWD(a, b) MADD_(__builtin_ia32_pmaddwd256, zc_v16hi, a, b)
+#elif RUN == 16 && defined(__AVX512BW__)
+typedef short zc_v32hi __attribute__((vector_size(64)));
+#define PMADDWD(a, b) MADD_(__builtin_ia32_pmaddwd512, zc_v32hi, a, b)
+#elif RUN == 16 && defined(__AVX2__)
+/* two halves (taken by shuffles: .lo and .hi inside the bit casts gave the low half twice) */
+#define HALF8_(v, h) __builtin_shufflevector((v), (v), 8 * (h), 8 * (h) + 1, 8 * (h) + 2, 8 * (h) + 3, \
+        8 * (h) + 4, 8 * (h) + 5, 8 * (h) + 6, 8 * (h) + 7)
+#define MADD8_(a, b, h) __builtin_ia32_pmaddwd256(__builtin_bit_cast(zc_v16hi, HALF8_(a, h)), \
+        __builtin_bit_cast(zc_v16hi, HALF8_(b, h)))
+#define PMADDWD(a, b) __builtin_bit_cast(VU, __builtin_shufflevector(MADD8_(a, b, 0), MADD8_(a, b, 1), \
+        0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15))
+#else
+#define PMADDWD(a, b) (((a) & (VU)0xffff) * ((b) & (VU)0xffff) + ((a) >> (VU)16) * ((b) >> (VU)16))
+#endif
+/* Weights (float, 0..1) in units of 2^-14, rounded to nearest: v * 2^14 < 2^22, so ROUND_BITS'
+ * low 16 bits hold it (the high lane half takes them shifted up). */
+#define BLEND_ONE 16384.f
+#define WEIGHT_PAIR(w0, w1) ((ROUND_BITS(w0) & (VU)0xffff) | (ROUND_BITS(w1) << (VU)16))
+/* sum of the two rows' multiply-adds, rounded (half up) from 2^-14 to the pixel's unit */
+#define BLEND(top, bottom, wt, wb) ((PMADDWD(top, wt) + PMADDWD(bottom, wb) + (VU)8192) >> (VU)14)
 
 /* STORE_PACKED3(out, w): the first three bytes of each of the RUN words of w, one pixel after
  * another (3 * RUN bytes): one byte shuffle drops every fourth byte, then whole 16- and 8-byte stores. */
@@ -619,8 +656,6 @@ INLINE void sample_interior(const run_source *s, const VI *use_, __global const 
     const VF xs = use ? s->xd : (VF)0.f, ys = use ? s->yd : (VF)0.f;
     const VI ix = CVT_I(xs), iy = CVT_I(ys);
     const VF ax = xs - CVT_F(ix), ay = ys - CVT_F(iy);
-    const VF w00 = ((VF)1.f - ax) * ((VF)1.f - ay), w01 = ax * ((VF)1.f - ay);
-    const VF w10 = ((VF)1.f - ax) * ay, w11 = ax * ay;
     const VI a00 = iy * (VI)src_step + ix * (VI)CN;
 #if USE_WORDS
     /* Each row's neighbour pair as 32-bit words from the left neighbour's first byte (rows < h - 1
@@ -636,21 +671,23 @@ INLINE void sample_interior(const run_source *s, const VI *use_, __global const 
         WORDS64(src, a00 + (VI)src_step, w[2], w[3]);
 #endif
     }
+    /* w00..w11 in 2^-14 (their sum within 2 of 2^14): the result within 1/32 of the float blend's
+     * before rounding, so within one grey level of the twin's */
+    const VF axs = ax * (VF)BLEND_ONE, bxs = (VF)BLEND_ONE - axs, ay1 = (VF)1.f - ay;
+    const VU wt = WEIGHT_PAIR(bxs * ay1, axs * ay1), wb = WEIGHT_PAIR(bxs * ay, axs * ay);
 #if CN == 1
-    const VF v = w00 * BYTE_F(w[0], 0) + w01 * BYTE_F(w[0], 1) + w10 * BYTE_F(w[2], 0) + w11 * BYTE_F(w[2], 1);
-    STORE_PLANE(out, 0, TO_PIXELS(use ? v : (VF)fill.x), count);
+    const VU v = BLEND(PAIR(w[0], w[0], 0), PAIR(w[2], w[2], 0), wt, wb);
+    STORE_PLANE(out, 0, CVT_P(use ? v : (VU)(uint)fill.x), count);
 #else
-    /* byte c of the left pixel, CN + c of the right */
-#define BYTE8_F(lo, hi, i) ((i) < 4 ? BYTE_F(lo, i) : BYTE_F(hi, (i) - 4))
-    VU bits[CN];   /* per channel: the result in each word's low byte */
+    VU bits[CN];   /* per channel: the result, 0..255 */
 #pragma unroll
     for (int c = 0; c < CN; ++c)
-        bits[c] = ROUND_BITS(use ? w00 * BYTE8_F(w[0], w[1], c) + w01 * BYTE8_F(w[0], w[1], CN + c)
-                                   + w10 * BYTE8_F(w[2], w[3], c) + w11 * BYTE8_F(w[2], w[3], CN + c)
-                                 : (VF)FILL_C(c));
+        bits[c] = use ? BLEND(PAIR(w[0], w[1], c), PAIR(w[2], w[3], c), wt, wb) : (VU)(uint)FILL_C(c);
     store_packed(out, bits, count);
 #endif
 #else
+    const VF w00 = ((VF)1.f - ax) * ((VF)1.f - ay), w01 = ax * ((VF)1.f - ay);
+    const VF w10 = ((VF)1.f - ax) * ay, w11 = ax * ay;
     const VI a10 = a00 + (VI)src_step;
 #pragma unroll
     for (int c = 0; c < CN; ++c) {

@@ -343,6 +343,23 @@ def test_paths_agree_exactly_between_load_modes(monkeypatch):
 
 
 
+@pytest.mark.parametrize("shape", [(120, 160, 3), (120, 160), (120, 160, 4)], ids=["bgr", "gray", "bgra"])
+def test_fixed_point_blend_rounds_as_the_twin(shape):
+    """uint8 on x86 blends in 16-bit fixed point (weights to 2^-14): within 1/32 of a grey level of
+    the float blend before rounding, so its result may differ from the twin's by one where the
+    blend lies that close to a half; here on at most 1 % of the values (seen: 0.1-0.2 %), while a
+    blend truncated instead of rounded, or with weights a unit off, differs on far more."""
+    frame = textured(shape, np.uint8, seed=11)
+    corr = Corrector(shape, np.uint8, fill=9)
+    for frac, shift in [(-0.8, (0.4, 0.3)), (-0.2, (0.0, 0.0)), (0.6, (1.0, -2.0))]:
+        m = model_for(shape, frac, shift)
+        got = corr(frame, m).astype(int)
+        want = undistort_reference(frame, m, fill=9, nodes=corr.nodes).astype(int)
+        diff = np.abs(got - want)
+        assert diff.max() <= 1 and np.mean(diff > 0) <= 0.01, \
+            f"frac {frac}: {np.mean(diff > 0):.2%} of the values differ from the twin, by up to {diff.max()}"
+
+
 @pytest.mark.parametrize("shape", [(64, 5, 3), (40, 33, 3), (40, 33), (96, 203, 3), (96, 203), (96, 203, 4)],
                          ids=["5-wide", "33-wide-bgr", "33-wide-gray", "bgr", "gray", "bgra"])
 @pytest.mark.parametrize("fit", ["same", "full"])

@@ -8,7 +8,8 @@ nearest (ties to even) and saturated; neighbours outside the frame take the
 fill value. The CPU-tuned kernel blends uint8 pixels on x86 in 16-bit fixed
 point (the weights rounded to 2^-14): within 1/32 of a grey level of this
 blend before rounding, so at most one grey level from it after, and that only
-where the blend lies so close to a half (a few values in a thousand).
+where the blend lies so close to a half
+(``test_fixed_point_blend_rounds_as_the_twin`` bounds the share).
 """
 
 from __future__ import annotations

@@ -387,12 +387,14 @@ typedef short zc_v32hi __attribute__((vector_size(64)));
 #else
 #define PMADDWD(a, b) (((a) & (VU)0xffff) * ((b) & (VU)0xffff) + ((a) >> (VU)16) * ((b) >> (VU)16))
 #endif
-/* Weights (float, 0..1) in units of 2^-14, rounded to nearest: v * 2^14 < 2^22, so ROUND_BITS'
- * low 16 bits hold it (the high lane half takes them shifted up). */
-#define BLEND_ONE 16384.f
+/* Weights (float, 0..1) in units of 2^-BLEND_BITS, rounded to nearest: v * 2^14 < 2^22, so
+ * ROUND_BITS' low 16 bits hold it (the high lane half takes them shifted up). */
+#define BLEND_BITS 14
+#define BLEND_ONE ((float)(1 << BLEND_BITS))
 #define WEIGHT_PAIR(w0, w1) ((ROUND_BITS(w0) & (VU)0xffff) | (ROUND_BITS(w1) << (VU)16))
-/* sum of the two rows' multiply-adds, rounded (half up) from 2^-14 to the pixel's unit */
-#define BLEND(top, bottom, wt, wb) ((PMADDWD(top, wt) + PMADDWD(bottom, wb) + (VU)8192) >> (VU)14)
+/* sum of the two rows' multiply-adds, rounded (half up) from 2^-BLEND_BITS to the pixel's unit */
+#define BLEND(top, bottom, wt, wb) ((PMADDWD(top, wt) + PMADDWD(bottom, wb) + (VU)(1u << (BLEND_BITS - 1))) \
+        >> (VU)BLEND_BITS)
 
 /* STORE_PACKED3(out, w): the first three bytes of each of the RUN words of w, one pixel after
  * another (3 * RUN bytes): one byte shuffle drops every fourth byte, then whole 16- and 8-byte stores. */

@@ -347,7 +347,7 @@ def test_paths_agree_exactly_between_load_modes(monkeypatch):
 def test_fixed_point_blend_rounds_as_the_twin(shape):
     """uint8 on x86 blends in 16-bit fixed point (weights to 2^-14): within 1/32 of a grey level of
     the float blend before rounding, so its result may differ from the twin's by one where the
-    blend lies that close to a half; here on at most 1 % of the values (seen: 0.1-0.2 %), while a
+    blend lies that close to a half; here on at most 1 % of the values, while a
     blend truncated instead of rounded, or with weights a unit off, differs on far more."""
     frame = textured(shape, np.uint8, seed=11)
     corr = Corrector(shape, np.uint8, fill=9)

@@ -74,27 +74,60 @@ def group_points(edges: Edges, model: DivisionModel, config: SearchConfig, min_p
     # A Hough line can gather separate segments that only look collinear
     # under a wrong model; split each group at gaps along the line so that a
     # group is one connected edge.
+    return merge_collinear(np.column_stack([x, y]), _segments(x, y, edges.normals, groups, lines[:, 0],
+                                                              stretch, min_points, max_gap))
+
+
+#: A segment is two edges (the two sides of a thin line) where one straight line fits it to
+#: more than POLARITY_SPLIT_PX (RMS, px) and over twice as badly as its dark-to-light and
+#: light-to-dark points each (a chessboard's row edge, whose polarity alternates along one
+#: line, stays one group). A side too short to be a line is dropped.
+POLARITY_SPLIT_PX = 0.3
+
+
+def _segments(x, y, normals, groups, theta, stretch, min_points, max_gap):
+    """Each line's inliers cut into segments at gaps along the line, each segment split by
+    polarity where it is two edges (POLARITY_SPLIT_PX): a group index per point, numbered in the
+    order of the lines, of the segments along each line and of the sides (dark-to-light first),
+    groups under ``min_points`` dropped (-1).
+
+    All lines at once: the points sorted by (line, position along it), the segments as runs of
+    that order, their moments as sums over the runs.
+    """
     out = np.full(len(groups), -1)
-    n_out = 0
-    # each line's points in index order, from one stable sort
-    by_line = np.argsort(groups, kind="stable")
-    ends = np.searchsorted(groups[by_line], np.arange(len(lines) + 1), side="left")
-    for q in range(len(lines)):
-        idx = by_line[ends[q]:ends[q + 1]]
-        if len(idx) < min_points:
-            continue
-        t = -x[idx] * math.sin(lines[q, 0]) + y[idx] * math.cos(lines[q, 0])
-        order = np.argsort(t)
-        # the gap is measured in distorted pixels: divide by the map's stretch
-        s_ = stretch[idx[order]]
-        cuts = np.flatnonzero(np.diff(t[order]) > max_gap * np.maximum(s_[1:], s_[:-1])) + 1
-        normal = np.array([math.cos(lines[q, 0]), math.sin(lines[q, 0])])
-        for seg in np.split(idx[order], cuts):
-            for part in _split_by_polarity(seg, edges.normals[seg] @ normal,
-                                           np.column_stack([x[seg], y[seg]]), min_points):
-                out[part] = n_out
-                n_out += 1
-    return merge_collinear(np.column_stack([x, y]), out)
+    count = np.bincount(groups[groups >= 0], minlength=len(theta))
+    idx = np.flatnonzero(groups >= 0)
+    idx = idx[count[groups[idx]] >= min_points]
+    if len(idx) == 0:
+        return out
+    # the lines' directions by math.sin / math.cos, one line at a time (NumPy's may round otherwise)
+    sin = np.array([math.sin(a) for a in theta.tolist()])
+    cos = np.array([math.cos(a) for a in theta.tolist()])
+    g = groups[idx]
+    t = -x[idx] * sin[g] + y[idx] * cos[g]
+    order = np.lexsort((t, g))
+    idx, g, t = idx[order], g[order], t[order]
+    # the gap is measured in distorted pixels: divide by the map's stretch
+    s_ = stretch[idx]
+    cut = (np.diff(g) != 0) | (np.diff(t) > max_gap * np.maximum(s_[1:], s_[:-1]))
+    starts = np.flatnonzero(np.concatenate([[True], cut]))
+    seg = np.cumsum(np.concatenate([[True], cut])) - 1
+    up = normals[idx, 0] * cos[g] + normals[idx, 1] * sin[g] > 0
+    ux, uy = x[idx], y[idx]
+    terms = (np.ones(len(idx)), ux, uy, ux * ux, ux * uy, uy * uy)
+    every = [np.add.reduceat(v, starts) for v in terms]
+    ups, downs = ([np.add.reduceat(np.where(side, v, 0.0), starts) for v in terms] for side in (up, ~up))
+    n, n_up = every[0], ups[0]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        both = line_rms(every)
+        split = (n_up >= 3) & (n - n_up >= 3) & (both > POLARITY_SPLIT_PX) \
+            & (both > 2 * np.maximum(line_rms(ups), line_rms(downs)))
+    # two slots per segment: the whole segment (or its dark-to-light side), its other side
+    size = np.column_stack([np.where(split, n_up, n), np.where(split, n - n_up, 0)])
+    kept = size >= min_points
+    label = np.where(kept, np.cumsum(kept.ravel()).reshape(kept.shape) - 1, -1)
+    out[idx] = label[seg, (split[seg] & ~up).astype(int)]
+    return out
 
 
 #: Segments in directions within MERGE_ANGLE_DEG are one line where one straight line fits
@@ -103,21 +136,26 @@ MERGE_RMS_PX = 0.4
 MERGE_ANGLE_DEG = 1.0
 
 
-def moments(p):
-    """[n, sum x, sum y, sum xx, sum xy, sum yy] of points ``p``, as Python floats (:func:`line_fit`
-    runs on them in loops, where NumPy scalars cost more than the arithmetic)."""
-    x, y = p[:, 0], p[:, 1]
-    return [float(len(p)), float(x.sum()), float(y.sum()),
-            float((x * x).sum()), float((x * y).sum()), float((y * y).sum())]
+def _covariance(n, sx, sy, sxx, sxy, syy):
+    """The points' covariance (cxx, cxy, cyy) from their moments (Python floats or arrays)."""
+    return sxx / n - (sx / n) ** 2, sxy / n - sx * sy / n ** 2, syy / n - (sy / n) ** 2
 
 
 def line_fit(mom):
-    """RMS distance of the points behind ``mom`` to their total-least-squares line, and its direction."""
-    n, sx, sy, sxx, sxy, syy = mom
-    cxx, cxy, cyy = sxx / n - (sx / n) ** 2, sxy / n - sx * sy / n ** 2, syy / n - (sy / n) ** 2
+    """RMS distance of the points behind moments ``mom`` ([n, sum x, sum y, sum xx, sum xy, sum yy],
+    Python floats: it runs in loops, where NumPy scalars cost more than the arithmetic) to their
+    total-least-squares line, and its direction."""
+    cxx, cxy, cyy = _covariance(*mom)
     tr, det = cxx + cyy, cxx * cyy - cxy * cxy
     small = max(tr / 2 - math.sqrt(max(tr * tr / 4 - det, 0.0)), 0.0)
     return math.sqrt(small), (0.5 * math.atan2(2 * cxy, cxx - cyy)) % math.pi
+
+
+def line_rms(mom):
+    """:func:`line_fit`'s RMS distance for many point sets at once (``mom``: six arrays)."""
+    cxx, cxy, cyy = _covariance(*mom)
+    tr, det = cxx + cyy, cxx * cyy - cxy * cxy
+    return np.sqrt(np.maximum(tr / 2 - np.sqrt(np.maximum(tr * tr / 4 - det, 0.0)), 0.0))
 
 
 def merge_collinear(u, groups):
@@ -166,26 +204,6 @@ def merge_collinear(u, groups):
     out = groups.copy()
     out[sel] = relabel[groups[sel]]
     return out
-
-
-#: A segment is two edges (the two sides of a thin line) where one straight line fits it to
-#: more than POLARITY_SPLIT_PX (RMS, px) and over twice as badly as its dark-to-light and
-#: light-to-dark points each.
-POLARITY_SPLIT_PX = 0.3
-
-
-def _split_by_polarity(seg, polarity, u, min_points):
-    """A segment's points as one group, or two where its dark-to-light and light-to-dark edge
-    points lie on two lines (the two sides of a thin line; a chessboard's row edge, whose
-    polarity alternates along one line, stays one group). ``u``: the segment's undistorted
-    points. A side too short to be a line is dropped."""
-    up = polarity > 0
-    if up.sum() >= 3 and (~up).sum() >= 3:
-        both = line_fit(moments(u))[0]
-        # (a segment straight to POLARITY_SPLIT_PX, most of them, needs its sides' fits no more)
-        if both > POLARITY_SPLIT_PX and both > 2 * max(line_fit(moments(u[up]))[0], line_fit(moments(u[~up]))[0]):
-            return [part for part in (seg[up], seg[~up]) if len(part) >= min_points]
-    return [seg] if len(seg) >= min_points else []
 
 
 def group_scatter(x, y, groups, n_groups, count):

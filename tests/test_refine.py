@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from zoomcorr.calib.edges import Edges
 from zoomcorr.calib.refine import (
+    _segments,
     merge_collinear,
     refine,
     robust_cost,
@@ -95,3 +96,37 @@ def test_merge_collinear_joins_pieces_of_one_line_and_keeps_parallel_ones_apart(
     out = merge_collinear(u, groups)
     assert len(set(out[:300])) == 1 and out[300] != out[0]
     assert math.isclose(len(np.unique(out)), 2)
+
+
+def test_segments_cut_at_gaps_split_thin_lines_by_polarity_and_drop_short_pieces():
+    """Each Hough line's points: cut where they lie over max_gap apart along the line, a thin line's
+    two sides (opposite polarity, each straight, together not) apart, a chessboard row (polarity
+    alternating along one line) whole, pieces under min_points dropped; numbered line by line."""
+    pts, nrm, grp = [], [], []
+
+    def add(x, y, nx, ny, g):
+        n = len(x)
+        pts.append(np.column_stack([x, np.broadcast_to(y, n)]) if np.ndim(y) == 0 else np.column_stack([x, y]))
+        nrm.append(np.column_stack([np.broadcast_to(nx, n), np.broadcast_to(ny, n)]))
+        grp.append(np.full(n, g))
+
+    a = np.arange(40.0)
+    add(a, 100.0, 0.0, 1.0, 0)                          # line 0 (horizontal): two pieces 60 px apart
+    add(a + 100, 100.0, 0.0, 1.0, 0)
+    add(np.full(40, 300.0), a, 1.0, 0.0, 1)             # line 1 (vertical): a thin line's two sides
+    add(np.full(40, 303.0), a, -1.0, 0.0, 1)
+    add(np.full(40, 500.0), a, np.where(a % 2, 1.0, -1.0), 0.0, 2)   # line 2: polarity alternating
+    add(np.arange(10.0), 300.0, 0.0, 1.0, 3)            # line 3: too short
+    add(a + 200, 400.0, 0.0, 1.0, 4)                    # line 4: a long piece and a short one
+    add(np.arange(15.0) + 300, 400.0, 0.0, 1.0, 4)
+    add(a, 450.0, 0.0, 1.0, -1)                         # on no line
+    p, n, g = np.concatenate(pts), np.concatenate(nrm), np.concatenate(grp)
+    theta = np.array([math.pi / 2, 0.0, 0.0, math.pi / 2, math.pi / 2])
+    out = _segments(p[:, 0], p[:, 1], n, g, theta, np.ones(len(g)), min_points=20, max_gap=20.0)
+    sizes = [len(q) for q in grp]
+    pieces = [out[i:i + k] for i, k in zip(np.cumsum([0] + sizes[:-1]), sizes)]
+    labels = [np.unique(q).tolist() for q in pieces]
+    assert all(len(q) == 1 for q in labels), labels
+    labels = [q[0] for q in labels]
+    # line 0's pieces along the line (t = -x: the right one first), line 1's dark-to-light side first
+    assert labels == [1, 0, 2, 3, 4, -1, 5, -1, -1], labels

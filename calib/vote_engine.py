@@ -95,6 +95,8 @@ class OpenCLVoteEngine(VoteEngine):
     """
 
     WG = 64
+    #: points a work-item takes at a time (the kernel's float8 lanes); the points are padded to a multiple of it
+    POINT_RUN = 8
 
     def __init__(self, edges, config, context=None, queue=None):
         import pyopencl as cl
@@ -104,10 +106,13 @@ class OpenCLVoteEngine(VoteEngine):
             context, default_queue = default_context()
             queue = queue or default_queue
         self.context, self.queue = context, queue or cl.CommandQueue(context)
-        self.n_pts = len(edges)
+        pts = edge_array(edges)
+        pad = -len(pts) % self.POINT_RUN
+        pts = np.concatenate([pts, np.full((pad, 4), np.nan, pts.dtype)])   # NaN points vote nowhere
+        self.n_pts = len(pts)
         cpu = device_kind(self.queue.device) == "cpu"
-        defines = {"WG": self.WG, "TOP_N": config.top_n, "SERIAL_HISTOGRAM": int(cpu), "ZC_PORTABLE": int(not cpu),
-                   **KERNEL_CONSTANTS}
+        defines = {"WG": self.WG, "POINT_RUN": self.POINT_RUN, "TOP_N": config.top_n,
+                   "SERIAL_HISTOGRAM": int(cpu), "ZC_PORTABLE": int(not cpu), **KERNEL_CONSTANTS}
         self.program = build_program(context, "vote.cl", defines)
         self.kernel = cl.Kernel(self.program, "vote_candidates")
         self.kernel.set_scalar_arg_dtypes(
@@ -115,7 +120,7 @@ class OpenCLVoteEngine(VoteEngine):
              np.int32, np.float32, np.float32] + [None] * 8)
         self.n_groups = max(8, 4 * self.queue.device.max_compute_units)
         mf = cl.mem_flags
-        self._pts = cl.Buffer(context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=edge_array(edges))
+        self._pts = cl.Buffer(context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=pts)
         nbins = config.n_beta * self.frame.n_rho
         self._acc = cl.Buffer(context, mf.READ_WRITE, self.n_groups * nbins * 4)
         cl.enqueue_fill_buffer(self.queue, self._acc, np.int32(0), 0, self.n_groups * nbins * 4)

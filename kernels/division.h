@@ -31,12 +31,6 @@ typedef float real_t;
 #define ZC_SQRT(v) sqrt(v)
 #endif
 
-/* Forward map (distorted -> undistorted): x_u - c = (x_d - c) * forward_scale. */
-inline real_t forward_scale(real_t k1, real_t rd2)
-{
-    return (real_t)1 / ((real_t)1 + k1 * rd2);
-}
-
 /* The inverse map (undistorted -> distorted) as a displacement t, with
  * r_d = r_u (1 + t), so that x_d = x_u + t (x_u - c) keeps the exactness of
  * x_u. The formulas are macros over the float type, so that the portable
@@ -93,24 +87,38 @@ inline real_t inverse_displacement(real_t k1, real_t k2, __global const float *r
 }
 #endif
 
-/* An edge point (x, y) with unit normal (nx, ny), distorted -> undistorted.
- * The point by eq. (3); the normal by the inverse transpose of the map's
+/* Square roots of eight lanes: per lane the compiler's builtin on x86 (PoCL's sqrt()
+ * of a vector is a call), sqrt() elsewhere. */
+#if ZC_X86_BUILTINS
+#define ZC_SQRT8(v) ((float8)(ZC_SQRT((v).s0), ZC_SQRT((v).s1), ZC_SQRT((v).s2), ZC_SQRT((v).s3), \
+                              ZC_SQRT((v).s4), ZC_SQRT((v).s5), ZC_SQRT((v).s6), ZC_SQRT((v).s7)))
+#else
+#define ZC_SQRT8(v) sqrt(v)
+#endif
+
+/* Eight edge points (px, py) with unit normals (nx, ny), distorted -> undistorted.
+ * The points by eq. (3); the normals by the inverse transpose of the map's
  * Jacobian J = g I + h d d^T (g = 1 / (1 + k1 r^2), h = -2 k1 g^2, d = p - c),
  * which is symmetric: J^-1 n = (n - h (d.n) / (g + h r^2) d) / g.
- * Returns (xu, yu, mx, my), the normal renormalised; NaN beyond the pole. */
-inline float4 undistort_edge(float4 p, real_t k1, real_t xc, real_t yc)
+ * Into (xu, yu) and (mx, my), the normals renormalised; NaN beyond the pole.
+ * Eight at a time, each lane as the scalar formulas: the vote kernel's loop
+ * over its points is then vector code (the compiler widens no loop whose body
+ * holds vectors already). */
+inline void undistort_edges8(float8 px, float8 py, float8 nx, float8 ny, real_t k1, real_t xc, real_t yc,
+                             float8 *xu, float8 *yu, float8 *mx, float8 *my)
 {
-    const real_t dx = p.x - xc, dy = p.y - yc;
-    const real_t r2 = dx * dx + dy * dy;
-    const real_t den = (real_t)1 + k1 * r2;
-    if (!(den > (real_t)0))
-        return (float4)(NAN, NAN, NAN, NAN);
-    const real_t g = forward_scale(k1, r2);
-    const real_t h = (real_t)-2 * k1 * g * g;
-    const real_t f = h * (dx * p.z + dy * p.w) / (g + h * r2);
-    real_t mx = p.z - f * dx, my = p.w - f * dy;
-    const real_t inv = (real_t)1 / ZC_SQRT(mx * mx + my * my);
-    return (float4)(xc + dx * g, yc + dy * g, mx * inv, my * inv);
+    const float8 dx = px - (float8)xc, dy = py - (float8)yc;
+    const float8 r2 = dx * dx + dy * dy;
+    const float8 g = (float8)1.f / ((float8)1.f + (float8)k1 * r2);
+    const float8 h = (float8)-2.f * (float8)k1 * g * g;
+    const float8 f = h * (dx * nx + dy * ny) / (g + h * r2);
+    const float8 ex = nx - f * dx, ey = ny - f * dy;
+    const float8 inv = (float8)1.f / ZC_SQRT8(ex * ex + ey * ey);
+    const int8 ok = (float8)1.f + (float8)k1 * r2 > (float8)0.f;
+    *xu = ok ? (float8)xc + dx * g : (float8)NAN;
+    *yu = ok ? (float8)yc + dy * g : (float8)NAN;
+    *mx = ok ? ex * inv : (float8)NAN;
+    *my = ok ? ey * inv : (float8)NAN;
 }
 
 #endif

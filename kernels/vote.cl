@@ -18,6 +18,8 @@
  *                     them a candidate's line count carries TRUNCATED_HOT or
  *                     TRUNCATED_PEAKS (bits above the count)
  *   MAX_BETA          largest n_beta (the local beta tables)
+ *   POINT_RUN         points per step of a work-item (8: float8 lanes); the
+ *                     host pads the points to a multiple of it with NaN
  * Build options with defaults:
  *   -D WG=64          work-group size (the local arrays are sized by it)
  *   -D TOP_N=24       lines taken from the Hough transform per candidate
@@ -45,6 +47,9 @@
     || !defined(MAX_HOT) || !defined(MAX_PEAKS) || !defined(MAX_BETA) || !defined(TRUNCATED_HOT) \
     || !defined(TRUNCATED_PEAKS)
 #error "vote.cl needs the -D constants of zoomcorr.calib.hough.KERNEL_CONSTANTS"
+#endif
+#if !defined(POINT_RUN) || POINT_RUN != 8
+#error "vote.cl reads its points in runs of 8 (float8): -D POINT_RUN=8 (OpenCLVoteEngine.POINT_RUN)"
 #endif
 #ifndef SERIAL_HISTOGRAM
 #define SERIAL_HISTOGRAM 0
@@ -77,31 +82,43 @@ inline int hough_neighbour(int b, int r, int db, int dr, int n_beta, int n_rho)
     return nb * n_rho + nr;
 }
 
-/* atan2(y, x) to about 1e-5 rad, much cheaper than the library's on CPU
- * devices: the polynomial of Abramowitz & Stegun 4.4.47 on [0, 1], then the
- * octant. Bins are 1 degree (0.017 rad) wide, so the error does not matter.
- * The twin is zoomcorr.calib.hough.fast_atan2. */
-inline float fast_atan2(float y, float x)
+/* atan2(y, x) of eight lanes to about 1e-5 rad, much cheaper than the
+ * library's on CPU devices: the polynomial of Abramowitz & Stegun 4.4.47 on
+ * [0, 1], then the octant. Bins are 1 degree (0.017 rad) wide, so the error
+ * does not matter. The twin is zoomcorr.calib.hough.fast_atan2. */
+inline float8 fast_atan2(float8 y, float8 x)
 {
-    const float ax = ABS_F(x), ay = ABS_F(y);
-    const float z = MIN_(ax, ay) / MAX_(MAX_(ax, ay), 1e-30f);
-    const float z2 = z * z;
-    float a = z * (0.9998660f + z2 * (-0.3302995f + z2 * (0.1801410f + z2 * (-0.0851330f + z2 * 0.0208351f))));
-    if (ay > ax) a = 0.5f * PI_F - a;
-    if (x < 0.f) a = PI_F - a;
+    const float8 ax = ABS_F(x), ay = ABS_F(y);
+    const float8 z = MIN_(ax, ay) / MAX_(MAX_(ax, ay), (float8)1e-30f);
+    const float8 z2 = z * z;
+    float8 a = z * (0.9998660f + z2 * (-0.3302995f + z2 * (0.1801410f + z2 * (-0.0851330f + z2 * 0.0208351f))));
+    a = ay > ax ? 0.5f * PI_F - a : a;
+    a = x < 0.f ? PI_F - a : a;
     return y < 0.f ? -a : a;
 }
 
-/* The flat Hough bin of (x, y) in beta bin b (cos, sin of its centre
- * angle): floor((rho + rho_max) / rho_step), a truncation where >= 0; -1
- * outside the rho range. */
-inline int rho_bin(float x, float y, int b, float c, float s, float rho_max, float rho_step, int n_rho)
+/* Truncation of eight lanes to int (the compiler's conversion on x86: PoCL's
+ * convert_int8_rtz is a call). */
+#if ZC_X86_BUILTINS
+#define TRUNC8(v) __builtin_convertvector((v), int8)
+#else
+#define TRUNC8(v) convert_int8_rtz(v)
+#endif
+
+/* The flat Hough bins of eight points (x, y) in beta bins b (cos, sin of
+ * their centre angles): floor((rho + rho_max) / rho_step), a truncation
+ * where >= 0; -1 outside the rho range. */
+inline int8 rho_bin(float8 x, float8 y, int8 b, float8 c, float8 s, float rho_max, float rho_step, int n_rho)
 {
-    const float rho = x * c + y * s;
-    const float fr = (rho + rho_max) / rho_step;
-    const int br = (int)fr;
+    const float8 rho = x * c + y * s;
+    const float8 fr = (rho + rho_max) / rho_step;
+    const int8 br = TRUNC8(fr);
     return fr >= 0.f && br < n_rho ? b * n_rho + br : -1;
 }
+
+/* Eight lanes of a local table at the indices j. */
+#define LANES8(t, j) ((float8)((t)[(j).s0], (t)[(j).s1], (t)[(j).s2], (t)[(j).s3], \
+                               (t)[(j).s4], (t)[(j).s5], (t)[(j).s6], (t)[(j).s7]))
 
 /* Sum of the 3x3 bins around (b, r), the beta axis wrapped. */
 inline int box_sum(__global const int *acc, int b, int r, int n_beta, int n_rho)
@@ -161,36 +178,42 @@ void vote_candidates(__global const float4 *pts, int n_pts,
         /* 1. Undistort points and normals; each point votes in the beta bin
          * of its own normal and the two beside it (the orientation
          * restriction), rho computed at each bin's centre angle. Bins are
-         * kept per point in the order (own, own - 1, own + 1). Written
-         * without branches or a private array, so that the compiler can
-         * vectorise the loop. */
-        for (int i = lid; i < n_pts; i += WG) {
-            const float4 p = pts[i];
-            const float4 u = undistort_edge(p, cand.x, cand.y, cand.z);
-            const float x = u.x - ox, y = u.y - oy;
+         * kept per point in the order (own, own - 1, own + 1). Eight points
+         * at a time, in float8 lanes, without branches. */
+        for (int i = POINT_RUN * lid; i < n_pts; i += POINT_RUN * WG) {
+#define POINT_(k) const float4 p##k = pts[i + k]
+            POINT_(0); POINT_(1); POINT_(2); POINT_(3); POINT_(4); POINT_(5); POINT_(6); POINT_(7);
+#define FIELD_(f) ((float8)(p0.f, p1.f, p2.f, p3.f, p4.f, p5.f, p6.f, p7.f))
+            const float8 px = FIELD_(x), py = FIELD_(y);
+            float8 ux, uy, mx, my;
+            undistort_edges8(px, py, FIELD_(z), FIELD_(w), cand.x, cand.y, cand.z, &ux, &uy, &mx, &my);
+            const float8 x = ux - ox, y = uy - oy;
             /* not NaN (beyond the pole); 1 + k1 r_d^2 converts distances at
              * this point back to distorted pixels (see step 4) */
-            const bool ok = u.x == u.x;
-            const float ddx = p.x - cand.y, ddy = p.y - cand.z;
-            const float valid = ok ? 1.f + cand.x * (ddx * ddx + ddy * ddy) : 0.f;
-            float beta = ok ? fast_atan2(u.w, u.z) : 0.f;
+            const int8 ok = ux == ux;
+            const float8 ddx = px - cand.y, ddy = py - cand.z;
+            const float8 valid = ok ? 1.f + cand.x * (ddx * ddx + ddy * ddy) : 0.f;
+            float8 beta = ok ? fast_atan2(my, mx) : 0.f;
             beta = beta < 0.f ? beta + PI_F : beta;
             beta = beta >= PI_F ? beta - PI_F : beta;
-            const int bb = MIN_((int)(beta / beta_step), n_beta - 1);
-            const int bm = bb == 0 ? n_beta - 1 : bb - 1, bp = bb == n_beta - 1 ? 0 : bb + 1;
-            const int4 vb = ok ? (int4)(rho_bin(x, y, bb, bin_cos[bb], bin_sin[bb], rho_max, rho_step, n_rho),
-                                        rho_bin(x, y, bm, bin_cos[bm], bin_sin[bm], rho_max, rho_step, n_rho),
-                                        rho_bin(x, y, bp, bin_cos[bp], bin_sin[bp], rho_max, rho_step, n_rho), -1)
-                               : (int4)(-1);
-            upts[i] = (float4)(x, y, beta, valid);
-            ubin[i] = vb;
+            const int8 bb = MIN_(TRUNC8(beta / beta_step), n_beta - 1);
+            const int8 bm = bb == 0 ? n_beta - 1 : bb - 1, bp = bb == n_beta - 1 ? 0 : bb + 1;
+            const int8 v0 = ok ? rho_bin(x, y, bb, LANES8(bin_cos, bb), LANES8(bin_sin, bb), rho_max, rho_step, n_rho) : -1;
+            const int8 v1 = ok ? rho_bin(x, y, bm, LANES8(bin_cos, bm), LANES8(bin_sin, bm), rho_max, rho_step, n_rho) : -1;
+            const int8 v2 = ok ? rho_bin(x, y, bp, LANES8(bin_cos, bp), LANES8(bin_sin, bp), rho_max, rho_step, n_rho) : -1;
+#define STORE_(k) upts[i + k] = (float4)(x.s##k, y.s##k, beta.s##k, valid.s##k); \
+                  ubin[i + k] = (int4)(v0.s##k, v1.s##k, v2.s##k, -1)
+            STORE_(0); STORE_(1); STORE_(2); STORE_(3); STORE_(4); STORE_(5); STORE_(6); STORE_(7);
 #if !SERIAL_HISTOGRAM
-            const int bs[3] = {vb.x, vb.y, vb.z};
-            for (int o = 0; o < 3; ++o)
-                if (bs[o] >= 0 && ATOMIC_INC(&acc[bs[o]]) == hot_votes - 1) {
-                    const int k = ATOMIC_INC(&n_hot);
-                    if (k < MAX_HOT) hot[k] = bs[o];
-                }
+            for (int k = 0; k < POINT_RUN; ++k) {
+                const int4 vb = ubin[i + k];
+                const int bs[3] = {vb.x, vb.y, vb.z};
+                for (int o = 0; o < 3; ++o)
+                    if (bs[o] >= 0 && ATOMIC_INC(&acc[bs[o]]) == hot_votes - 1) {
+                        const int h = ATOMIC_INC(&n_hot);
+                        if (h < MAX_HOT) hot[h] = bs[o];
+                    }
+            }
 #endif
         }
         barrier(CLK_GLOBAL_MEM_FENCE | CLK_LOCAL_MEM_FENCE);

@@ -98,6 +98,12 @@ class OpenCLVoteEngine(VoteEngine):
     #: points a work-item takes at a time (the kernel's float8 lanes); the points are padded to a multiple of it
     POINT_RUN = 8
 
+    @classmethod
+    def defines(cls, top_n, cpu):
+        """The kernel's ``-D`` constants for ``top_n`` lines, on a CPU device or not."""
+        return {"WG": cls.WG, "POINT_RUN": cls.POINT_RUN, "TOP_N": top_n,
+                "SERIAL_HISTOGRAM": int(cpu), "ZC_PORTABLE": int(not cpu), **KERNEL_CONSTANTS}
+
     def __init__(self, edges, config, context=None, queue=None):
         import pyopencl as cl
 
@@ -111,9 +117,7 @@ class OpenCLVoteEngine(VoteEngine):
         pts = np.concatenate([pts, np.full((pad, 4), np.nan, pts.dtype)])   # NaN points vote nowhere
         self.n_pts = len(pts)
         cpu = device_kind(self.queue.device) == "cpu"
-        defines = {"WG": self.WG, "POINT_RUN": self.POINT_RUN, "TOP_N": config.top_n,
-                   "SERIAL_HISTOGRAM": int(cpu), "ZC_PORTABLE": int(not cpu), **KERNEL_CONSTANTS}
-        self.program = build_program(context, "vote.cl", defines)
+        self.program = build_program(context, "vote.cl", self.defines(config.top_n, cpu))
         self.kernel = cl.Kernel(self.program, "vote_candidates")
         self.kernel.set_scalar_arg_dtypes(
             [None, np.int32, None, np.int32, np.float32, np.float32, np.float32, np.int32, np.int32,

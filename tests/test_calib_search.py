@@ -72,8 +72,12 @@ def histogram_mode(request, monkeypatch):
     return request.param
 
 
-def test_vote_kernel_matches_twin(small_case, histogram_mode):
+@pytest.mark.parametrize("short", [0, 5], ids=["whole-runs", "padded-run"])
+def test_vote_kernel_matches_twin(small_case, histogram_mode, short):
+    # the kernel takes its points in runs of OpenCLVoteEngine.POINT_RUN; a count that is not a multiple is padded
     true, edges = small_case
+    edges = edges.subset(np.arange(len(edges) - short))
+    assert (len(edges) % OpenCLVoteEngine.POINT_RUN == 0) == (short == 0)
     cfg = SearchConfig(top_n=16)
     cands = np.array([(k, x, y) for k in np.linspace(-1.2e-5, 4e-6, 9) for x in (96.0, 102.0) for y in (70.0, 73.0)]
                      + [(true.k1, true.xc, true.yc)])

@@ -78,11 +78,10 @@ def test_8_and_16_wide_shapes_build_without_compiler_output(run, channels):
 
 
 def test_search_kernel_builds_without_compiler_output():
-    from zoomcorr.calib.hough import KERNEL_CONSTANTS
+    from zoomcorr.calib.vote_engine import OpenCLVoteEngine
 
     ctx, _ = default_context()
-    defines = {"WG": 64, "TOP_N": 24, "SERIAL_HISTOGRAM": 1, "ZC_PORTABLE": 0, **KERNEL_CONSTANTS,
-               "ZC_UNCACHED": f"{os.getpid()}{time.time_ns()}"}
+    defines = {**OpenCLVoteEngine.defines(top_n=24, cpu=True), "ZC_UNCACHED": f"{os.getpid()}{time.time_ns()}"}
     build_program(ctx, "vote.cl", defines)
     options = tuple(f"-D{k}={v}" for k, v in sorted(defines.items()))
     assert build_logs()[("vote.cl", options)] == ""

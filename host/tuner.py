@@ -151,12 +151,16 @@ def _test_frames(shape, dtype, n=4):
     return frames
 
 
-def _sweep(w, h, n=8):
+def _sweep(w, h, n=8, k2=False):
+    """A zoom sweep from barrel to pincushion; with ``k2``, a second coefficient whose sign alternates
+    frame by frame (k2 frames take the kernel's nodes, whose speed the shape changes too)."""
     from .model import DivisionModel
 
     c = ((w - 1) / 2, (h - 1) / 2)
     kmax = DivisionModel(0, *c).k1_limit(w, h)
-    return [DivisionModel(f * kmax, c[0] + 2 * np.sin(i), c[1]) for i, f in enumerate(np.linspace(-0.5, 0.3, n))]
+    r4 = DivisionModel(0, *c).r_max(w, h) ** 4
+    return [DivisionModel(f * kmax, c[0] + 2 * np.sin(i), c[1], k2=0.12 * (-1) ** i / r4 if k2 else 0.0)
+            for i, f in enumerate(np.linspace(-0.5, 0.3, n))]
 
 
 def _planned(config, shape, dtype, context, queue, frames, models, out):
@@ -200,6 +204,10 @@ def tune(dtype=np.uint8, channels=3, shape=None, context=None, queue=None, budge
          progress=None):
     """Time the candidate shapes on a real-size frame and keep the fastest.
 
+    Each shape is timed over two zoom sweeps, one with k2 = 0 and one with k2 != 0, in interleaved
+    rounds; its score (``ms``) is the mean of the two medians, so that a shape quick on one kind of
+    frame only is not kept.
+
     Parameters
     ----------
     dtype, channels
@@ -218,7 +226,8 @@ def tune(dtype=np.uint8, channels=3, shape=None, context=None, queue=None, budge
     Returns
     -------
     dict
-        ``{"key", "config" (the fastest, as a dict), "table": [{"config", "build_s", "ms"}], "frame", ...}``
+        ``{"key", "config" (the fastest, as a dict), "table": [{"config", "build_s", "ms_k1", "ms_k2", "ms"}],
+        "frame", ...}``
     """
     from .device import device_kind
     from .kernelconfig import KernelConfig
@@ -232,16 +241,19 @@ def tune(dtype=np.uint8, channels=3, shape=None, context=None, queue=None, budge
     frame_shape = (h, w) if channels == 1 else (h, w, channels)
     frame_layout(frame_shape, dtype)
     start = time.perf_counter()
-    frames, models = _test_frames(frame_shape, dtype), _sweep(w, h)
+    frames = _test_frames(frame_shape, dtype)
+    sweeps = {"k1": _sweep(w, h), "k2": _sweep(w, h, k2=True)}
     out = np.empty(frame_shape, dtype)
     built = []
     for i, cfg in enumerate(KernelConfig.candidates(device, dtype)):
         if budget_s is not None and i >= 2 and time.perf_counter() - start > budget_s / 2:
             break
-        built.append((cfg, *_planned(cfg, frame_shape, dtype, context, queue, frames, models, out)))
+        built.append((cfg, *_planned(cfg, frame_shape, dtype, context, queue, frames, sweeps["k1"], out)))
+    timed = {tag: interleaved_ms([c for _, c, _ in built], frames, models, out) for tag, models in sweeps.items()}
     rows = []
-    for (cfg, _, build_s), ms in zip(built, interleaved_ms([c for _, c, _ in built], frames, models, out)):
-        row = {"config": cfg.to_dict(), "short": cfg.short(), "build_s": round(build_s, 3), "ms": round(ms, 3)}
+    for (cfg, _, build_s), k1_ms, k2_ms in zip(built, timed["k1"], timed["k2"]):
+        row = {"config": cfg.to_dict(), "short": cfg.short(), "build_s": round(build_s, 3),
+               "ms_k1": round(k1_ms, 3), "ms_k2": round(k2_ms, 3), "ms": round((k1_ms + k2_ms) / 2, 3)}
         rows.append(row)
         if progress is not None:
             progress(row)

@@ -113,6 +113,9 @@ def test_tune_keeps_the_fastest_and_later_correctors_use_it(cache):
     _, queue = default_context()
     res = tune(np.uint8, 1, shape=(96, 160))
     assert [r["ms"] for r in res["table"]] and res["config"] == min(res["table"], key=lambda r: r["ms"])["config"]
+    # each shape timed on k2 = 0 and k2 != 0 frames, scored by the mean (k2 frames take the nodes)
+    assert all(r["ms_k1"] > 0 and r["ms_k2"] > 0 and abs(r["ms"] - (r["ms_k1"] + r["ms_k2"]) / 2) < 1e-3
+               for r in res["table"])
     doc = json.loads(cache.read_text())
     assert doc["format"] == "zoomcorr-tuning" and res["key"] in doc["entries"]
     assert oct(cache.stat().st_mode & 0o777) == oct(0o666 & ~_umask())

@@ -59,9 +59,10 @@ def cmd_tune(args):
     results = []
     for cn in channels:
         print(f"{dtype} with {cn} channel{'s' if cn > 1 else ''}, {args.size[0]}x{args.size[1]} frames:")
-        print(f"  {'shape':<36} {'build+first s':>13} {'ms/frame':>9}")
+        print(f"  {'shape':<36} {'build+first s':>13} {'ms k2=0':>8} {'ms k2!=0':>8} {'ms/frame':>9}")
         res = tune(dtype, cn, shape=(args.size[1], args.size[0]), save=not args.dry_run,
-                   progress=lambda r: print(f"  {r['short']:<36} {r['build_s']:>13.2f} {r['ms']:>9.2f}", flush=True))
+                   progress=lambda r: print(f"  {r['short']:<36} {r['build_s']:>13.2f} {r['ms_k1']:>8.2f} "
+                                            f"{r['ms_k2']:>8.2f} {r['ms']:>9.2f}", flush=True))
         best = min(res["table"], key=lambda r: r["ms"])
         default = res["table"][0]
         print(f"  fastest: {best['short']} ({default['ms'] / best['ms']:.2f}x the device's default)")
@@ -603,6 +604,7 @@ def build_parser():
     p = sub.add_parser("tune", help="time the corrector kernel's shapes on this device and keep the fastest",
                        description="Time the tuned kernel's candidate shapes (runs per work-item, gathers, "
                                    "run width) on real-size frames with the parameters changing every frame, "
+                                   "over a sweep with k2 = 0 and one with k2 != 0 (the score is the mean), "
                                    "print the table, and keep the fastest per pixel type and channel count in "
                                    "the tuning cache, which later processes read. Long jobs (video, pipe, "
                                    "GStreamer, batch) do this on their own at first use; ZOOMCORR_TUNE=0 "

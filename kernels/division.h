@@ -103,16 +103,17 @@ inline real_t inverse_displacement(real_t k1, real_t k2, __global const float *r
  * Into (xu, yu) and (mx, my), the normals renormalised; NaN beyond the pole.
  * Eight at a time, each lane as the scalar formulas: the vote kernel's loop
  * over its points is then vector code (the compiler widens no loop whose body
- * holds vectors already). */
-inline void undistort_edges8(float8 px, float8 py, float8 nx, float8 ny, real_t k1, real_t xc, real_t yc,
-                             float8 *xu, float8 *yu, float8 *mx, float8 *my)
+ * holds vectors already). The vectors go by pointer, never by value (a call's
+ * ABI would depend on the machine's vector width). */
+__attribute__((always_inline)) inline void undistort_edges8(const float8 *px, const float8 *py, const float8 *nx,
+        const float8 *ny, real_t k1, real_t xc, real_t yc, float8 *xu, float8 *yu, float8 *mx, float8 *my)
 {
-    const float8 dx = px - (float8)xc, dy = py - (float8)yc;
+    const float8 dx = *px - (float8)xc, dy = *py - (float8)yc;
     const float8 r2 = dx * dx + dy * dy;
     const float8 g = (float8)1.f / ((float8)1.f + (float8)k1 * r2);
     const float8 h = (float8)-2.f * (float8)k1 * g * g;
-    const float8 f = h * (dx * nx + dy * ny) / (g + h * r2);
-    const float8 ex = nx - f * dx, ey = ny - f * dy;
+    const float8 f = h * (dx * *nx + dy * *ny) / (g + h * r2);
+    const float8 ex = *nx - f * dx, ey = *ny - f * dy;
     const float8 inv = (float8)1.f / ZC_SQRT8(ex * ex + ey * ey);
     const int8 ok = (float8)1.f + (float8)k1 * r2 > (float8)0.f;
     *xu = ok ? (float8)xc + dx * g : (float8)NAN;

@@ -82,19 +82,24 @@ inline int hough_neighbour(int b, int r, int db, int dr, int n_beta, int n_rho)
     return nb * n_rho + nr;
 }
 
+/* The float8 helpers take and give their vectors through pointers, never by
+ * value: a call's ABI would depend on the machine's vector width (clang warns
+ * where eight floats are wider than the registers), and they are inlined. */
+#define INLINE8 __attribute__((always_inline)) inline
+
 /* atan2(y, x) of eight lanes to about 1e-5 rad, much cheaper than the
  * library's on CPU devices: the polynomial of Abramowitz & Stegun 4.4.47 on
  * [0, 1], then the octant. Bins are 1 degree (0.017 rad) wide, so the error
  * does not matter. The twin is zoomcorr.calib.hough.fast_atan2. */
-inline float8 fast_atan2(float8 y, float8 x)
+INLINE8 void fast_atan2(const float8 *y, const float8 *x, float8 *out)
 {
-    const float8 ax = ABS_F(x), ay = ABS_F(y);
+    const float8 ax = ABS_F(*x), ay = ABS_F(*y);
     const float8 z = MIN_(ax, ay) / MAX_(MAX_(ax, ay), (float8)1e-30f);
     const float8 z2 = z * z;
     float8 a = z * (0.9998660f + z2 * (-0.3302995f + z2 * (0.1801410f + z2 * (-0.0851330f + z2 * 0.0208351f))));
     a = ay > ax ? 0.5f * PI_F - a : a;
-    a = x < 0.f ? PI_F - a : a;
-    return y < 0.f ? -a : a;
+    a = *x < 0.f ? PI_F - a : a;
+    *out = *y < 0.f ? -a : a;
 }
 
 /* Truncation of eight lanes to int (the compiler's conversion on x86: PoCL's
@@ -105,20 +110,22 @@ inline float8 fast_atan2(float8 y, float8 x)
 #define TRUNC8(v) convert_int8_rtz(v)
 #endif
 
-/* The flat Hough bins of eight points (x, y) in beta bins b (cos, sin of
- * their centre angles): floor((rho + rho_max) / rho_step), a truncation
- * where >= 0; -1 outside the rho range. */
-inline int8 rho_bin(float8 x, float8 y, int8 b, float8 c, float8 s, float rho_max, float rho_step, int n_rho)
-{
-    const float8 rho = x * c + y * s;
-    const float8 fr = (rho + rho_max) / rho_step;
-    const int8 br = TRUNC8(fr);
-    return fr >= 0.f && br < n_rho ? b * n_rho + br : -1;
-}
-
 /* Eight lanes of a local table at the indices j. */
 #define LANES8(t, j) ((float8)((t)[(j).s0], (t)[(j).s1], (t)[(j).s2], (t)[(j).s3], \
                                (t)[(j).s4], (t)[(j).s5], (t)[(j).s6], (t)[(j).s7]))
+
+/* The flat Hough bins of eight points (x, y) in beta bins b, whose centre
+ * angles' cosines and sines are the tables bin_cos, bin_sin:
+ * floor((rho + rho_max) / rho_step), a truncation where >= 0; -1 outside the
+ * rho range. */
+INLINE8 void rho_bin(const float8 *x, const float8 *y, const int8 *b, __local const float *bin_cos,
+                     __local const float *bin_sin, float rho_max, float rho_step, int n_rho, int8 *out)
+{
+    const float8 rho = *x * LANES8(bin_cos, *b) + *y * LANES8(bin_sin, *b);
+    const float8 fr = (rho + rho_max) / rho_step;
+    const int8 br = TRUNC8(fr);
+    *out = fr >= 0.f && br < n_rho ? *b * n_rho + br : -1;
+}
 
 /* Sum of the 3x3 bins around (b, r), the beta axis wrapped. */
 inline int box_sum(__global const int *acc, int b, int r, int n_beta, int n_rho)
@@ -184,23 +191,29 @@ void vote_candidates(__global const float4 *pts, int n_pts,
 #define POINT_(k) const float4 p##k = pts[i + k]
             POINT_(0); POINT_(1); POINT_(2); POINT_(3); POINT_(4); POINT_(5); POINT_(6); POINT_(7);
 #define FIELD_(f) ((float8)(p0.f, p1.f, p2.f, p3.f, p4.f, p5.f, p6.f, p7.f))
-            const float8 px = FIELD_(x), py = FIELD_(y);
+            const float8 px = FIELD_(x), py = FIELD_(y), nx = FIELD_(z), ny = FIELD_(w);
             float8 ux, uy, mx, my;
-            undistort_edges8(px, py, FIELD_(z), FIELD_(w), cand.x, cand.y, cand.z, &ux, &uy, &mx, &my);
+            undistort_edges8(&px, &py, &nx, &ny, cand.x, cand.y, cand.z, &ux, &uy, &mx, &my);
             const float8 x = ux - ox, y = uy - oy;
             /* not NaN (beyond the pole); 1 + k1 r_d^2 converts distances at
              * this point back to distorted pixels (see step 4) */
             const int8 ok = ux == ux;
             const float8 ddx = px - cand.y, ddy = py - cand.z;
             const float8 valid = ok ? 1.f + cand.x * (ddx * ddx + ddy * ddy) : 0.f;
-            float8 beta = ok ? fast_atan2(my, mx) : 0.f;
+            float8 beta;
+            fast_atan2(&my, &mx, &beta);
+            beta = ok ? beta : 0.f;
             beta = beta < 0.f ? beta + PI_F : beta;
             beta = beta >= PI_F ? beta - PI_F : beta;
             const int8 bb = MIN_(TRUNC8(beta / beta_step), n_beta - 1);
             const int8 bm = bb == 0 ? n_beta - 1 : bb - 1, bp = bb == n_beta - 1 ? 0 : bb + 1;
-            const int8 v0 = ok ? rho_bin(x, y, bb, LANES8(bin_cos, bb), LANES8(bin_sin, bb), rho_max, rho_step, n_rho) : -1;
-            const int8 v1 = ok ? rho_bin(x, y, bm, LANES8(bin_cos, bm), LANES8(bin_sin, bm), rho_max, rho_step, n_rho) : -1;
-            const int8 v2 = ok ? rho_bin(x, y, bp, LANES8(bin_cos, bp), LANES8(bin_sin, bp), rho_max, rho_step, n_rho) : -1;
+            int8 v0, v1, v2;
+            rho_bin(&x, &y, &bb, bin_cos, bin_sin, rho_max, rho_step, n_rho, &v0);
+            rho_bin(&x, &y, &bm, bin_cos, bin_sin, rho_max, rho_step, n_rho, &v1);
+            rho_bin(&x, &y, &bp, bin_cos, bin_sin, rho_max, rho_step, n_rho, &v2);
+            v0 = ok ? v0 : -1;
+            v1 = ok ? v1 : -1;
+            v2 = ok ? v2 : -1;
 #define STORE_(k) upts[i + k] = (float4)(x.s##k, y.s##k, beta.s##k, valid.s##k); \
                   ubin[i + k] = (int4)(v0.s##k, v1.s##k, v2.s##k, -1)
             STORE_(0); STORE_(1); STORE_(2); STORE_(3); STORE_(4); STORE_(5); STORE_(6); STORE_(7);

@@ -777,7 +777,9 @@ INLINE void undistort_item(__global const PIXEL_T *src, int src_step, int src_w,
                 source_of_run(&s[r], &nodes, SOURCE_NODES, X0 + r * RUN, Y, radial, k1, k2, ru2_scale,
                               xc, yc, x0, y0, sx, sy);
         } else {
-#pragma unroll
+            /* some interval fails its test (rare): a loop, not unrolled, so that the kernel is
+             * shorter to build (and to hold in the instruction cache) */
+#pragma unroll 1
             for (int r = 0; r < RUNS; ++r)
                 source_of_run(&s[r], &nodes, SOURCE_CHECKED, X0 + r * RUN, Y, radial, k1, k2, ru2_scale,
                               xc, yc, x0, y0, sx, sy);

@@ -141,21 +141,24 @@ def _covariance(n, sx, sy, sxx, sxy, syy):
     return sxx / n - (sx / n) ** 2, sxy / n - sx * sy / n ** 2, syy / n - (sy / n) ** 2
 
 
+def _least_variance(cxx, cxy, cyy, sqrt, maximum):
+    """The covariance's smaller eigenvalue (the mean squared distance to the total-least-squares line),
+    with the ``sqrt`` and ``maximum`` of Python floats or of arrays."""
+    tr, det = cxx + cyy, cxx * cyy - cxy * cxy
+    return maximum(tr / 2 - sqrt(maximum(tr * tr / 4 - det, 0.0)), 0.0)
+
+
 def line_fit(mom):
     """RMS distance of the points behind moments ``mom`` ([n, sum x, sum y, sum xx, sum xy, sum yy],
     Python floats: it runs in loops, where NumPy scalars cost more than the arithmetic) to their
     total-least-squares line, and its direction."""
     cxx, cxy, cyy = _covariance(*mom)
-    tr, det = cxx + cyy, cxx * cyy - cxy * cxy
-    small = max(tr / 2 - math.sqrt(max(tr * tr / 4 - det, 0.0)), 0.0)
-    return math.sqrt(small), (0.5 * math.atan2(2 * cxy, cxx - cyy)) % math.pi
+    return math.sqrt(_least_variance(cxx, cxy, cyy, math.sqrt, max)), (0.5 * math.atan2(2 * cxy, cxx - cyy)) % math.pi
 
 
 def line_rms(mom):
     """:func:`line_fit`'s RMS distance for many point sets at once (``mom``: six arrays)."""
-    cxx, cxy, cyy = _covariance(*mom)
-    tr, det = cxx + cyy, cxx * cyy - cxy * cxy
-    return np.sqrt(np.maximum(tr / 2 - np.sqrt(np.maximum(tr * tr / 4 - det, 0.0)), 0.0))
+    return np.sqrt(_least_variance(*_covariance(*mom), np.sqrt, np.maximum))
 
 
 def merge_collinear(u, groups):

@@ -151,16 +151,29 @@ def _test_frames(shape, dtype, n=4):
     return frames
 
 
+#: The k2 of a sweep's k2 frames in units of 1 / r_max^4, its sign alternating frame by frame (the
+#: tuner's and the corrector benchmark's sweeps)
+SWEEP_K2 = 0.12
+
+
+def with_k2(models, w, h):
+    """``models`` with a second coefficient of SWEEP_K2 / r_max^4 (r_max of a w x h frame from its
+    centre), its sign alternating model by model."""
+    from .model import DivisionModel
+
+    r4 = DivisionModel(0, (w - 1) / 2, (h - 1) / 2).r_max(w, h) ** 4
+    return [DivisionModel(m.k1, m.xc, m.yc, k2=SWEEP_K2 * (-1) ** i / r4) for i, m in enumerate(models)]
+
+
 def _sweep(w, h, n=8, k2=False):
-    """A zoom sweep from barrel to pincushion; with ``k2``, a second coefficient whose sign alternates
-    frame by frame (k2 frames take the kernel's nodes, whose speed the shape changes too)."""
+    """A zoom sweep from barrel to pincushion; with ``k2``, :func:`with_k2` of it (k2 frames take the
+    kernel's nodes, whose speed the shape changes too)."""
     from .model import DivisionModel
 
     c = ((w - 1) / 2, (h - 1) / 2)
     kmax = DivisionModel(0, *c).k1_limit(w, h)
-    r4 = DivisionModel(0, *c).r_max(w, h) ** 4
-    return [DivisionModel(f * kmax, c[0] + 2 * np.sin(i), c[1], k2=0.12 * (-1) ** i / r4 if k2 else 0.0)
-            for i, f in enumerate(np.linspace(-0.5, 0.3, n))]
+    models = [DivisionModel(f * kmax, c[0] + 2 * np.sin(i), c[1]) for i, f in enumerate(np.linspace(-0.5, 0.3, n))]
+    return with_k2(models, w, h) if k2 else models
 
 
 def _planned(config, shape, dtype, context, queue, frames, models, out):

@@ -48,6 +48,7 @@ import numpy as np
 from ..host.corrector import Corrector
 from ..host.model import DivisionModel
 from ..host.reference import undistort_reference
+from ..host.tuner import with_k2
 from .common import (
     add_output,
     environment,
@@ -88,10 +89,8 @@ def zoom_models(w, h, n):
 
 
 def zoom_models_k2(w, h, n):
-    """The same sweep with a second coefficient, its sign alternating frame by frame."""
-    r = DivisionModel(0, (w - 1) / 2, (h - 1) / 2).r_max(w, h)
-    return [DivisionModel(m.k1, m.xc, m.yc, k2=0.12 * (-1) ** i / r ** 4)
-            for i, m in enumerate(zoom_models(w, h, n))]
+    """The same sweep with a second coefficient, its sign alternating frame by frame (the tuner's rule)."""
+    return with_k2(zoom_models(w, h, n), w, h)
 
 
 def opencv_camera(model, w, h):

@@ -32,7 +32,10 @@ kinds as k1; a law whose samples all have k2 = 0 keeps k2 = 0):
     spline through 8-10 estimated templates lowered the median error but
     raised the worst), the spline alone follows the lens where the form
     cannot; halfway, held-out focal lengths of lensfun's lenses come closer
-    than by either.
+    than by either. From two samples inside their range (and a frame size),
+    k1 and k2 follow the zoom-law prior's posterior mean between them
+    (:func:`zoomcorr.calib.zoomprior.prior_law`): on lensfun's lenses held
+    out by lens, closer than the line in 1/f two samples gave before.
 """
 
 from __future__ import annotations
@@ -349,14 +352,18 @@ def joint_loo_forms(f, k1, k2, with_table, radius_px, inverse=True):
     return (fitter(f, k1, None), label), (fitter(f, k2, None), label)
 
 
-def _few_samples_law(f, vals, focal_range, key="focal_mm"):
-    """One sample: every parameter constant (a fixed lens, or one zoom position). Two: k1 and k2
-    linear in 1/f (in the zoom position for a law keyed by it), the centre constant (their mean)."""
+def _few_samples_law(f, vals, focal_range, key="focal_mm", prior_curves=None):
+    """One sample: every parameter constant (a fixed lens, or one zoom position). Two: k1 and k2 from
+    ``prior_curves`` where given (the zoom-law prior's shape between the two, see
+    :func:`zoomcorr.calib.zoomprior.prior_law`), else linear in 1/f (in the zoom position for a law keyed
+    by it); the centre constant (their mean)."""
     curves, choices = {}, {}
     var = "f" if key == "zoom" else "1/f"
     for name, v in zip(("k1", "xc", "yc", "k2"), vals):
         if name == "k2" and not np.any(v):
             curves[name], choices[name] = ZERO, "zero"
+        elif prior_curves is not None and name in COEFFICIENTS:
+            curves[name], choices[name] = prior_curves[name == "k2"], f"prior mean({var})"
         elif len(f) == 2 and name in COEFFICIENTS:
             curves[name], choices[name] = poly(f, v, 1, var), f"poly1({var})"
         else:
@@ -365,7 +372,7 @@ def _few_samples_law(f, vals, focal_range, key="focal_mm"):
 
 
 def fit_zoom_law(focal_mm, k1, xc, yc, kind="auto", focal_range_mm=None, centre_std_px=None, k2=None,
-                 frame_size=None, key="focal_mm"):
+                 frame_size=None, key="focal_mm", prior=None):
     """Fit a :class:`~zoomcorr.host.zoomlaw.ZoomLaw` to per-focal-length samples.
 
     Parameters
@@ -373,8 +380,11 @@ def fit_zoom_law(focal_mm, k1, xc, yc, kind="auto", focal_range_mm=None, centre_
     focal_mm, k1, xc, yc : array_like, shape (N,)
         Samples: focal length (mm), k1 (px^-2), centre (px); focal lengths
         distinct. One sample gives a constant law (a fixed lens, or one zoom
-        position), two a law linear in 1/f; the kinds choose among forms from
-        three samples on.
+        position). Two give, with ``auto`` inside their range and a frame
+        size, k1 and k2 through the zoom-law prior's posterior mean (the
+        shape of lensfun's zoom lenses between two ends; ``prior``), else a
+        law linear in 1/f; the kinds choose among forms from three samples
+        on.
     kind : {"table", "spline", "paper", "inverse", "rational", "auto"} or dict
         One kind for every parameter, or a dict per parameter name.
     focal_range_mm : (float, float), optional
@@ -399,6 +409,9 @@ def fit_zoom_law(focal_mm, k1, xc, yc, kind="auto", focal_range_mm=None, centre_
         then in its variable (:func:`zoomcorr.host.zoomkey.to_law`: for a
         field of view, the focal length in sensor widths). A law keyed by zoom
         position is fitted with forms in the position only.
+    prior : zoomcorr.calib.zoomprior.Prior, optional
+        The prior two samples take their shape from (the package's by
+        default; a cross-validation passes one that never saw the lens).
 
     Returns
     -------
@@ -428,7 +441,12 @@ def fit_zoom_law(focal_mm, k1, xc, yc, kind="auto", focal_range_mm=None, centre_
         raise InputError(f"focal_range_mm {focal_range_mm} must contain every sample ({f.min():g}-{f.max():g})")
     with_table = lo >= f.min() and hi <= f.max()
     if len(f) < 3:
-        return _few_samples_law(f, vals, (lo, hi), key)
+        curves = None
+        if len(f) == 2 and with_table and inverse and frame_size is not None \
+                and all(kinds.get(n, kinds.get("k1", "auto")) == "auto" for n in COEFFICIENTS):
+            from .zoomprior import prior_law
+            curves = prior_law(f, vals[0], vals[3], frame_size, prior)
+        return _few_samples_law(f, vals, (lo, hi), key, curves)
     w_c = None
     if centre_std_px is not None:
         sd = np.asarray(centre_std_px, dtype=np.float64).ravel()[order]

@@ -44,6 +44,8 @@ from ..host.errors import InputError
 from ..host.zoomkey import to_law
 from ..host.zoomlaw import (
     CORRECTION_RADII,
+    ZERO,
+    CorrectionSpline,
     ErrorBand,
     Spline,
     coefficients_of,
@@ -371,6 +373,28 @@ def uncertainty_of(calibration, prior=None):
                        calibration.frame_size, law.focal_range_mm, law, key != "zoom", prior)
 
 
+def prior_law(x, k1, k2, frame_size, prior=None):
+    """k1 and k2 curves through the prior's posterior mean given samples at both ends of the range (two
+    samples, in the law variable ``x``, which runs as 1/x: focal lengths or sensor widths): the shape real
+    zoom lenses take between their ends, where a line in 1/x knows none. Each sample is kept exactly.
+    Samples without k2 give a k1 curve (the corner's correction) and k2 = 0; with k2, the correction
+    at both radii (:class:`CorrectionSpline`). Returns (k1 curve, k2 curve)."""
+    x = np.asarray(x, np.float64)
+    k1, k2 = np.asarray(k1, np.float64), np.asarray(k2, np.float64)
+    span = (float(x.min()), float(x.max()))
+    unc = Uncertainty(x, k1, k2, None, frame_size, span, prior=prior)
+    radii = correction_radii(frame_size)
+    mean = unc.mean.reshape(len(RADII), GRID) * (unc.scale * unc.R)      # px, radius by radius
+    ends = corrections_of(k1, k2, radii)
+    mean[:, 0], mean[:, -1] = ends[np.argmin(x)], ends[np.argmax(x)]
+    grid = tuple(float(v) for v in unc.grid_x)
+    if not np.any(k2):
+        r, c = radii[RADII.index(1.0)], mean[RADII.index(1.0)]
+        return Spline(grid, tuple(float(v) for v in (r / (r + c) - 1) / (r * r))), ZERO
+    data = (grid, tuple(map(float, radii)), tuple(tuple(float(v) for v in row) for row in mean))
+    return CorrectionSpline(*data, "k1"), CorrectionSpline(*data, "k2")
+
+
 # --- building the prior from lensfun's database ---------------------------------------------------
 
 def lensfun_zoom_lenses(db=None, progress=False):
@@ -389,12 +413,17 @@ def lensfun_zoom_lenses(db=None, progress=False):
             models = [m for _, m, _, _ in lens_models(dist, *REFERENCE_FRAME, "best")]
         except InputError:
             continue
-        group = (lens["maker"].lower(), re.sub(r"\s+", " ", lens["model"].lower()))
-        out.append((group, np.array(list(dist), np.float64), np.array([m.k1 for m in models]),
+        out.append((lens_group(lens), np.array(list(dist), np.float64), np.array([m.k1 for m in models]),
                     np.array([m.k2 for m in models]), lens))
         if progress and n % 50 == 0:
             print(f"  {n}/{len(lenses)} lensfun entries read", file=sys.stderr, flush=True)
     return out
+
+
+def lens_group(lens):
+    """A lensfun lens's (maker, model), lower-cased and with single spaces: one lens in several mounts or
+    crops is one group, never split between the prior and the lens it judges."""
+    return lens["maker"].lower(), re.sub(r"\s+", " ", lens["model"].lower())
 
 
 #: Lenses with at least this many focal lengths shape the prior (a curve needs its interior).
@@ -458,7 +487,7 @@ def cross_validate(lenses, prior_of, cases=CASES):
     """Held-out errors of the default law (``fit_zoom_law``) and the band's terms, lens by lens.
 
     ``lenses``: :func:`lensfun_zoom_lenses`'s tuples; ``prior_of(group)``: the prior that may judge a lens
-    of that group (learned without it). Returns rows (case, error, standard deviation, disagreement,
+    of that group (learned without it), also the one its two-sample laws take their shape from. Returns rows (case, error, standard deviation, disagreement,
     departure), px at REFERENCE_FRAME: the band there is :func:`band_value` of the last three.
     """
     from .zoomfit import fit_zoom_law
@@ -473,7 +502,7 @@ def cross_validate(lenses, prior_of, cases=CASES):
                 continue
             prior = prior or prior_of(g)
             c = np.zeros(int(keep.sum()))
-            law = fit_zoom_law(f[keep], k1[keep], c, c, k2=k2[keep], frame_size=REFERENCE_FRAME)
+            law = fit_zoom_law(f[keep], k1[keep], c, c, k2=k2[keep], frame_size=REFERENCE_FRAME, prior=prior)
             unc = Uncertainty(f[keep], k1[keep], k2[keep], None, REFERENCE_FRAME, law.focal_range_mm, law,
                               prior=prior)
             for i in left_out:

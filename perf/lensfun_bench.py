@@ -9,9 +9,11 @@ to the others; "N given" (lenses with at least 6) gives the law only N of
 them, both ends and those nearest a geometric spacing (for three: the
 widest, the longest and the nearest their geometric mean), and predicts the
 rest. k1 and k2 are fitted with the same kind; ``auto`` is ``fit_zoom_law``'s
-default (the spline up to 5 samples, from 6 the spline halfway to
-``loo_choice``), ``loo_choice`` the form of smallest leave-one-out error (the
-default before the spline). The error is measured against the lens itself:
+default (from two samples the zoom-law prior's posterior mean, the prior
+learned without the lens: 10 folds by maker and model; the spline up to 5
+samples, from 6 the spline halfway to ``loo_choice``), ``loo_choice`` the
+form of smallest leave-one-out error (the default before the spline; a line
+in 1/f from two). The error is measured against the lens itself:
 the largest difference over the frame between the radius the law's model
 corrects to and the true undistorted radius of the left-out profile (px), up
 to a uniform scale (which changes no line's straightness).
@@ -20,8 +22,12 @@ coefficients interpolated from the other focal lengths (a cubic Hermite
 spline through coefficient * f), where all of a lens's profiles are of one
 kind; ``floor`` is the conversion's own error at the left-out focal length
 (what a law cannot beat). Reported: median and 90th percentile over all
-left-out cases. Skips cleanly where no database is found (Debian's
-liblensfun-data-v1, or ``--db PATH``).
+left-out cases; for "all but one" also split by the lens's count of focal
+lengths and by how far apart the held-out one's two neighbours are (in 1/f,
+a fraction of the lens's range): where the neighbours are close, a smooth
+lens leaves an interpolant little to miss, and what remains is the profiles'
+own scatter from one focal length to the next. Skips cleanly where no
+database is found (Debian's liblensfun-data-v1, or ``--db PATH``).
 
 Run: ``python -m zoomcorr.perf.lensfun_bench [--db PATH] [--max-lenses N] [--model k1|best]``;
 writes ``perf/results/lensfun.json`` (``lensfun_k1.json`` for ``--model k1``).
@@ -47,13 +53,39 @@ from ..calib.importers import (
 )
 from ..calib.metrics import radius_difference
 from ..calib.zoomfit import fit_zoom_law, joint_loo_forms, loo_form, poly
-from ..calib.zoomprior import CASES, cases_of
+from ..calib.zoomprior import MIN_PRIOR_SAMPLES, CASES, cases_of, folds, learn_prior, lens_group
 from ..host.errors import InputError
 from .common import finish_figure, lensfun_parser, write_json
 
 W, H = 720, 576
 KINDS = ("table", "quadratic_f", "rational", "inverse", "loo_choice", "spline", "auto", "kf_hermite", "lensfun", "floor")
 PLOTTED = ("loo_choice", "spline", "auto", "lensfun", "floor")
+#: The "all but one" splits: by the lens's count of focal lengths, and by the span between the held-out
+#: focal length's neighbours in 1/f as a fraction of the lens's range (upper bounds of the bins).
+COUNT_BINS = ((5, 7, "5-7 focal lengths"), (8, 10 ** 6, "8 or more"))
+SPAN_BINS = (0.15, 0.3, 0.5, 1.0)
+#: A fold's prior is learned from at least this many lenses; with fewer (a small --db), two samples
+#: take a line in 1/f there.
+MIN_PRIOR_LENSES = 10
+SPAN_NAMES = tuple(f"neighbours {lo:g}-{hi:g} of the range apart" for lo, hi in zip((0,) + SPAN_BINS, SPAN_BINS))
+
+
+def neighbour_span(f, i):
+    """The span between focal length ``f[i]``'s neighbours (``f`` sorted) in 1/f, as a fraction of the
+    lens's range."""
+    u = (1 / f[0] - 1 / f) / (1 / f[0] - 1 / f[-1])
+    return float(u[i + 1] - u[i - 1])
+
+
+def split_of(n, span):
+    """The two "all but one" splits (count, span) of a held-out focal length of a lens with ``n``."""
+    count = next(name for lo, hi, name in COUNT_BINS if lo <= n <= hi)
+    return count, SPAN_NAMES[int(np.searchsorted(SPAN_BINS, span))]
+
+
+def stats(values):
+    v = [e for e in values if e is not None]
+    return {"median_px": float(np.median(v)), "p90_px": float(np.percentile(v, 90)), "cases": len(v)} if v else None
 
 
 def hermite_kf(f, k, x):
@@ -73,8 +105,9 @@ def hermite_kf(f, k, x):
     return (h00 * v[i] + h10 * h * slope(i) + h01 * v[i + 1] + h11 * h * slope(i + 1)) / x
 
 
-def predict(kind, f, k1, k2, x):
-    """(k1, k2) at focal length x from the samples (f, k1, k2) by a law of ``kind``."""
+def predict(kind, f, k1, k2, x, prior=None):
+    """(k1, k2) at focal length x from the samples (f, k1, k2) by a law of ``kind`` (``auto``'s two-sample
+    law from ``prior``)."""
     if kind == "kf_hermite":
         return hermite_kf(f, k1, x), hermite_kf(f, k2, x) if np.any(k2) else 0.0
     if kind == "loo_choice" and len(f) >= 3:   # auto before the spline: the form of leave-one-out
@@ -82,11 +115,12 @@ def predict(kind, f, k1, k2, x):
             (c1, _), (c2, _) = joint_loo_forms(f, k1, k2, True, np.hypot(W, H) / 2)
             return float(c1(x)), float(c2(x))
         return float(loo_form("k1", f, k1, True)[0](x)), 0.0
-    kind = "auto" if kind == "loo_choice" else kind     # two samples: a line in 1/f either way
+    if kind == "loo_choice" or (kind == "auto" and prior is None and len(f) < 3):   # two samples: a line in 1/f
+        kind = "inverse"
     if kind == "quadratic_f":
         return float(poly(f, k1, 2, "f")(x)), float(poly(f, k2, 2, "f")(x)) if np.any(k2) else 0.0
     c = np.full(len(f), (W - 1) / 2)
-    law = fit_zoom_law(f, k1, c, c, kind=kind, k2=k2, frame_size=(W, H))
+    law = fit_zoom_law(f, k1, c, c, kind=kind, k2=k2, frame_size=(W, H), prior=prior)
     m = law.at(x)
     return m.k1, m.k2
 
@@ -145,8 +179,8 @@ def main(argv=None):
     t0 = time.perf_counter()
     rd = frame_radii(W, H)
     errors = {c: {k: [] for k in KINDS} for c in CASES}
-    used = with_k2 = samples = 0
-    lens_count = dict.fromkeys(CASES, 0)
+    splits = []     # per "all but one" case, in the order of its errors: the splits it falls in
+    converted = []
     for lens in lenses:
         dist = lens["distortion"]
         if len(dist) < 5 or lens["type"] != "rectilinear":
@@ -157,25 +191,36 @@ def main(argv=None):
             truths = [true_radii(m, p, rd) for m, p in dist.values()]
         except InputError:
             continue
-        k1 = np.array([m.k1 for m in models])
-        k2 = np.array([m.k2 for m in models])
-        used += 1
-        samples += len(models)
-        with_k2 += int(np.sum(k2 != 0))
+        converted.append((lens_group(lens), f, np.array([m.k1 for m in models]), np.array([m.k2 for m in models]),
+                          (dist, models, truths)))
+        if args.max_lenses and len(converted) >= args.max_lenses:
+            break
+    # the zoom-law prior (auto's two-sample law) by lens-level folds: a lens never in the prior it meets
+    parts = folds(converted)
+    shaping = [sum(len(c[1]) >= MIN_PRIOR_SAMPLES and c[0] not in part for c in converted) for part in parts]
+    priors = [learn_prior(converted, part) if n >= MIN_PRIOR_LENSES else None for part, n in zip(parts, shaping)]
+    prior_of = {g: priors[i] for i, part in enumerate(parts) for g in part}
+    used, samples = len(converted), sum(len(c[1]) for c in converted)
+    with_k2 = sum(int(np.sum(c[3] != 0)) for c in converted)
+    lens_count = dict.fromkeys(CASES, 0)
+    for group, f, k1, k2, (dist, models, truths) in converted:
         cases = list(cases_of(f))
         for case in {c for c, _, _ in cases}:
             lens_count[case] += 1
         for case, keep, left_out in cases:
+            if case == "all but one":
+                splits.extend(split_of(len(f), neighbour_span(f, i)) for i in left_out)
             for kind in KINDS:
                 for i in left_out:
-                    errors[case][kind].append(case_error(kind, dist, f, k1, k2, keep, i, models, truths, rd))
-        if args.max_lenses and used >= args.max_lenses:
-            break
-    summary = {c: {k: {"median_px": float(np.median(v)), "p90_px": float(np.percentile(v, 90)), "cases": len(v)}
-                   for k, v in ((k, [e for e in v if e is not None]) for k, v in errors[c].items()) if v}
-               for c in CASES}
+                    errors[case][kind].append(case_error(kind, dist, f, k1, k2, keep, i, models, truths, rd,
+                                                         prior_of[group]))
+    summary = {c: {k: s for k, s in ((k, stats(v)) for k, v in errors[c].items()) if s} for c in CASES}
+    by_split = {name: {k: s for k, s in ((k, stats([e for e, sp in zip(v, splits) if name in sp]))
+                                         for k, v in errors["all but one"].items()) if s}
+                for name in [name for *_, name in COUNT_BINS] + list(SPAN_NAMES)}
     data = {"lenses": used, "lenses_per_case": lens_count, "samples": samples, "samples_with_k2": with_k2,
-            "frame": [W, H], "conversion": args.model, "summary": summary, "seconds": time.perf_counter() - t0,
+            "frame": [W, H], "conversion": args.model, "summary": summary,
+            "all_but_one_split": by_split, "seconds": time.perf_counter() - t0,
             "command": "python -m zoomcorr.perf.lensfun_bench" + (f" --db {args.db}" if args.db else "")
             + (f" --max-lenses {args.max_lenses}" if args.max_lenses else "")
             + (" --model k1" if args.model == "k1" else "")}
@@ -186,9 +231,10 @@ def main(argv=None):
     return 0
 
 
-def case_error(kind, dist, f, k1, k2, keep, i, models, truths, rd):
-    """The error (px) of ``kind``'s prediction at focal length ``f[i]`` from the samples ``keep``; None where
-    the kind does not apply (lensfun's spline of a lens that mixes profile kinds)."""
+def case_error(kind, dist, f, k1, k2, keep, i, models, truths, rd, prior=None):
+    """The error (px) of ``kind``'s prediction at focal length ``f[i]`` from the samples ``keep`` (``prior``:
+    the zoom-law prior that never saw the lens); None where the kind does not apply (lensfun's spline of a
+    lens that mixes profile kinds)."""
     try:
         if kind == "floor":
             return radius_difference(rd / models[i].denominator(rd * rd), truths[i])
@@ -197,7 +243,7 @@ def case_error(kind, dist, f, k1, k2, keep, i, models, truths, rd):
             return None if pred is None else radius_difference(pred, truths[i])
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            a, b = predict(kind, f[keep], k1[keep], k2[keep], f[i])
+            a, b = predict(kind, f[keep], k1[keep], k2[keep], f[i], prior)
         den = 1 + a * rd ** 2 + b * rd ** 4
         return radius_difference(rd / den, truths[i]) if np.all(den > 0) else float("inf")
     except (InputError, np.linalg.LinAlgError, ValueError):

@@ -82,6 +82,39 @@ def test_auto_takes_the_spline_inside_the_range_and_a_form_beyond_it():
     assert not beyond.choices["k1"].startswith("spline")
 
 
+def _family_lens(rng, lo=None, ratio=None, n=7):
+    """A zoom lens of one family: k1 quadratic in 1/f, barrel at the wide end turning to pincushion."""
+    lo = lo or rng.uniform(4, 20)
+    f = np.geomspace(lo, lo * (ratio or rng.uniform(8, 12)), n)
+    return f, rng.uniform(-9e-7, -5e-7) * ((lo / f) ** 2 - 0.05)
+
+
+def test_two_samples_take_the_shape_between_them_from_the_prior():
+    rng = np.random.default_rng(5)
+    size, c2 = (720, 576), np.full(2, 359.5)
+    family = zp.Prior.learn([zp.lens_curve(f, k1, 0 * k1, size) for f, k1 in (_family_lens(rng) for _ in range(40))])
+    f, k1 = _family_lens(rng, lo=6.0, ratio=10.0)
+    ends = [0, len(f) - 1]
+    law = fit_zoom_law(f[ends], k1[ends], c2, c2, frame_size=size, prior=family)
+    assert law.choices["k1"] == "prior mean(1/f)" and law.choices["k2"] == "zero"
+    for i in ends:       # every sample kept
+        assert law.at(f[i]).k1 == pytest.approx(k1[i], rel=1e-9) and law.at(f[i]).k2 == 0
+    line = fit_zoom_law(f[ends], k1[ends], c2, c2)   # no frame size: a line in 1/f, as without a prior
+    assert line.choices["k1"] == "poly1(1/f)"
+    err = lambda m, i: zp.law_error(m.k1, m.k2, k1[i], 0.0, size)  # noqa: E731
+    inner = range(1, len(f) - 1)
+    assert max(err(law.at(f[i]), i) for i in inner) < 0.2 * max(err(line.at(f[i]), i) for i in inner)
+    assert curve_from_dict(law.k1.to_dict()) == law.k1
+    # with k2 the correction at both radii; beyond the samples' range, or keyed by zoom: the line
+    pair = fit_zoom_law(f[ends], k1[ends], c2, c2, k2=[2e-13, 0.0], frame_size=size, prior=family)
+    assert pair.choices["k1"] == pair.choices["k2"] == "prior mean(1/f)"
+    assert pair.at(f[0]).k2 == pytest.approx(2e-13, rel=1e-9) and pair.at(f[-1]).k1 == pytest.approx(k1[-1], rel=1e-9)
+    wide = fit_zoom_law(f[ends], k1[ends], c2, c2, frame_size=size, focal_range_mm=(f[0], 2 * f[-1]), prior=family)
+    assert wide.choices["k1"] == "poly1(1/f)"
+    zoom = fit_zoom_law([0.0, 1.0], k1[ends], c2, c2, frame_size=size, key="zoom", prior=family)
+    assert zoom.choices["k1"] == "poly1(f)"
+
+
 @pytest.fixture(scope="module")
 def prior():
     return zp.Prior.load()

@@ -32,8 +32,9 @@ kinds as k1; a law whose samples all have k2 = 0 keeps k2 = 0):
     spline through 8-10 estimated templates lowered the median error but
     raised the worst), the spline alone follows the lens where the form
     cannot; halfway, held-out focal lengths of lensfun's lenses come closer
-    than by either. From two samples inside their range (and a frame size),
-    k1 and k2 follow the zoom-law prior's posterior mean between them
+    than by either. From two samples inside their range (and a frame size)
+    at least PRIOR_LAW_MIN_SPAN apart (a zoom's ends, most likely), k1 and
+    k2 follow the zoom-law prior's posterior mean between them
     (:func:`zoomcorr.calib.zoomprior.prior_law`): on lensfun's lenses held
     out by lens, closer than the line in 1/f two samples gave before.
 """
@@ -380,11 +381,11 @@ def fit_zoom_law(focal_mm, k1, xc, yc, kind="auto", focal_range_mm=None, centre_
     focal_mm, k1, xc, yc : array_like, shape (N,)
         Samples: focal length (mm), k1 (px^-2), centre (px); focal lengths
         distinct. One sample gives a constant law (a fixed lens, or one zoom
-        position). Two give, with ``auto`` inside their range and a frame
-        size, k1 and k2 through the zoom-law prior's posterior mean (the
-        shape of lensfun's zoom lenses between two ends; ``prior``), else a
-        law linear in 1/f; the kinds choose among forms from three samples
-        on.
+        position). Two give, with ``auto`` inside their range, a frame size
+        and focal lengths at least PRIOR_LAW_MIN_SPAN times apart, k1 and k2
+        through the zoom-law prior's posterior mean (the shape of lensfun's
+        zoom lenses between two ends; ``prior``), else a law linear in 1/f;
+        the kinds choose among forms from three samples on.
     kind : {"table", "spline", "paper", "inverse", "rational", "auto"} or dict
         One kind for every parameter, or a dict per parameter name.
     focal_range_mm : (float, float), optional
@@ -442,9 +443,10 @@ def fit_zoom_law(focal_mm, k1, xc, yc, kind="auto", focal_range_mm=None, centre_
     with_table = lo >= f.min() and hi <= f.max()
     if len(f) < 3:
         curves = None
-        if len(f) == 2 and with_table and inverse and frame_size is not None \
+        from .zoomprior import PRIOR_LAW_MIN_SPAN, prior_law
+        if len(f) == 2 and with_table and inverse and frame_size is not None and f[1] >= PRIOR_LAW_MIN_SPAN * f[0] \
+                and (np.any(vals[0]) or np.any(vals[3])) \
                 and all(kinds.get(n, kinds.get("k1", "auto")) == "auto" for n in COEFFICIENTS):
-            from .zoomprior import prior_law
             curves = prior_law(f, vals[0], vals[3], frame_size, prior)
         return _few_samples_law(f, vals, (lo, hi), key, curves)
     w_c = None

@@ -373,6 +373,14 @@ def uncertainty_of(calibration, prior=None):
                        calibration.frame_size, law.focal_range_mm, law, key != "zoom", prior)
 
 
+#: Two samples take the prior's shape between them (:func:`prior_law`) where the longer is at least this
+#: many times the shorter: the prior knows a zoom's range end to end, and on lensfun's lenses with 6-15
+#: focal lengths, two inner ones at least 2x apart predicted those between them closer through it than
+#: by a line in 1/f (2-3x apart: 0.68 / 2.39 px against 0.77 / 2.55), closer ones less close (1.5-2x:
+#: 0.71 / 2.36 against 0.52 / 1.79).
+PRIOR_LAW_MIN_SPAN = 2.0
+
+
 def prior_law(x, k1, k2, frame_size, prior=None):
     """k1 and k2 curves through the prior's posterior mean given samples at both ends of the range (two
     samples, in the law variable ``x``, which runs as 1/x: focal lengths or sensor widths): the shape real

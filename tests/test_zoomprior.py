@@ -113,6 +113,10 @@ def test_two_samples_take_the_shape_between_them_from_the_prior():
     assert wide.choices["k1"] == "poly1(1/f)"
     zoom = fit_zoom_law([0.0, 1.0], k1[ends], c2, c2, frame_size=size, key="zoom", prior=family)
     assert zoom.choices["k1"] == "poly1(f)"
+    # two focal lengths close together (a part of a zoom's range, likely), or no distortion at all: the line
+    near = fit_zoom_law(f[[2, 3]], k1[[2, 3]], c2, c2, frame_size=size, prior=family)
+    assert f[3] < zp.PRIOR_LAW_MIN_SPAN * f[2] and near.choices["k1"] == "poly1(1/f)"
+    assert fit_zoom_law(f[ends], [0.0, 0.0], c2, c2, frame_size=size, prior=family).choices["k1"] == "poly1(1/f)"
 
 
 @pytest.fixture(scope="module")

@@ -442,12 +442,12 @@ def fit_zoom_law(focal_mm, k1, xc, yc, kind="auto", focal_range_mm=None, centre_
         raise InputError(f"focal_range_mm {focal_range_mm} must contain every sample ({f.min():g}-{f.max():g})")
     with_table = lo >= f.min() and hi <= f.max()
     if len(f) < 3:
-        curves = None
         from .zoomprior import PRIOR_LAW_MIN_SPAN, prior_law
-        if len(f) == 2 and with_table and inverse and frame_size is not None and f[1] >= PRIOR_LAW_MIN_SPAN * f[0] \
-                and (np.any(vals[0]) or np.any(vals[3])) \
-                and all(kinds.get(n, kinds.get("k1", "auto")) == "auto" for n in COEFFICIENTS):
-            curves = prior_law(f, vals[0], vals[3], frame_size, prior)
+        auto = all(kinds.get(n, kinds.get("k1", "auto")) == "auto" for n in COEFFICIENTS)
+        # two ends of a zoom (inside their range, far enough apart, distorted): the prior's shape
+        shaped = len(f) == 2 and auto and with_table and inverse and frame_size is not None \
+            and f[1] >= PRIOR_LAW_MIN_SPAN * f[0] and (np.any(vals[0]) or np.any(vals[3]))
+        curves = prior_law(f, vals[0], vals[3], frame_size, prior) if shaped else None
         return _few_samples_law(f, vals, (lo, hi), key, curves)
     w_c = None
     if centre_std_px is not None:

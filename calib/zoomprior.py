@@ -374,11 +374,12 @@ def uncertainty_of(calibration, prior=None):
 
 
 #: Two samples take the prior's shape between them (:func:`prior_law`) where the longer is at least this
-#: many times the shorter: the prior knows a zoom's range end to end, and on lensfun's lenses with 6-15
-#: focal lengths, two inner ones at least 2x apart predicted those between them closer through it than
-#: by a line in 1/f (2-3x apart: 0.68 / 2.39 px against 0.77 / 2.55), closer ones less close (1.5-2x:
-#: 0.71 / 2.36 against 0.52 / 1.79).
-PRIOR_LAW_MIN_SPAN = 2.0
+#: many times the shorter. On lensfun's lenses with >= 6 focal lengths, given their two ends (each lens's
+#: prior learned without it), the prior's shape came closer than a line in 1/f for ranges of 3x and
+#: more (3-5x: 0.79 / 2.81 px against 1.27 / 3.98; 8x and more: 1.95 / 5.29 against 3.72 / 8.99), not
+#: below (under 3x: 0.82 / 2.50 against 0.74 / 2.17); and two inner focal lengths less than 2x apart,
+#: likely a part of a range, did better by the line too.
+PRIOR_LAW_MIN_SPAN = 3.0
 
 
 def prior_law(x, k1, k2, frame_size, prior=None):

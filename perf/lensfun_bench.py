@@ -9,8 +9,8 @@ to the others; "N given" (lenses with at least 6) gives the law only N of
 them, both ends and those nearest a geometric spacing (for three: the
 widest, the longest and the nearest their geometric mean), and predicts the
 rest. k1 and k2 are fitted with the same kind; ``auto`` is ``fit_zoom_law``'s
-default (from two samples the zoom-law prior's posterior mean, the prior
-learned without the lens: 10 folds by maker and model; the spline up to 5
+default (from two samples at least 3x apart the zoom-law prior's posterior
+mean, the prior learned without the lens: 10 folds by maker and model; the spline up to 5
 samples, from 6 the spline halfway to ``loo_choice``), ``loo_choice`` the
 form of smallest leave-one-out error (the default before the spline; a line
 in 1/f from two). The error is measured against the lens itself:

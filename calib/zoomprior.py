@@ -376,9 +376,10 @@ def uncertainty_of(calibration, prior=None):
 #: Two samples take the prior's shape between them (:func:`prior_law`) where the longer is at least this
 #: many times the shorter. On lensfun's lenses with >= 6 focal lengths, given their two ends (each lens's
 #: prior learned without it), the prior's shape came closer than a line in 1/f for ranges of 3x and
-#: more (3-5x: 0.79 / 2.81 px against 1.27 / 3.98; 8x and more: 1.95 / 5.29 against 3.72 / 8.99), not
-#: below (under 3x: 0.82 / 2.50 against 0.74 / 2.17); and two inner focal lengths less than 2x apart,
-#: likely a part of a range, did better by the line too.
+#: more (perf/lensfun_bench.py's two_given_split: 3-5x 0.80 / 2.81 px against 1.28 / 3.97, 8x and more
+#: 1.96 / 5.44 against 3.68 / 8.84), not below (under 3x, against the converted profiles: 0.82 / 2.50
+#: against 0.74 / 2.17); and two inner focal lengths less than 2x apart, likely a part of a range, did
+#: better by the line too.
 PRIOR_LAW_MIN_SPAN = 3.0
 
 

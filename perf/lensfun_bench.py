@@ -22,7 +22,8 @@ coefficients interpolated from the other focal lengths (a cubic Hermite
 spline through coefficient * f), where all of a lens's profiles are of one
 kind; ``floor`` is the conversion's own error at the left-out focal length
 (what a law cannot beat). Reported: median and 90th percentile over all
-left-out cases; for "all but one" also split by the lens's count of focal
+left-out cases; "2 given" also split by the lens's range (its longest focal
+length over its shortest), and "all but one" by the lens's count of focal
 lengths and by how far apart the held-out one's two neighbours are (in 1/f,
 a fraction of the lens's range): where the neighbours are close, a smooth
 lens leaves an interpolant little to miss, and what remains is the profiles'
@@ -53,7 +54,7 @@ from ..calib.importers import (
 )
 from ..calib.metrics import radius_difference
 from ..calib.zoomfit import fit_zoom_law, joint_loo_forms, loo_form, poly
-from ..calib.zoomprior import MIN_PRIOR_SAMPLES, CASES, cases_of, folds, learn_prior, lens_group
+from ..calib.zoomprior import CASES, cases_of, folds, learn_prior, lens_group, position
 from ..host.errors import InputError
 from .common import finish_figure, lensfun_parser, write_json
 
@@ -68,19 +69,27 @@ SPAN_BINS = (0.15, 0.3, 0.5, 1.0)
 #: take a line in 1/f there.
 MIN_PRIOR_LENSES = 10
 SPAN_NAMES = tuple(f"neighbours {lo:g}-{hi:g} of the range apart" for lo, hi in zip((0,) + SPAN_BINS, SPAN_BINS))
+#: The "2 given" split: by the lens's range (longest / shortest focal length; lower bounds of the bins),
+#: where the two-sample law takes the prior's shape from calib.zoomprior.PRIOR_LAW_MIN_SPAN on.
+RANGE_BINS = (3.0, 5.0, 8.0)
+RANGE_NAMES = tuple(f"range {lo:g}-{hi:g}x" for lo, hi in zip((1,) + RANGE_BINS, RANGE_BINS)) \
+    + (f"range {RANGE_BINS[-1]:g}x and more",)
 
 
 def neighbour_span(f, i):
     """The span between focal length ``f[i]``'s neighbours (``f`` sorted) in 1/f, as a fraction of the
     lens's range."""
-    u = (1 / f[0] - 1 / f) / (1 / f[0] - 1 / f[-1])
+    u = position(f, f[0], f[-1])
     return float(u[i + 1] - u[i - 1])
 
 
-def split_of(n, span):
-    """The two "all but one" splits (count, span) of a held-out focal length of a lens with ``n``."""
-    count = next(name for lo, hi, name in COUNT_BINS if lo <= n <= hi)
-    return count, SPAN_NAMES[int(np.searchsorted(SPAN_BINS, span))]
+def split_of(case, f, i):
+    """The splits of held-out focal length ``f[i]`` (``f`` sorted) in ``case``: for "all but one" (count,
+    span), for "2" (range,)."""
+    if case == "2":
+        return (RANGE_NAMES[int(np.searchsorted(RANGE_BINS, f[-1] / f[0], side="right"))],)
+    count = next(name for lo, hi, name in COUNT_BINS if lo <= len(f) <= hi)
+    return count, SPAN_NAMES[int(np.searchsorted(SPAN_BINS, neighbour_span(f, i)))]
 
 
 def stats(values):
@@ -179,7 +188,7 @@ def main(argv=None):
     t0 = time.perf_counter()
     rd = frame_radii(W, H)
     errors = {c: {k: [] for k in KINDS} for c in CASES}
-    splits = []     # per "all but one" case, in the order of its errors: the splits it falls in
+    splits = {"all but one": [], "2": []}   # per case, in the order of its errors: the splits each falls in
     converted = []
     for lens in lenses:
         dist = lens["distortion"]
@@ -197,7 +206,7 @@ def main(argv=None):
             break
     # the zoom-law prior (auto's two-sample law) by lens-level folds: a lens never in the prior it meets
     parts = folds(converted)
-    shaping = [sum(len(c[1]) >= MIN_PRIOR_SAMPLES and c[0] not in part for c in converted) for part in parts]
+    shaping = [sum(c[0] not in part for c in converted) for part in parts]   # every lens here has >= 5
     priors = [learn_prior(converted, part) if n >= MIN_PRIOR_LENSES else None for part, n in zip(parts, shaping)]
     prior_of = {g: priors[i] for i, part in enumerate(parts) for g in part}
     used, samples = len(converted), sum(len(c[1]) for c in converted)
@@ -208,19 +217,21 @@ def main(argv=None):
         for case in {c for c, _, _ in cases}:
             lens_count[case] += 1
         for case, keep, left_out in cases:
-            if case == "all but one":
-                splits.extend(split_of(len(f), neighbour_span(f, i)) for i in left_out)
+            if case in splits:
+                splits[case].extend(split_of(case, f, i) for i in left_out)
             for kind in KINDS:
                 for i in left_out:
                     errors[case][kind].append(case_error(kind, dist, f, k1, k2, keep, i, models, truths, rd,
                                                          prior_of[group]))
     summary = {c: {k: s for k, s in ((k, stats(v)) for k, v in errors[c].items()) if s} for c in CASES}
-    by_split = {name: {k: s for k, s in ((k, stats([e for e, sp in zip(v, splits) if name in sp]))
-                                         for k, v in errors["all but one"].items()) if s}
-                for name in [name for *_, name in COUNT_BINS] + list(SPAN_NAMES)}
+    by_split = {case: {name: {k: s for k, s in ((k, stats([e for e, sp in zip(v, splits[case]) if name in sp]))
+                                                for k, v in errors[case].items()) if s}
+                       for name in names}
+                for case, names in (("all but one", [name for *_, name in COUNT_BINS] + list(SPAN_NAMES)),
+                                    ("2", RANGE_NAMES))}
     data = {"lenses": used, "lenses_per_case": lens_count, "samples": samples, "samples_with_k2": with_k2,
             "frame": [W, H], "conversion": args.model, "summary": summary,
-            "all_but_one_split": by_split, "seconds": time.perf_counter() - t0,
+            "all_but_one_split": by_split["all but one"], "two_given_split": by_split["2"], "seconds": time.perf_counter() - t0,
             "command": "python -m zoomcorr.perf.lensfun_bench" + (f" --db {args.db}" if args.db else "")
             + (f" --max-lenses {args.max_lenses}" if args.max_lenses else "")
             + (" --model k1" if args.model == "k1" else "")}
